@@ -1,0 +1,5 @@
+"""The bpy-free photon engine: unwrap, rasterize texel areas, trace photons, normalize, dilate.
+
+Only numpy, embreex and xatlas are used here, so the engine runs in worker processes, under plain pytest and in
+Blender's bundled Python alike. ``photon_bake.engine.bake`` is the entry point.
+"""

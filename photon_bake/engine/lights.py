@@ -1,0 +1,346 @@
+"""Photon emission: every light source as an emitter that samples photon origins, directions and powers.
+
+An emitter's ``sample(n, rng)`` returns an ``EmittedPhotons`` record whose ``power`` is the light's flux estimate
+for each photon, Φ·(value / pdf), in watts (RGB): averaging it over many samples gives the light's total flux.
+``EmitterSet`` picks emitters in proportion to their flux and divides by that probability, so the mean photon
+power over any number of photons is the scene's total emitted flux; the tracer divides the tally by the photon
+count. For the paper's method each photon also carries ``paper_color``, the light's colour scaled so its
+brightest channel is 1 (times the spot mask), which its roulette needs.
+
+Conventions (Cycles'): point and spot I = P·colour/(4π) W/sr; area L = P·colour/(π·A), one-sided towards the
+light's −Z; sun E = strength·colour W/m² on a facing surface; emissive triangles and the world are given as
+radiance in W/(m²·sr).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import AreaLight, PointLight, Scene, SpotLight, SunLight
+
+_TWO_PI = 2.0 * np.pi
+
+
+@dataclass
+class EmittedPhotons:
+    """A batch of photons leaving the lights. Shapes: (n, 3); float64."""
+
+    origin: np.ndarray  # m
+    direction: np.ndarray  # unit vectors
+    power: np.ndarray  # W: flux estimate per photon, RGB
+    paper_color: np.ndarray  # light colour, brightest channel 1 (paper method only)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Sampling primitives (u arguments are uniform random numbers in [0, 1))
+
+
+def uniform_sphere(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """Uniform unit vectors on the sphere, (n, 3); pdf 1/(4π) sr⁻¹."""
+    z = 1.0 - 2.0 * u1
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = _TWO_PI * u2
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def uniform_cone(axis: np.ndarray, cos_max: float, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """Uniform unit vectors within ``acos(cos_max)`` of the unit ``axis``, (n, 3); pdf 1/(2π(1 − cos_max))."""
+    cos_t = 1.0 - u1 * (1.0 - cos_max)
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
+    phi = _TWO_PI * u2
+    e1, e2 = orthonormal_basis(axis)
+    return (np.cos(phi) * sin_t)[:, None] * e1 + (np.sin(phi) * sin_t)[:, None] * e2 + cos_t[:, None] * axis
+
+
+def cosine_hemisphere(normal: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """Cosine-distributed unit vectors about the unit ``normal`` (3,), (n, 3); pdf cosθ/π."""
+    d = normal[None, :] + uniform_sphere(u1, u2)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def uniform_disk(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform points (x, y) in the unit disk."""
+    r = np.sqrt(u1)
+    phi = _TWO_PI * u2
+    return r * np.cos(phi), r * np.sin(phi)
+
+
+def orthonormal_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors completing the unit ``axis`` (3,) to a right-handed orthonormal basis."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(axis, e1)
+
+
+def smoothstep(x: np.ndarray) -> np.ndarray:
+    """Hermite smoothstep of x clamped to [0, 1]."""
+    t = np.clip(x, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def _peak(rgb: np.ndarray) -> float:
+    return float(np.max(rgb)) if np.max(rgb) > 0 else 1.0
+
+
+def _sphere_surface_origins(centre, radius, direction, u1, u2):
+    """Origins on a sphere of ``radius`` seen from ``direction``: a uniformly lit disk pushed onto the sphere.
+
+    Together with its direction this samples a uniformly emitting (Lambertian) sphere exactly."""
+    if radius <= 0.0:
+        return np.broadcast_to(centre, direction.shape).copy()
+    x, y = uniform_disk(u1, u2)
+    helper = np.where(np.abs(direction[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(direction, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(direction, e1)
+    height = np.sqrt(np.maximum(0.0, 1.0 - x * x - y * y))
+    offset = x[:, None] * e1 + y[:, None] * e2 + height[:, None] * direction
+    return centre + radius * offset
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Emitters: one class per kind of light source
+
+
+class PointEmitter:
+    """Point (or sphere) light: total flux Φ = P·colour W, emitted uniformly in all directions."""
+
+    def __init__(self, light: PointLight):
+        self.light = light
+        self.flux_w = light.power_w * light.color
+
+    def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
+        u = rng.random((4, n))
+        direction = uniform_sphere(u[0], u[1])
+        origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[2], u[3])
+        power = np.broadcast_to(self.flux_w, (n, 3))
+        return EmittedPhotons(origin, direction, power, power / _peak(self.flux_w))
+
+
+class SpotEmitter:
+    """Spot light: the point intensity I = P·colour/(4π) W/sr inside the cone, times the smoothstep blend."""
+
+    def __init__(self, light: SpotLight):
+        self.light = light
+        self.intensity_w_sr = light.power_w * light.color / (4.0 * np.pi)
+        self.cos_half = float(np.cos(min(light.cone_angle_rad, np.pi) / 2.0))
+        self.cone_sr = _TWO_PI * (1.0 - self.cos_half)
+        self.flux_w = self.intensity_w_sr * self.cone_sr * self._mean_mask()
+
+    def mask(self, cos_angle: np.ndarray) -> np.ndarray:
+        """Blender's spot falloff for directions at ``acos(cos_angle)`` from the axis (Cycles' spot.h)."""
+        width = (1.0 - self.cos_half) * self.light.blend
+        inside = cos_angle > self.cos_half
+        if width <= 0.0:
+            return inside.astype(np.float64)
+        return np.where(inside, smoothstep((cos_angle - self.cos_half) / width), 0.0)
+
+    def _mean_mask(self) -> float:
+        """Average of ``mask`` over the cone's solid angle, integrated in closed form over cosθ."""
+        span = 1.0 - self.cos_half
+        width = span * self.light.blend
+        if width <= 0.0:
+            return 1.0
+        x_max = span / width  # the smoothstep argument at the axis
+        if x_max >= 1.0:  # blend ≤ 1: full smoothstep ramp, then 1 up to the axis
+            integral = width * 0.5 + (span - width)
+        else:  # the ramp is cut off at the axis: ∫₀ˣ (3t² − 2t³) dt · width
+            integral = width * (x_max**3 - 0.5 * x_max**4)
+        return integral / span
+
+    def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
+        u = rng.random((4, n))
+        direction = uniform_cone(self.light.direction, self.cos_half, u[0], u[1])
+        origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[2], u[3])
+        mask = self.mask(direction @ self.light.direction)[:, None]
+        power = self.intensity_w_sr * self.cone_sr * mask
+        return EmittedPhotons(origin, direction, power, mask * (self.light.color / _peak(self.light.color)))
+
+
+class AreaEmitter:
+    """Area light: flux Φ = P·colour W from a uniform, cosine-distributed (Lambertian) one-sided shape."""
+
+    def __init__(self, light: AreaLight):
+        self.light = light
+        self.flux_w = light.power_w * light.color
+
+    def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
+        light = self.light
+        u = rng.random((4, n))
+        if light.shape in ("DISK", "ELLIPSE"):
+            x, y = uniform_disk(u[0], u[1])
+            x, y = 0.5 * x, 0.5 * y
+        else:
+            x, y = u[0] - 0.5, u[1] - 0.5
+        origin = (light.position + (x * light.size_x_m)[:, None] * light.axis_x
+                  + (y * light.size_y_m)[:, None] * light.axis_y)
+        direction = cosine_hemisphere(light.normal, u[2], u[3])
+        power = np.broadcast_to(self.flux_w, (n, 3))
+        return EmittedPhotons(origin, direction, power, power / _peak(self.flux_w))
+
+
+class SunEmitter:
+    """Sun: parallel photons (within the sun's angular radius) through a disk that covers the whole scene.
+
+    Flux Φ = E·colour·πR² W through a disk of radius R (the scene's bounding sphere) perpendicular to the light."""
+
+    def __init__(self, light: SunLight, centre: np.ndarray, radius_m: float):
+        self.light = light
+        self.centre = centre
+        self.radius_m = radius_m
+        self.cos_half = float(np.cos(light.angle_rad / 2.0))
+        self.flux_w = light.irradiance_w_m2 * light.color * np.pi * radius_m**2
+
+    def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
+        u = rng.random((4, n))
+        if self.cos_half < 1.0:
+            direction = uniform_cone(self.light.direction, self.cos_half, u[0], u[1])
+        else:
+            direction = np.broadcast_to(self.light.direction, (n, 3)).copy()
+        origin = _disk_facing(direction, self.centre, self.radius_m, u[2], u[3])
+        power = np.broadcast_to(self.flux_w, (n, 3))
+        return EmittedPhotons(origin, direction, power, power / _peak(self.flux_w))
+
+
+class WorldEmitter:
+    """Uniform background of radiance L W/(m²·sr): photons from every direction through a disk covering the
+    scene; flux Φ = L·πR²·4π W."""
+
+    def __init__(self, radiance: np.ndarray, centre: np.ndarray, radius_m: float):
+        self.radiance = radiance
+        self.centre = centre
+        self.radius_m = radius_m
+        self.flux_w = radiance * np.pi * radius_m**2 * 4.0 * np.pi
+
+    def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
+        u = rng.random((4, n))
+        direction = uniform_sphere(u[0], u[1])
+        origin = _disk_facing(direction, self.centre, self.radius_m, u[2], u[3])
+        power = np.broadcast_to(self.flux_w, (n, 3))
+        return EmittedPhotons(origin, direction, power, power / _peak(self.flux_w))
+
+
+def _disk_facing(direction, centre, radius_m, u1, u2):
+    """Origins on disks of ``radius_m`` perpendicular to each ``direction``, 2R upstream of ``centre``."""
+    return _sphere_surface_origins(centre, radius_m, -direction, u1, u2) - direction * (2.0 * radius_m)
+
+
+class EmissiveTriangleEmitter:
+    """All front faces with emitted radiance L W/(m²·sr): flux π·A·L each, Lambertian; one triangle is picked in
+    proportion to A·mean(L)."""
+
+    def __init__(self, corners: np.ndarray, radiance: np.ndarray, offset_m: float):
+        """``corners``: (E, 3, 3) emissive triangles in metres; ``radiance``: (E, 3); ``offset_m``: how far
+        origins are lifted off the surface so the first ray does not hit its own triangle."""
+        e1 = corners[:, 1] - corners[:, 0]
+        e2 = corners[:, 2] - corners[:, 0]
+        cross = np.cross(e1, e2)
+        area = 0.5 * np.linalg.norm(cross, axis=1)
+        self.corners = corners
+        self.normal = cross / np.maximum(2.0 * area, 1e-30)[:, None]
+        self.radiance = radiance
+        self.offset_m = offset_m
+        weight = area * radiance.mean(axis=1)
+        self.cdf = np.cumsum(weight)
+        self.total_weight = float(self.cdf[-1])
+        self.cdf /= self.total_weight
+        self.flux_w = np.pi * (area[:, None] * radiance).sum(axis=0)
+
+    def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
+        u = rng.random((5, n))
+        tri = np.minimum(np.searchsorted(self.cdf, u[0], side="right"), len(self.cdf) - 1)
+        c = self.corners[tri]
+        s = np.sqrt(u[1])
+        b1, b2 = s * (1.0 - u[2]), s * u[2]  # uniform barycentrics
+        normal = self.normal[tri]
+        origin = c[:, 0] + b1[:, None] * (c[:, 1] - c[:, 0]) + b2[:, None] * (c[:, 2] - c[:, 0])
+        origin += normal * self.offset_m
+        d = normal + uniform_sphere(u[3], u[4])
+        direction = d / np.linalg.norm(d, axis=1, keepdims=True)
+        radiance = self.radiance[tri]
+        # flux estimate: π·A_t·L_t / p_t with p_t = A_t·mean(L_t) / Σ A·mean(L)
+        power = np.pi * self.total_weight * radiance / radiance.mean(axis=1, keepdims=True)
+        peak = np.max(radiance, axis=1, keepdims=True)
+        return EmittedPhotons(origin, direction, power, radiance / np.where(peak > 0, peak, 1.0))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+
+
+class EmitterSet:
+    """All light sources of a scene; photons are drawn from an emitter with probability ∝ its mean RGB flux."""
+
+    def __init__(self, emitters: list):
+        self.emitters = [e for e in emitters if float(np.mean(e.flux_w)) > 0.0]
+        if not self.emitters:
+            raise ValueError("the scene emits no light: add a light, an emissive material or a world colour")
+        flux = np.array([float(np.mean(e.flux_w)) for e in self.emitters])
+        self.pmf = flux / flux.sum()
+        self.total_flux_w = np.sum([e.flux_w for e in self.emitters], axis=0)
+
+    def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
+        """``n`` photons; ``power`` is each photon's flux estimate divided by its emitter's probability (W)."""
+        counts = rng.multinomial(n, self.pmf)
+        parts = [e.sample(int(k), rng) for e, k in zip(self.emitters, counts) if k > 0]
+        scale = np.concatenate([np.full(k, 1.0 / p) for p, k in zip(self.pmf, counts) if k > 0])[:, None]
+        return EmittedPhotons(
+            np.concatenate([p.origin for p in parts]),
+            np.concatenate([p.direction for p in parts]),
+            np.concatenate([p.power for p in parts]) * scale,
+            np.concatenate([p.paper_color for p in parts]),
+        )
+
+
+def scene_bounds(objects) -> tuple[np.ndarray, float]:
+    """Centre (3,) and radius (m) of a sphere enclosing the objects' geometry, slightly enlarged."""
+    points = np.concatenate([o.positions for o in objects]).astype(np.float64)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = float(np.max(np.linalg.norm(points - centre, axis=1)))
+    return centre, max(radius * 1.01, 1e-3)
+
+
+@dataclass
+class LightSources:
+    """What emits light in a scene, in a form that travels to worker processes: the lights, the emissive front
+    faces ``emissive_corners`` (E, 3, 3) m with radiance ``emissive_radiance`` (E, 3) W/(m²·sr), the world
+    radiance (3,), and the scene's bounding sphere (which sun and world photons must cover)."""
+
+    lights: list
+    emissive_corners: np.ndarray
+    emissive_radiance: np.ndarray
+    world_radiance: np.ndarray
+    centre: np.ndarray
+    radius_m: float
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> "LightSources":
+        corners, radiance = [np.zeros((0, 3, 3))], [np.zeros((0, 3))]
+        for obj in scene.objects:
+            emissive = np.flatnonzero(obj.emission.max(axis=1) > 0)
+            corners.append(obj.corners[emissive])
+            radiance.append(obj.emission[emissive].astype(np.float64))
+        centre, radius = scene_bounds(scene.objects)
+        return cls(list(scene.lights), np.concatenate(corners), np.concatenate(radiance),
+                   np.asarray(scene.world_radiance, dtype=np.float64), centre, radius)
+
+    def emitters(self, surface_offset_m: float) -> EmitterSet:
+        """An ``EmitterSet`` over all sources; emissive-triangle photons start ``surface_offset_m`` off the face."""
+        kinds = {SpotLight: SpotEmitter, PointLight: PointEmitter, AreaLight: AreaEmitter}
+        emitters = []
+        for light in self.lights:
+            if isinstance(light, SunLight):
+                emitters.append(SunEmitter(light, self.centre, self.radius_m))
+            elif type(light) in kinds:
+                emitters.append(kinds[type(light)](light))
+            else:
+                raise TypeError(f"unknown light type {type(light).__name__}")
+        if len(self.emissive_corners):
+            emitters.append(EmissiveTriangleEmitter(self.emissive_corners, self.emissive_radiance,
+                                                    surface_offset_m))
+        if np.max(self.world_radiance) > 0:
+            emitters.append(WorldEmitter(self.world_radiance, self.centre, self.radius_m))
+        return EmitterSet(emitters)

@@ -1,0 +1,141 @@
+"""Tracing in parallel OS processes: start workers, stream their progress, cancel, and merge their tallies.
+
+Embree's ``run`` holds the GIL, so cores are used through processes, each with its own Embree scene. A worker is
+started with the interpreter running this code (``sys.executable``: Blender's bundled Python inside Blender) in
+isolated mode (``-I``), and is handed the parent's ``sys.path`` explicitly so it finds numpy, embreex and xatlas
+exactly where the parent did. Batch ``i`` always gets random stream (seed, i), and the batches are dealt out round
+robin, so the result does not depend on the number of workers beyond float summation order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import subprocess
+import sys
+import threading
+from collections import deque
+from typing import Callable
+
+from .errors import BakeCancelled, WorkerError
+from .tracer import FluxTally, TracePlan, batch_sizes
+
+_BOOT = ("import sys, json; sys.path[:0] = json.loads(sys.argv[1]); "
+         "from photon_bake.engine.worker import main; sys.exit(main(sys.argv[2:]))")
+
+# Folder holding the ``photon_bake`` package (the repository, or Blender's extension repository folder).
+_PACKAGE_PARENT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def default_worker_count() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+def worker_command(args: list[str], python: str | None = None) -> list[str]:
+    """The command line that starts a worker with ``args`` under ``python`` (default: this interpreter)."""
+    paths = [_PACKAGE_PARENT] + [p for p in sys.path if p]
+    return [python or sys.executable, "-I", "-c", _BOOT, json.dumps(paths), *map(str, args)]
+
+
+class _Worker:
+    """One worker process, with threads that read its stdout (progress) and stderr (errors)."""
+
+    def __init__(self, index: int, args: list[str], job_dir: str, events: queue.Queue):
+        self.index = index
+        self.stderr_tail: deque[str] = deque(maxlen=40)
+        self.process = subprocess.Popen(worker_command(args), cwd=job_dir, stdin=subprocess.DEVNULL,
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
+        self._threads = [threading.Thread(target=self._read_stdout, args=(events,), daemon=True),
+                         threading.Thread(target=self._read_stderr, daemon=True)]
+        for thread in self._threads:
+            thread.start()
+
+    def _read_stdout(self, events: queue.Queue) -> None:
+        for line in self.process.stdout:
+            try:
+                events.put((self.index, json.loads(line)))
+            except json.JSONDecodeError:
+                self.stderr_tail.append(line.rstrip())
+        events.put((self.index, None))  # end of output
+
+    def _read_stderr(self) -> None:
+        for line in self.process.stderr:
+            self.stderr_tail.append(line.rstrip())
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        for thread in self._threads:
+            thread.join(timeout=5)
+
+    def failure(self) -> WorkerError:
+        tail = "\n".join(self.stderr_tail) or "(no error output)"
+        return WorkerError(f"photon worker {self.index} failed with exit code {self.process.returncode}:\n{tail}")
+
+
+def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
+                     progress: Callable[[int, int], None] | None = None,
+                     cancel: Callable[[], bool] | None = None) -> FluxTally:
+    """Trace ``photons`` photons of ``plan`` in ``workers`` processes (working files in ``job_dir``).
+
+    ``progress(photons_done, photons)`` is called as batches finish; when ``cancel()`` turns true the workers are
+    terminated and ``BakeCancelled`` is raised. A worker that fails raises ``WorkerError``."""
+    sizes = batch_sizes(photons, plan.rules.batch_photons)
+    workers = max(1, min(workers, len(sizes)))
+    plan_path = os.path.join(job_dir, "plan.npz")
+    plan.save(plan_path)
+    events: queue.Queue = queue.Queue()
+    pool = []
+    try:
+        for k in range(workers):
+            batches = ",".join(str(b) for b in range(k, len(sizes), workers))
+            pool.append(_Worker(k, [plan_path, os.path.join(job_dir, f"tally_{k}.npz"), photons, batches],
+                                job_dir, events))
+        done_photons, finished = 0, set()
+        while len(finished) < workers:
+            if cancel is not None and cancel():
+                raise BakeCancelled("bake cancelled")
+            try:
+                index, event = events.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if event is None:
+                worker = pool[index]
+                worker.process.wait()
+                if worker.process.returncode != 0:
+                    raise worker.failure()
+                finished.add(index)
+            elif "photons" in event:
+                done_photons += event["photons"]
+                if progress is not None:
+                    progress(done_photons, photons)
+            elif event.get("bpy_loaded"):
+                raise WorkerError(f"photon worker {index} imported bpy; the engine must stay bpy-free")
+    finally:
+        for worker in pool:
+            worker.stop()
+    tally = FluxTally.empty(plan.texel_count)
+    for k in range(workers):
+        tally.merge(FluxTally.load(os.path.join(job_dir, f"tally_{k}.npz")))
+    return tally
+
+
+def trace_in_process(plan: TracePlan, photons: int) -> FluxTally:
+    """Trace all batches in this process (tests and benchmarks); same result as ``trace_in_workers``."""
+    from .tracer import PhotonTracer
+
+    tracer = PhotonTracer(plan)
+    tally = FluxTally.empty(plan.texel_count)
+    for batch, size in enumerate(batch_sizes(photons, plan.rules.batch_photons)):
+        tracer.trace_batch(batch, size, tally)
+    return tally

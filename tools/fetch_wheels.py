@@ -1,0 +1,162 @@
+#!/usr/bin/env python3
+"""Download the wheels bundled in the extension and list them in the manifest.
+
+Fetches embreex and xatlas for every Python that Blender 4.2+ ships (3.11 for
+Blender 4.2-5.0, 3.13 for 5.1+) and every platform in blender_manifest.toml,
+into wheels/ (gitignored). Files already present are not downloaded again, so
+a warm wheels/ works offline. Wheels that are no longer wanted are removed,
+then the manifest's ``wheels = [...]`` list is rewritten to exactly the files
+in wheels/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+MANIFEST = REPO / "blender_manifest.toml"
+WHEELS_DIR = REPO / "wheels"
+
+# Bundled packages, pinned. numpy is not bundled: Blender ships its own.
+PACKAGES = {"embreex": "4.4.0.post1", "xatlas": "0.0.11"}
+
+# Blender's Python versions since 4.2.
+PYTHONS = ("3.11", "3.13")
+
+# Blender platform -> (pip --platform values, predicate on one wheel platform tag).
+# pip does not expand manylinux_2_x tags, so both spellings are given; macOS
+# tags are expanded downwards by pip (13_0 also accepts 11_0, 10_14, ...).
+PLATFORMS = {
+    "linux-x64": (
+        ("manylinux_2_28_x86_64", "manylinux2014_x86_64"),
+        lambda tag: tag.startswith("manylinux") and tag.endswith("_x86_64"),
+    ),
+    "windows-x64": (
+        ("win_amd64",),
+        lambda tag: tag == "win_amd64",
+    ),
+    "macos-arm64": (
+        ("macosx_13_0_arm64",),
+        lambda tag: tag.startswith("macosx_") and tag.endswith(("_arm64", "_universal2")),
+    ),
+    "macos-x64": (
+        ("macosx_13_0_x86_64",),
+        lambda tag: tag.startswith("macosx_") and tag.endswith(("_x86_64", "_universal2", "_intel")),
+    ),
+}
+
+
+def parse_wheel_name(filename: str) -> tuple[str, str, set[str], set[str]] | None:
+    """Return (name, version, python tags, platform tags) of a wheel file name."""
+    if not filename.endswith(".whl"):
+        return None
+    parts = filename[: -len(".whl")].split("-")
+    if len(parts) not in (5, 6):
+        return None
+    name, version, python_tag, platform_tag = parts[0], parts[1], parts[-3], parts[-1]
+    return name.lower().replace("_", "-"), version, set(python_tag.split(".")), set(platform_tag.split("."))
+
+
+def cpython_tag(python: str) -> str:
+    return "cp" + python.replace(".", "")
+
+
+def wheel_matches(filename: str, package: str, python: str, platform: str) -> bool:
+    parsed = parse_wheel_name(filename)
+    if parsed is None:
+        return False
+    name, version, python_tags, platform_tags = parsed
+    accepts_tag = PLATFORMS[platform][1]
+    return (
+        name == package
+        and version == PACKAGES[package]
+        and cpython_tag(python) in python_tags
+        and any(accepts_tag(tag) for tag in platform_tags)
+    )
+
+
+def wanted(filename: str) -> bool:
+    return any(
+        wheel_matches(filename, package, python, platform)
+        for package in PACKAGES
+        for python in PYTHONS
+        for platform in PLATFORMS
+    )
+
+
+def present(package: str, python: str, platform: str) -> list[str]:
+    if not WHEELS_DIR.is_dir():
+        return []
+    return sorted(p.name for p in WHEELS_DIR.glob("*.whl") if wheel_matches(p.name, package, python, platform))
+
+
+def download(packages: list[str], python: str, platform: str) -> None:
+    """pip-download wheels for one Python and platform into wheels/ (via a temporary directory)."""
+    pip_platforms = PLATFORMS[platform][0]
+    with tempfile.TemporaryDirectory(prefix="photon_bake_wheels_") as tmp:
+        cmd = [
+            sys.executable, "-m", "pip", "download",
+            "--only-binary=:all:", "--no-deps",
+            "--implementation", "cp",
+            "--python-version", python,
+            *[arg for tag in pip_platforms for arg in ("--platform", tag)],
+            "--dest", tmp,
+            *[f"{package}=={PACKAGES[package]}" for package in packages],
+        ]
+        print("+", " ".join(cmd), flush=True)
+        subprocess.run(cmd, check=True)
+        WHEELS_DIR.mkdir(exist_ok=True)
+        for path in Path(tmp).glob("*.whl"):
+            path.replace(WHEELS_DIR / path.name)
+
+
+def rewrite_manifest(files: list[str]) -> bool:
+    """Replace the manifest's ``wheels = [...]`` list; return True if it changed."""
+    text = MANIFEST.read_text(encoding="utf-8")
+    entries = "".join(f'  "./wheels/{name}",\n' for name in files)
+    block = f"wheels = [\n{entries}]"
+    new_text, count = re.subn(r"^wheels\s*=\s*\[[^\]]*\]", lambda _: block, text, flags=re.MULTILINE)
+    if count != 1:
+        raise SystemExit(f"error: expected one 'wheels = [...]' list in {MANIFEST}, found {count}")
+    if new_text == text:
+        return False
+    MANIFEST.write_text(new_text, encoding="utf-8")
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--offline", action="store_true", help="never download; fail if a wheel is missing")
+    args = parser.parse_args(argv)
+
+    missing = []
+    for python in PYTHONS:
+        for platform in PLATFORMS:
+            needed = [package for package in PACKAGES if not present(package, python, platform)]
+            if needed and not args.offline:
+                download(needed, python, platform)
+            missing += [(package, python, platform) for package in needed if not present(package, python, platform)]
+    if missing:
+        for package, python, platform in missing:
+            print(f"error: no {package}=={PACKAGES[package]} wheel for Python {python} on {platform}", file=sys.stderr)
+        return 1
+
+    for path in sorted(WHEELS_DIR.glob("*.whl")):
+        if not wanted(path.name):
+            print(f"removing stale wheel {path.name}")
+            path.unlink()
+
+    files = sorted(p.name for p in WHEELS_DIR.glob("*.whl"))
+    changed = rewrite_manifest(files)
+    print(f"{len(files)} wheels in {WHEELS_DIR.relative_to(REPO)}/"
+          + ("; blender_manifest.toml updated" if changed else "; blender_manifest.toml up to date"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""``blender --command photon_bake FILE.blend [options]``: bake a .blend file from the command line.
+
+Registered with ``bpy.utils.register_cli_command`` (the add-on must be enabled in the user preferences, since
+``--command`` runs after extensions load). Progress goes to stdout; exit code 0 on success, 1 when the bake fails
+(message on stderr), 2 for bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+COMMAND = "photon_bake"
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=f"blender --command {COMMAND}",
+        description="Bake photon-traced lightmaps into a .blend file (settings not given here come from the "
+                    "file's Scene ▸ Photon Bake settings).",
+    )
+    p.add_argument("blend", help="the .blend file to open and bake")
+    p.add_argument("--photons", type=int, help="total photons (default: the file's setting)")
+    p.add_argument("--seed", type=int, help="random seed")
+    p.add_argument("--method", choices=("PHYSICAL", "PAPER"), type=str.upper, help="normalisation method")
+    p.add_argument("--output", metavar="DIR",
+                   help="folder for the OpenEXR lightmaps (relative to the current folder; '//' = the .blend's)")
+    p.add_argument("--workers", type=int, help="worker processes (0 = all cores)")
+    p.add_argument("--texels-per-unit", type=float, help="texels per metre for objects with resolution 0")
+    p.add_argument("--max-resolution", type=int, help="largest derived lightmap size")
+    p.add_argument("--unwrap", choices=("XATLAS", "EXISTING"), type=str.upper, help="lightmap UV source")
+    p.add_argument("--save", action="store_true", help="save the .blend file after the bake")
+    return p
+
+
+def _fail(message: str, code: int = 1) -> int:
+    print(f"photon_bake: error: {message}", file=sys.stderr, flush=True)
+    return code
+
+
+def main(argv) -> int:
+    """Run the command; returns the exit code (never raises SystemExit)."""
+    try:
+        args = parser().parse_args(list(argv))
+    except SystemExit as exc:  # --help (0) or a usage error (2, message already on stderr)
+        return int(exc.code or 0)
+
+    import bpy
+
+    from ..engine.errors import BakeCancelled, BakeError
+    from . import extract, operators
+
+    path = os.path.abspath(args.blend)
+    if not os.path.isfile(path):
+        return _fail(f"no such .blend file: {args.blend}")
+    try:
+        bpy.ops.wm.open_mainfile(filepath=path)
+    except RuntimeError as exc:
+        return _fail(f"cannot open {args.blend}: {exc}")
+    s = bpy.context.scene.photon_bake
+    for name, attr in (("photons", "photons"), ("seed", "seed"), ("method", "method"), ("workers", "workers"),
+                       ("texels_per_unit", "texels_per_unit"), ("max_resolution", "max_resolution"),
+                       ("unwrap", "unwrap")):
+        value = getattr(args, name)
+        if value is not None:
+            try:
+                setattr(s, attr, value)
+            except (TypeError, ValueError) as exc:
+                return _fail(f"--{name.replace('_', '-')}: {exc}", 2)
+    if args.output is not None:
+        s.output_dir = args.output if args.output.startswith("//") else os.path.abspath(args.output) + os.sep
+    print(f"Photon Bake: baking {path}", flush=True)
+    try:
+        msg, warnings = operators.run_bake(bpy.context, progress=operators.StdoutProgress())
+    except BakeCancelled:
+        return _fail("bake cancelled")
+    except (extract.PrepareError, BakeError) as exc:
+        return _fail(str(exc))
+    for w in warnings:
+        print(f"Photon Bake: warning: {w}", flush=True)
+    print(f"Photon Bake: {msg}", flush=True)
+    if args.save:
+        try:
+            bpy.ops.wm.save_mainfile()
+        except RuntimeError as exc:
+            return _fail(f"cannot save {path}: {exc}")
+        print(f"Photon Bake: saved {path}", flush=True)
+    return 0
+
+
+_handle = None
+
+
+def register():
+    global _handle
+    import bpy
+
+    from . import compat
+
+    if compat.has_cli_commands(bpy) and _handle is None:
+        _handle = bpy.utils.register_cli_command(COMMAND, main)
+
+
+def unregister():
+    global _handle
+    import bpy
+
+    if _handle is not None:
+        bpy.utils.unregister_cli_command(_handle)
+        _handle = None

@@ -1,0 +1,249 @@
+"""Operators: ``photon_bake.bake`` (modal from the UI, synchronous from scripts and in background mode),
+``photon_bake.cancel`` and ``photon_bake.clear``.
+
+``run_bake`` is the whole synchronous pipeline (prepare → engine bake → apply → stats) and is what scripts, the
+CLI and tests call through the operator. The modal path starts the same engine bake as a ``BakeJob`` and polls it
+from a window-manager timer; the scene is only written after the job succeeded, so Esc / Cancel / errors leave it
+exactly as it was.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import bpy
+
+from . import assign, extract
+
+_state = {"cancel_requested": False, "running": None}
+
+
+def engine_settings(kwargs: dict):
+    """``BakeSettings`` from the keyword arguments ``prepare`` built (only the fields this engine has)."""
+    import dataclasses
+
+    from ..engine.bake import BakeSettings
+
+    names = {f.name for f in dataclasses.fields(BakeSettings)}
+    return BakeSettings(**{k: v for k, v in kwargs.items() if k in names})
+
+
+class StdoutProgress:
+    """Prints progress lines to stdout, at most one per percent or message change."""
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stdout
+        self.last = None
+
+    def __call__(self, fraction: float, message: str):
+        key = (int(fraction * 100), message.split(":")[0])
+        if key != self.last:
+            self.last = key
+            print(f"Photon Bake: {fraction * 100:5.1f}%  {message}", file=self.stream, flush=True)
+
+
+def finish(context, prepared, result, started: float):
+    """Write a successful result into the scene and fill the statistics."""
+    t0 = time.perf_counter()
+    assign.apply(context, prepared, result)
+    assign.store_stats(context.scene, result, time.perf_counter() - t0, len(prepared.targets))
+    total = time.perf_counter() - started
+    msg = (f"Baked {len(prepared.targets)} lightmap(s), {result.stats.photons:,} photons in {total:.1f} s")
+    context.scene.photon_bake.last_message = msg
+    return msg
+
+
+def run_bake(context, progress=None, cancel=None):
+    """Synchronous bake of the current scene. Returns (message, warnings). Raises ``PrepareError`` /
+    ``BakeError`` with a clear message, ``BakeCancelled`` when ``cancel()`` turned True; the scene is then
+    unchanged."""
+    from ..engine.bake import bake
+
+    started = time.perf_counter()
+    prepared = extract.prepare(context)
+    result = bake(prepared.engine_scene, engine_settings(prepared.settings), progress=progress, cancel=cancel)
+    return finish(context, prepared, result, started), prepared.warnings
+
+
+def _errors():
+    from ..engine.errors import BakeCancelled, BakeError
+
+    return BakeCancelled, BakeError
+
+
+def _redraw(context):
+    wm = context.window_manager
+    for window in wm.windows:
+        for area in window.screen.areas:
+            if area.type in ('PROPERTIES', 'VIEW_3D', 'STATUSBAR'):
+                area.tag_redraw()
+
+
+class PHOTONBAKE_OT_bake(bpy.types.Operator):
+    """Bake photon-traced lightmaps for the scene's meshes (Esc cancels)"""
+
+    bl_idname = "photon_bake.bake"
+    bl_label = "Bake Lightmaps"
+    bl_options = {'REGISTER'}
+
+    _job = None
+    _timer = None
+    _prepared = None
+    _started = 0.0
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and _state["running"] is None
+
+    def _report_warnings(self, warnings):
+        for w in warnings:
+            self.report({'WARNING'}, w)
+            print(f"Photon Bake: warning: {w}", flush=True)
+
+    def execute(self, context):
+        BakeCancelled, BakeError = _errors()
+        try:
+            msg, warnings = run_bake(context, progress=StdoutProgress())
+        except BakeCancelled:
+            self.report({'WARNING'}, "Bake cancelled; nothing was changed")
+            return {'CANCELLED'}
+        except (extract.PrepareError, BakeError) as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self._report_warnings(warnings)
+        self.report({'INFO'}, msg)
+        print(f"Photon Bake: {msg}", flush=True)
+        return {'FINISHED'}
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        from ..engine.bake import BakeJob
+
+        try:
+            self._prepared = extract.prepare(context)
+            self._job = BakeJob(self._prepared.engine_scene, engine_settings(self._prepared.settings))
+        except (extract.PrepareError, _errors()[1]) as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self._report_warnings(self._prepared.warnings)
+        self._started = time.perf_counter()
+        _state["cancel_requested"] = False
+        _state["running"] = self._job
+        wm = context.window_manager
+        wm.photon_bake_progress = 0.0
+        wm.photon_bake_status = "Starting"
+        wm.photon_bake_running = True
+        self._job.start()
+        self._timer = wm.event_timer_add(0.2, window=context.window)
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _end(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.photon_bake_running = False
+        _state["running"] = None
+        _state["cancel_requested"] = False
+        _redraw(context)
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == 'ESC' or _state["cancel_requested"]:
+            job.cancel()
+            context.window_manager.photon_bake_status = "Cancelling"
+        if event.type != 'TIMER' and not job.done:
+            return {'PASS_THROUGH'}
+        wm = context.window_manager
+        wm.photon_bake_progress = float(job.fraction)
+        wm.photon_bake_status = str(job.message)
+        _redraw(context)
+        if not job.done:
+            return {'PASS_THROUGH'}
+        BakeCancelled, BakeError = _errors()
+        try:
+            result = job.result()
+            msg = finish(context, self._prepared, result, self._started)
+        except BakeCancelled:
+            wm.photon_bake_status = "Cancelled; nothing was changed"
+            self.report({'WARNING'}, "Bake cancelled; nothing was changed")
+            self._end(context)
+            return {'CANCELLED'}
+        except (extract.PrepareError, BakeError) as exc:
+            wm.photon_bake_status = f"Failed: {exc}"
+            self.report({'ERROR'}, str(exc))
+            self._end(context)
+            return {'CANCELLED'}
+        wm.photon_bake_status = msg
+        wm.photon_bake_progress = 1.0
+        self.report({'INFO'}, msg)
+        self._end(context)
+        return {'FINISHED'}
+
+    def cancel(self, context):  # Blender calls this when the modal operator is aborted (file load, quit)
+        if self._job is not None:
+            self._job.cancel()
+            try:
+                self._job.result(timeout=10)
+            except BaseException:
+                pass
+        self._end(context)
+
+
+class PHOTONBAKE_OT_cancel(bpy.types.Operator):
+    """Stop the running bake; the scene stays as it was"""
+
+    bl_idname = "photon_bake.cancel"
+    bl_label = "Cancel Bake"
+
+    @classmethod
+    def poll(cls, context):
+        return _state["running"] is not None
+
+    def execute(self, context):
+        _state["cancel_requested"] = True
+        job = _state["running"]
+        if job is not None:
+            job.cancel()
+        return {'FINISHED'}
+
+
+class PHOTONBAKE_OT_clear(bpy.types.Operator):
+    """Remove the lightmaps, the lightmap UV maps and material copies the bake added, restoring the materials"""
+
+    bl_idname = "photon_bake.clear"
+    bl_label = "Clear Lightmaps"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    selected_only: bpy.props.BoolProperty(name="Selected Only", default=False,
+                                          description="Clear only the selected objects")
+
+    @classmethod
+    def poll(cls, context):
+        return _state["running"] is None
+
+    def execute(self, context):
+        objects = context.selected_objects if self.selected_only else None
+        n = assign.clear(objects)
+        if n == 0 or objects is None:
+            context.scene.photon_bake.has_stats = False if objects is None else context.scene.photon_bake.has_stats
+        self.report({'INFO'}, f"Cleared {n} lightmap(s)")
+        return {'FINISHED'}
+
+
+classes = (PHOTONBAKE_OT_bake, PHOTONBAKE_OT_cancel, PHOTONBAKE_OT_clear)
+
+
+def shutdown():
+    """Stop a running job (unregister / exit)."""
+    job = _state.get("running")
+    if job is not None:
+        job.cancel()
+        try:
+            job.result(timeout=10)
+        except BaseException:
+            pass
+    _state["running"] = None

@@ -1,0 +1,126 @@
+"""The Photon Bake panel in Properties ▸ Render, and the per-object panel in Properties ▸ Object."""
+
+from __future__ import annotations
+
+import bpy
+
+from . import compat
+
+
+def _stat(layout, label, value):
+    row = layout.row()
+    row.label(text=label)
+    row.label(text=value)
+
+
+class PHOTONBAKE_PT_panel(bpy.types.Panel):
+    bl_label = "Photon Bake"
+    bl_space_type = 'PROPERTIES'
+    bl_region_type = 'WINDOW'
+    bl_context = "render"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        s = context.scene.photon_bake
+        wm = context.window_manager
+
+        row = layout.row(align=True)
+        row.scale_y = 1.4
+        if wm.photon_bake_running:
+            row.operator("photon_bake.cancel", icon='CANCEL')
+        else:
+            row.operator("photon_bake.bake", icon='RENDER_STILL')
+            row.operator("photon_bake.clear", icon='TRASH', text="Clear")
+        if wm.photon_bake_running or wm.photon_bake_status:
+            if compat.has_layout_progress(bpy) and wm.photon_bake_running:
+                layout.progress(factor=wm.photon_bake_progress, type='BAR',
+                                text=f"{wm.photon_bake_progress * 100:.0f}%  {wm.photon_bake_status}")
+            else:
+                layout.label(text=wm.photon_bake_status)
+
+        col = layout.column()
+        col.enabled = not wm.photon_bake_running
+        col.prop(s, "photons")
+        col.prop(s, "method")
+        col.prop(s, "max_bounces")
+        col.prop(s, "survival")
+        col.prop(s, "seed")
+        col.prop(s, "workers")
+
+
+class PHOTONBAKE_PT_lightmaps(bpy.types.Panel):
+    bl_label = "Lightmaps"
+    bl_space_type = 'PROPERTIES'
+    bl_region_type = 'WINDOW'
+    bl_context = "render"
+    bl_parent_id = "PHOTONBAKE_PT_panel"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        s = context.scene.photon_bake
+        layout.enabled = not context.window_manager.photon_bake_running
+        layout.prop(s, "selection")
+        layout.prop(s, "unwrap")
+        layout.prop(s, "uv_layer")
+        layout.prop(s, "texels_per_unit")
+        layout.prop(s, "max_resolution")
+        layout.prop(s, "padding")
+        layout.prop(s, "output_dir")
+        layout.prop(s, "apply_materials")
+
+
+class PHOTONBAKE_PT_stats(bpy.types.Panel):
+    bl_label = "Last Bake"
+    bl_space_type = 'PROPERTIES'
+    bl_region_type = 'WINDOW'
+    bl_context = "render"
+    bl_parent_id = "PHOTONBAKE_PT_panel"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.photon_bake
+        if not s.has_stats:
+            layout.label(text="No bake yet")
+            return
+        col = layout.column(align=True)
+        if s.last_message:
+            col.label(text=s.last_message)
+        _stat(col, "Objects", f"{s.stat_objects}")
+        _stat(col, "Photons", f"{s.stat_photons:,.0f}")
+        _stat(col, "Ray segments", f"{s.stat_ray_segments:,.0f}")
+        _stat(col, "Photons / s", f"{s.stat_photons_per_second:,.0f}")
+        _stat(col, "Texels", f"{s.stat_texels:,.0f}")
+        _stat(col, "Workers", f"{s.stat_workers}")
+        for stage in ("unwrap", "rasterize", "trace", "normalize", "dilate", "assign"):
+            _stat(col, f"{stage.capitalize()} s", f"{getattr(s, f'stat_seconds_{stage}'):.2f}")
+        _stat(col, "Total s", f"{s.stat_seconds_total:.2f}")
+
+
+class PHOTONBAKE_PT_object(bpy.types.Panel):
+    bl_label = "Photon Bake"
+    bl_space_type = 'PROPERTIES'
+    bl_region_type = 'WINDOW'
+    bl_context = "object"
+
+    @classmethod
+    def poll(cls, context):
+        return context.object is not None and context.object.type == 'MESH'
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        pb = context.object.photon_bake
+        layout.prop(pb, "include")
+        col = layout.column()
+        col.enabled = pb.include
+        col.prop(pb, "resolution")
+        col.prop(pb, "image")
+
+
+classes = (PHOTONBAKE_PT_panel, PHOTONBAKE_PT_lightmaps, PHOTONBAKE_PT_stats, PHOTONBAKE_PT_object)

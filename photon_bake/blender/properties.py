@@ -1,0 +1,157 @@
+"""Settings of the bake (``Scene.photon_bake``), per object (``Object.photon_bake``) and the progress of a running
+bake (``WindowManager.photon_bake_*``, not saved).
+
+This is the scripting API documented in the README ("Options")::
+
+    s = bpy.context.scene.photon_bake
+    s.photons = 1_000_000; s.method = 'PHYSICAL'
+    bpy.context.object.photon_bake.resolution = 256
+    bpy.ops.photon_bake.bake()
+    img = bpy.context.object.photon_bake.image     # RGB = E/π (PHYSICAL), linear
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+from . import compat
+
+METHODS = [
+    ("PHYSICAL", "Physical", "Lightmap in physical units: RGB = irradiance / π, so shown radiance = albedo × map"),
+    ("PAPER", "Paper", "Bigler, Shirley and Parker's normalisation: the map is scaled by its brightest texel"),
+]
+UNWRAPS = [
+    ("XATLAS", "xatlas", "Generate lightmap UVs with xatlas and write them to the UV map named below"),
+    ("EXISTING", "Existing UV map", "Bake into each mesh's existing UV map named below (your own lightmap UVs)"),
+]
+SELECTIONS = [
+    ("ALL", "All Visible", "Bake every mesh object that renders (objects can opt out under Object ▸ Photon Bake)"),
+    ("SELECTED", "Selected", "Bake only the selected mesh objects; the others still cast shadows and reflect"),
+]
+SURVIVALS = [
+    ("MAX", "Max Albedo", "Russian roulette with the largest RGB albedo component"),
+    ("MEAN", "Mean Albedo", "Russian roulette with the mean RGB albedo"),
+]
+
+
+class PhotonBakeSlotRecord(bpy.types.PropertyGroup):
+    """What a bake changed in one material slot of an object, so that ``photon_bake.clear`` can undo it."""
+
+    index: IntProperty()
+    link: StringProperty()  # the slot's original link ('OBJECT' or 'DATA')
+    object_material: PointerProperty(type=bpy.types.Material)  # the object-level material before the bake
+    original: PointerProperty(type=bpy.types.Material)  # the material that was shown (read back by re-bakes)
+    lightmap_material: PointerProperty(type=bpy.types.Material)  # the per-object copy the bake added
+
+
+class PhotonBakeObjectSettings(bpy.types.PropertyGroup):
+    include: BoolProperty(
+        name="Bake Lightmap",
+        description="Give this object a lightmap; an excluded object still occludes, reflects and emits",
+        default=True,
+    )
+    resolution: IntProperty(
+        name="Resolution",
+        description="Lightmap size in texels (square); 0 derives it from the scene's texels per metre",
+        default=0, min=0, soft_max=4096, max=16384,
+    )
+    image: PointerProperty(
+        name="Lightmap",
+        description="The baked lightmap image of this object (PHYSICAL: RGB = irradiance / π, linear)",
+        type=bpy.types.Image,
+    )
+    # Bookkeeping of the last bake, used by photon_bake.clear (not meant for users).
+    baked: BoolProperty(default=False, options={'HIDDEN'})
+    uv_layer: StringProperty(options={'HIDDEN'})  # the UV map the bake added ('' when it existed already)
+    added_slots_from: IntProperty(default=-1, options={'HIDDEN'})  # mesh slot count before slots were added
+    slots: CollectionProperty(type=PhotonBakeSlotRecord, options={'HIDDEN'})
+
+
+class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
+    photons: IntProperty(
+        name="Photons", description="Total number of photons emitted from all lights",
+        default=2_000_000, min=1, soft_min=1000, soft_max=100_000_000,
+    )
+    seed: IntProperty(name="Seed", description="Random seed (same seed and settings give the same bake)",
+                      default=0, min=0)
+    workers: IntProperty(name="Workers", description="Worker processes; 0 uses all CPU cores",
+                         default=0, min=0, soft_max=64)
+    texels_per_unit: FloatProperty(
+        name="Texels per Metre", description="Lightmap texel density used when an object's resolution is 0",
+        default=20.0, min=0.01, soft_max=1000.0,
+    )
+    max_resolution: IntProperty(name="Max Resolution", description="Largest derived lightmap size in texels",
+                                default=1024, min=4, max=16384)
+    method: EnumProperty(name="Method", items=METHODS, default="PHYSICAL")
+    max_bounces: IntProperty(name="Max Bounces", description="Longest photon path (diffuse bounces)",
+                             default=64, min=0, soft_max=256)
+    survival: EnumProperty(name="Survival", items=SURVIVALS, default="MAX")
+    padding: IntProperty(name="Padding", description="Texels to dilate the lightmap into beyond the UV charts",
+                         default=2, min=0, max=64)
+    uv_layer: StringProperty(name="UV Map", description="Name of the lightmap UV map", default="PhotonBake")
+    unwrap: EnumProperty(name="Unwrap", items=UNWRAPS, default="XATLAS")
+    selection: EnumProperty(name="Objects", items=SELECTIONS, default="ALL")
+    output_dir: StringProperty(
+        name="Output Folder",
+        description="Folder for the OpenEXR lightmaps ('//' = next to the .blend; packed into an unsaved file)",
+        default="//lightmaps/", subtype='DIR_PATH', **compat.blend_relative_path_options(),
+    )
+    apply_materials: BoolProperty(
+        name="Show in Materials",
+        description="Wire the lightmaps into per-object copies of the materials (albedo × lightmap)",
+        default=True,
+    )
+
+    # Statistics of the last bake (read-only in the UI).
+    has_stats: BoolProperty(default=False)
+    stat_photons: FloatProperty(name="Photons", precision=0)
+    stat_ray_segments: FloatProperty(name="Ray Segments", precision=0)
+    stat_photons_per_second: FloatProperty(name="Photons/s", precision=0)
+    stat_texels: FloatProperty(name="Texels", precision=0)
+    stat_workers: IntProperty(name="Workers")
+    stat_objects: IntProperty(name="Objects")
+    stat_seconds_total: FloatProperty(name="Total s")
+    stat_seconds_unwrap: FloatProperty(name="Unwrap s")
+    stat_seconds_rasterize: FloatProperty(name="Rasterize s")
+    stat_seconds_trace: FloatProperty(name="Trace s")
+    stat_seconds_normalize: FloatProperty(name="Normalize s")
+    stat_seconds_dilate: FloatProperty(name="Dilate s")
+    stat_seconds_assign: FloatProperty(name="Assign s")
+    last_message: StringProperty(name="Last Bake")
+
+
+STAGES = ("unwrap", "rasterize", "trace", "normalize", "dilate")
+
+classes = (PhotonBakeSlotRecord, PhotonBakeObjectSettings, PhotonBakeSceneSettings)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.photon_bake = PointerProperty(type=PhotonBakeSceneSettings)
+    bpy.types.Object.photon_bake = PointerProperty(type=PhotonBakeObjectSettings)
+    wm = bpy.types.WindowManager
+    wm.photon_bake_progress = FloatProperty(name="Progress", min=0.0, max=1.0, subtype='FACTOR',
+                                            options={'SKIP_SAVE'})
+    wm.photon_bake_status = StringProperty(name="Status", options={'SKIP_SAVE'})
+    wm.photon_bake_running = BoolProperty(name="Running", options={'SKIP_SAVE'})
+
+
+def unregister():
+    wm = bpy.types.WindowManager
+    for name in ("photon_bake_running", "photon_bake_status", "photon_bake_progress"):
+        if hasattr(wm, name):
+            delattr(wm, name)
+    del bpy.types.Object.photon_bake
+    del bpy.types.Scene.photon_bake
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

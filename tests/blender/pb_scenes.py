@@ -1,0 +1,104 @@
+"""Small test scenes built with bpy (kept tiny: CI has 2 cores)."""
+
+from __future__ import annotations
+
+import math
+
+import bpy
+import numpy as np
+
+
+def material(name, color=(0.8, 0.8, 0.8), emission=None, strength=0.0, shader="PRINCIPLED"):
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    nt = mat.node_tree
+    bsdf = nt.nodes.get("Principled BSDF")
+    out = nt.nodes.get("Material Output")
+    if shader == "DIFFUSE":
+        nt.nodes.remove(bsdf)
+        bsdf = nt.nodes.new("ShaderNodeBsdfDiffuse")
+        bsdf.inputs["Color"].default_value = (*color, 1.0)
+        nt.links.new(bsdf.outputs[0], out.inputs["Surface"])
+    elif shader == "EMISSION":
+        nt.nodes.remove(bsdf)
+        bsdf = nt.nodes.new("ShaderNodeEmission")
+        bsdf.inputs["Color"].default_value = (*(emission or color), 1.0)
+        bsdf.inputs["Strength"].default_value = strength
+        nt.links.new(bsdf.outputs[0], out.inputs["Surface"])
+    else:
+        bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+        bsdf.inputs["Roughness"].default_value = 1.0
+        spec = bsdf.inputs.get("Specular IOR Level")
+        if spec is not None:
+            spec.default_value = 0.0
+        if emission is not None:
+            bsdf.inputs["Emission Color"].default_value = (*emission, 1.0)
+            bsdf.inputs["Emission Strength"].default_value = strength
+    return mat
+
+
+def mesh_object(name, verts, faces, mat=None, location=(0, 0, 0), collection=None):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata([tuple(map(float, v)) for v in verts], [], [tuple(f) for f in faces])
+    me.update()
+    ob = bpy.data.objects.new(name, me)
+    ob.location = location
+    (collection or bpy.context.scene.collection).objects.link(ob)
+    if mat is not None:
+        me.materials.append(mat)
+    return ob
+
+
+def plane(name, size=2.0, z=0.0, mat=None, flip=False, location=(0, 0, 0), subdiv=1):
+    """An upward-facing square (downward when ``flip``) of ``subdiv``² quads split into triangles."""
+    h = size / 2
+    xs = np.linspace(-h, h, subdiv + 1)
+    verts = [(x, y, z) for y in xs for x in xs]
+    faces = []
+    n = subdiv + 1
+    for j in range(subdiv):
+        for i in range(subdiv):
+            a, b, c, d = j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i
+            tri = [(a, b, c), (a, c, d)]
+            faces += [t[::-1] for t in tri] if flip else tri
+    return mesh_object(name, verts, faces, mat, location)
+
+
+def box(name, size=1.0, mat=None, location=(0, 0, 0), inward=False):
+    """A cube of triangles (outward normals, or inward for a room)."""
+    h = size / 2
+    v = [(-h, -h, -h), (h, -h, -h), (h, h, -h), (-h, h, -h), (-h, -h, h), (h, -h, h), (h, h, h), (-h, h, h)]
+    quads = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+    faces = []
+    for a, b, c, d in quads:
+        tri = [(a, b, c), (a, c, d)]
+        faces += [t[::-1] for t in tri] if inward else tri
+    return mesh_object(name, v, faces, mat, location)
+
+
+def light(kind, energy, location=(0, 0, 2), rotation=(0, 0, 0), **fields):
+    data = bpy.data.lights.new(f"{kind.lower()}_light", kind)
+    data.energy = energy
+    for k, val in fields.items():
+        setattr(data, k, val)
+    ob = bpy.data.objects.new(f"{kind.lower()}_light", data)
+    ob.location = location
+    ob.rotation_euler = rotation
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def simple_scene():
+    """A grey floor and a red cube lit by a point light."""
+    floor = plane("Floor", 4.0, mat=material("FloorMat", (0.7, 0.7, 0.7)))
+    cube = box("Cube", 1.0, mat=material("CubeMat", (0.8, 0.2, 0.2)), location=(0, 0, 0.5))
+    lamp = light("POINT", 200.0, location=(0.5, -0.5, 2.5))
+    return floor, cube, lamp
+
+
+def down():
+    return (0.0, 0.0, 0.0)
+
+
+def tilt(deg):
+    return (math.radians(deg), 0.0, 0.0)

@@ -1,0 +1,386 @@
+"""The Blender glue without running the photon engine: registration, extraction, validation, assignment, clear.
+
+Assignment is fed a hand-made result (per-loop UVs and known pixels) so these tests run in seconds.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import types
+
+import bpy
+import numpy as np
+import pytest
+
+import pb_scenes as S
+from photon_bake.blender import assign, cli, extract
+
+
+def snapshot():
+    """Everything a bake may change, as plain data."""
+    obs = {}
+    for ob in bpy.data.objects:
+        entry = {"type": ob.type}
+        if ob.type == 'MESH':
+            me = ob.data
+            entry["slots"] = [(sl.link, sl.material.name if sl.material else None) for sl in ob.material_slots]
+            entry["mesh_materials"] = [m.name if m else None for m in me.materials]
+            entry["uv"] = [(l.name, l.active, l.active_render) for l in me.uv_layers]
+            entry["image"] = ob.photon_bake.image.name if ob.photon_bake.image else None
+        obs[ob.name] = entry
+    mats = {m.name: len(m.node_tree.nodes) if m.node_tree else 0 for m in bpy.data.materials}
+    return {"objects": obs, "materials": mats, "images": sorted(i.name for i in bpy.data.images),
+            "meshes": sorted(m.name for m in bpy.data.meshes)}
+
+
+def fake_result(prepared, value=(0.25, 0.5, 1.0), size=8):
+    """A BakeResult-like object: UVs derived from loop indices (no conflicts), constant pixels."""
+    lms = []
+    for t in prepared.targets:
+        mo = prepared.engine_scene.objects[t.index]
+        n_loops = t.topology[3]
+        loop_uv = np.stack([(np.arange(n_loops) % 7) / 7.0, (np.arange(n_loops) // 7 % 7) / 7.0], axis=1)
+        uv = loop_uv[t.tri_loops].astype(np.float32)
+        px = np.empty((size, size, 3), np.float32)
+        px[:] = value
+        px[0, 0] = (10.0, 0.1, 3.5)  # > 1 and small values must survive the EXR round trip
+        lms.append(types.SimpleNamespace(name=mo.name, width=size, height=size, uv=uv, pixels=px,
+                                         covered=np.ones((size, size), bool)))
+    stats = types.SimpleNamespace(photons=1000, ray_segments=2500, seconds={"trace": 0.5, "unwrap": 0.1},
+                                  photons_per_second=2000.0, texels=size * size * len(lms), workers=1)
+    return types.SimpleNamespace(lightmaps=lms, stats=stats)
+
+
+def fake_bake(context, **kw):
+    prepared = extract.prepare(context)
+    result = fake_result(prepared, **kw)
+    assign.apply(context, prepared, result)
+    assign.store_stats(context.scene, result, 0.01, len(prepared.targets))
+    return prepared, result
+
+
+# ------------------------------------------------------------------------------------------- registration
+
+def test_registered(empty):
+    assert hasattr(bpy.ops.photon_bake, "bake") and hasattr(bpy.ops.photon_bake, "clear")
+    s = empty.photon_bake
+    assert (s.uv_layer, s.output_dir, s.unwrap, s.method) == ("PhotonBake", "//lightmaps/", "XATLAS", "PHYSICAL")
+    assert bpy.types.PHOTONBAKE_PT_panel.bl_context == "render"
+    assert cli._handle is not None
+    ob = S.plane("P")
+    assert ob.photon_bake.include and ob.photon_bake.resolution == 0 and ob.photon_bake.image is None
+
+
+# ------------------------------------------------------------------------------------------- extraction
+
+def test_light_conversion(empty):
+    S.plane("Floor")
+    pt = S.light("POINT", 100.0, location=(1, 2, 3), shadow_soft_size=0.2, color=(1, 0.5, 0.25))
+    if hasattr(pt.data, "exposure"):
+        pt.data.exposure = 1.0
+    spot = S.light("SPOT", 50.0, rotation=(math.radians(90), 0, 0), spot_size=1.0, spot_blend=0.3)
+    area = S.light("AREA", 40.0, shape='RECTANGLE', size=2.0, size_y=0.5)
+    area.scale = (2.0, 1.0, 1.0)
+    sun = S.light("SUN", 3.0, rotation=(math.radians(60), 0, 0), angle=0.1)
+    p = extract.prepare(bpy.context)
+    lights = {type(l).__name__: l for l in p.engine_scene.lights}
+    exp = 2.0 if hasattr(pt.data, "exposure") else 1.0
+    assert lights["PointLight"].power_w == pytest.approx(100.0 * exp)
+    assert lights["PointLight"].radius_m == pytest.approx(0.2)
+    assert np.allclose(lights["PointLight"].color, (1, 0.5, 0.25))
+    assert np.allclose(lights["PointLight"].position, (1, 2, 3))
+    sp = lights["SpotLight"]
+    assert np.allclose(sp.direction, (0, 1, 0), atol=1e-6)  # -Z rotated 90° about X
+    assert (sp.cone_angle_rad, sp.blend) == (pytest.approx(1.0), pytest.approx(0.3))
+    ar = lights["AreaLight"]
+    assert (ar.size_x_m, ar.size_y_m, ar.shape) == (pytest.approx(4.0), pytest.approx(0.5), "RECTANGLE")
+    assert np.allclose(ar.normal, (0, 0, -1))
+    assert ar.power_w == pytest.approx(40.0)
+    if hasattr(area.data, "normalize"):
+        area.data.normalize = False
+        p = extract.prepare(bpy.context)
+        ar2 = [l for l in p.engine_scene.lights if type(l).__name__ == "AreaLight"][0]
+        assert ar2.power_w == pytest.approx(40.0 * 4.0 * 0.5)  # L = P/π: flux scales with the area
+    su = lights["SunLight"]
+    assert su.irradiance_w_m2 == pytest.approx(3.0) and su.angle_rad == pytest.approx(0.1)
+    assert np.allclose(su.direction, (0, math.sin(math.radians(60)), -math.cos(math.radians(60))), atol=1e-6)
+
+
+def test_unsupported_lights_warn(empty):
+    S.plane("Floor")
+    S.light("SPOT", 50.0, use_square=True)
+    S.light("AREA", 50.0, spread=math.radians(90))
+    p = extract.prepare(bpy.context)
+    text = " | ".join(p.warnings)
+    assert "square spots" in text and "spread 90°" in text and "spot_light" in text
+
+
+def test_world(empty):
+    S.plane("Floor")
+    world = bpy.data.worlds.new("W")
+    empty.world = world
+    world.use_nodes = True
+    bg = world.node_tree.nodes["Background"]
+    bg.inputs["Color"].default_value = (0.5, 0.25, 1.0, 1.0)
+    bg.inputs["Strength"].default_value = 2.0
+    p = extract.prepare(bpy.context)  # the world is the only light: no error
+    assert np.allclose(p.engine_scene.world_radiance, (1.0, 0.5, 2.0))
+    sky = world.node_tree.nodes.new("ShaderNodeTexSky")
+    world.node_tree.links.new(sky.outputs[0], bg.inputs["Color"])
+    S.light("POINT", 10.0)
+    p = extract.prepare(bpy.context)
+    assert np.allclose(p.engine_scene.world_radiance, 0) and any("World 'W'" in w for w in p.warnings)
+
+
+def test_materials(empty):
+    S.light("POINT", 10.0)
+    a = S.plane("A", mat=S.material("Principled", (0.2, 0.4, 0.6), emission=(1, 0.5, 0), strength=3.0))
+    b = S.plane("B", mat=S.material("Diffuse", (0.3, 0.3, 0.1), shader="DIFFUSE"), location=(3, 0, 0))
+    c = S.plane("C", mat=S.material("Lamp", emission=(1, 1, 1), strength=5.0, shader="EMISSION"),
+                location=(6, 0, 0))
+    d = S.plane("D", location=(9, 0, 0))  # no material: Blender's grey
+    img = bpy.data.images.new("tex", 2, 2)
+    img.pixels.foreach_set(np.array([1, 0, 0, 1] * 4, np.float32))
+    tmat = S.material("Textured")
+    tex = tmat.node_tree.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    tmat.node_tree.links.new(tex.outputs["Color"], tmat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    S.plane("E", mat=tmat, location=(12, 0, 0))
+    p = extract.prepare(bpy.context)
+    objs = {o.name: o for o in p.engine_scene.objects}
+    assert np.allclose(objs["A"].albedo, (0.2, 0.4, 0.6)) and np.allclose(objs["A"].emission, (3, 1.5, 0))
+    assert np.allclose(objs["B"].albedo, (0.3, 0.3, 0.1)) and np.allclose(objs["B"].emission, 0)
+    assert np.allclose(objs["C"].albedo, 0) and np.allclose(objs["C"].emission, 5)
+    assert np.allclose(objs["D"].albedo, 0.8)
+    assert np.allclose(objs["E"].albedo[0], (1, 0, 0), atol=1e-3)
+    assert any("Material 'Textured'" in w and "'tex'" in w for w in p.warnings)
+
+
+def test_material_per_triangle(empty):
+    S.light("POINT", 10.0)
+    ob = S.plane("Two", subdiv=1, mat=S.material("Red", (1, 0, 0)))
+    ob.data.materials.append(S.material("Blue", (0, 0, 1)))
+    ob.data.polygons[1].material_index = 1
+    p = extract.prepare(bpy.context)
+    alb = p.engine_scene.objects[0].albedo
+    assert np.allclose(alb[0], (1, 0, 0)) and np.allclose(alb[1], (0, 0, 1))
+
+
+def test_hidden_and_selection(empty):
+    S.light("POINT", 10.0)
+    a, b = S.plane("A"), S.plane("B", location=(3, 0, 0))
+    hidden = S.plane("Hidden", location=(6, 0, 0))
+    hidden.hide_render = True
+    b.photon_bake.include = False
+    p = extract.prepare(bpy.context)
+    assert [(o.name, o.bake) for o in p.engine_scene.objects] == [("A", True), ("B", False)]
+    empty.photon_bake.selection = 'SELECTED'
+    b.photon_bake.include = True
+    a.select_set(False)
+    b.select_set(True)
+    p = extract.prepare(bpy.context)
+    assert {o.name: o.bake for o in p.engine_scene.objects} == {"A": False, "B": True}
+
+
+# ------------------------------------------------------------------------------------------- bad input
+
+def expect_error(match):
+    before = snapshot()
+    with pytest.raises(extract.PrepareError, match=match):
+        extract.prepare(bpy.context)
+    assert snapshot() == before
+
+
+def test_no_meshes(empty):
+    S.light("POINT", 10.0)
+    expect_error("No mesh objects to bake")
+
+
+def test_no_lights(empty):
+    S.plane("Floor")
+    expect_error("no light")
+
+
+def test_nan_faces(empty):
+    S.light("POINT", 10.0)
+    ob = S.plane("Broken")
+    ob.data.vertices[0].co = (float("nan"), 0, 0)
+    expect_error("Object 'Broken' has 1 vertices with NaN")
+
+
+def test_zero_area_faces(empty):
+    S.light("POINT", 10.0)
+    S.mesh_object("Flat", [(0, 0, 0), (1, 0, 0), (2, 0, 0), (0, 1, 0)], [(0, 1, 2), (0, 1, 3)])
+    expect_error("Object 'Flat' has 1 zero-area faces")
+
+
+def test_topology_modifier(empty):
+    S.light("POINT", 10.0)
+    ob = S.box("Smooth")
+    ob.modifiers.new("Subdivision", 'SUBSURF')
+    expect_error("Object 'Smooth': its modifiers \\(Subdivision\\) change the mesh topology")
+    ob.photon_bake.include = False  # as an occluder it is fine
+    S.plane("Floor", location=(0, 0, -1))
+    p = extract.prepare(bpy.context)
+    assert len(p.engine_scene.objects[1].triangles) > 12
+
+
+def test_existing_uv_missing(empty):
+    S.light("POINT", 10.0)
+    S.plane("NoUV")
+    empty.photon_bake.unwrap = 'EXISTING'
+    expect_error("Object 'NoUV' has no UV map 'PhotonBake'")
+
+
+def test_existing_uv_used(empty):
+    S.light("POINT", 10.0)
+    ob = S.plane("WithUV")
+    layer = ob.data.uv_layers.new(name="PhotonBake")
+    uv = np.array([(0, 0), (1, 0), (1, 1), (0, 1), (0.5, 0.5), (0.25, 0.75)], np.float32)[: len(ob.data.loops)]
+    layer.uv.foreach_set("vector", uv.ravel())
+    empty.photon_bake.unwrap = 'EXISTING'
+    p = extract.prepare(bpy.context)
+    mo = p.engine_scene.objects[0]
+    tl = p.targets[0].tri_loops
+    assert np.allclose(mo.lightmap_uv, uv[tl])
+
+
+def test_output_dir_unwritable(empty, tmp_path):
+    S.light("POINT", 10.0)
+    S.plane("Floor")
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    empty.photon_bake.output_dir = str(blocker / "sub")
+    expect_error("cannot be written")
+
+
+def test_relative_output_unsaved(empty):
+    S.light("POINT", 10.0)
+    S.plane("Floor")
+    empty.photon_bake.output_dir = "lightmaps"
+    expect_error("relative but the .blend file is unsaved")
+    empty.photon_bake.output_dir = "//lightmaps/"  # '//' in an unsaved file: packed, with a message
+    p = extract.prepare(bpy.context)
+    assert p.output_dir is None and any("packed" in w for w in p.warnings)
+
+
+def test_resolution_too_large(empty, monkeypatch):
+    S.light("POINT", 10.0)
+    ob = S.plane("Huge")
+    ob.photon_bake.resolution = 16384
+    monkeypatch.setattr(extract, "available_memory", lambda: 4 * 2**30)
+    expect_error("largest is object 'Huge' at 16384×16384")
+
+
+# ------------------------------------------------------------------------------------------- assignment
+
+def test_assign_and_clear(empty):
+    S.light("POINT", 10.0)
+    shared_mat = S.material("Shared", (0.5, 0.5, 0.5))
+    a = S.box("A", mat=shared_mat)
+    b = S.box("B", mat=shared_mat, location=(3, 0, 0))
+    c = bpy.data.objects.new("C", a.data)  # shares A's mesh
+    c.location = (0, 3, 0)
+    empty.collection.objects.link(c)
+    for ob in (a, b):  # the user's own UV maps must stay active
+        ob.data.uv_layers.new(name="UVMap")
+    before = snapshot()
+    prepared, result = fake_bake(bpy.context)
+    # images: one per object, float, Linear Rec.709, packed (unsaved file)
+    imgs = [ob.photon_bake.image for ob in (a, b, c)]
+    assert len({i.name for i in imgs}) == 3
+    for img in imgs:
+        assert img.is_float and img.colorspace_settings.name == 'Linear Rec.709' and img.packed_file
+    # UVs by loop index; the user's UV map stays active and active for render
+    for t, lm in zip(prepared.targets, result.lightmaps):
+        me = bpy.data.objects[t.object_name].data
+        layer = me.uv_layers["PhotonBake"]
+        got = np.empty(len(me.loops) * 2, np.float32)
+        layer.uv.foreach_get("vector", got)
+        assert np.allclose(got.reshape(-1, 2)[t.tri_loops], lm.uv)
+        assert me.uv_layers.active.name == "UVMap" and me.uv_layers["UVMap"].active_render
+    # materials: object-linked copies, each with its own image, the shared material untouched
+    for ob in (a, b, c):
+        slot = ob.material_slots[0]
+        assert slot.link == 'OBJECT' and slot.material.get("photon_bake_source") == "Shared"
+        tex = [n for n in slot.material.node_tree.nodes if n.type == 'TEX_IMAGE']
+        assert [n.image for n in tex] == [ob.photon_bake.image]
+        uvn = [n for n in slot.material.node_tree.nodes if n.type == 'UVMAP']
+        assert uvn[0].uv_map == "PhotonBake"
+    assert len(shared_mat.node_tree.nodes) == before["materials"]["Shared"]
+    assert empty.photon_bake.has_stats and empty.photon_bake.stat_photons == 1000
+    # the extension's own nodes are never read back as emission: a re-bake sees the original material
+    p2 = extract.prepare(bpy.context)
+    assert all(np.allclose(o.emission, 0) and np.allclose(o.albedo, 0.5) for o in p2.engine_scene.objects)
+    # re-bake replaces cleanly (no leftover images or material copies)
+    fake_bake(bpy.context, value=(1, 1, 1))
+    after_rebake = snapshot()
+    assert len(after_rebake["images"]) == 3 and len(after_rebake["materials"]) == 1 + 3
+    # clear restores everything exactly
+    assert bpy.ops.photon_bake.clear() == {'FINISHED'}
+    assert snapshot() == before
+
+
+def test_clear_restores_object_links(empty):
+    S.light("POINT", 10.0)
+    data_mat, obj_mat = S.material("DataMat"), S.material("ObjMat", (0.1, 0.9, 0.1))
+    ob = S.box("Linked", mat=data_mat)
+    ob.material_slots[0].link = 'OBJECT'
+    ob.material_slots[0].material = obj_mat
+    bare = S.box("Bare", location=(3, 0, 0))  # no material slots at all
+    before = snapshot()
+    p = extract.prepare(bpy.context)
+    assert np.allclose(p.engine_scene.objects[0].albedo, (0.1, 0.9, 0.1))
+    fake_bake(bpy.context)
+    assert len(bare.material_slots) == 1 and bare.material_slots[0].material is not None
+    assign.clear()
+    assert snapshot() == before
+
+
+def test_exr_exact(empty, tmp_path):
+    S.light("POINT", 10.0)
+    ob = S.plane("Floor")
+    path = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    prepared, result = fake_bake(bpy.context)
+    img = bpy.data.objects["Floor"].photon_bake.image
+    expect = np.asarray(result.lightmaps[0].pixels)
+    assert img.source == 'FILE' and img.filepath.startswith("//lightmaps/")
+    file = bpy.path.abspath(img.filepath)
+    assert os.path.isfile(file) and file.endswith(".exr")
+    loaded = bpy.data.images.load(file, check_existing=False)
+    px = np.empty(loaded.size[0] * loaded.size[1] * 4, np.float32)
+    loaded.pixels.foreach_get(px)
+    assert np.array_equal(px.reshape(8, 8, 4)[..., :3], expect)
+    assert loaded.colorspace_settings.name == 'Linear Rec.709'
+    # survives save and reload of the .blend
+    bpy.ops.wm.save_mainfile()
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    img = bpy.data.objects["Floor"].photon_bake.image
+    px = np.empty(8 * 8 * 4, np.float32)
+    img.pixels.foreach_get(px)
+    assert np.array_equal(px.reshape(8, 8, 4)[..., :3], expect)
+
+
+def test_ngon_split_is_an_error(empty):
+    S.light("POINT", 10.0)
+    ob = S.mesh_object("Quad", [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)], [(0, 1, 2, 3)])
+    before = snapshot()
+    prepared = extract.prepare(bpy.context)
+    result = fake_result(prepared)
+    result.lightmaps[0].uv[1, 0] += 0.25  # the two triangles disagree on a shared corner (a diagonal cut)
+    with pytest.raises(assign.ApplyError, match="Object 'Quad': xatlas split 1 n-gon"):
+        assign.apply(bpy.context, prepared, result)
+    assert snapshot() == before
+
+
+# ------------------------------------------------------------------------------------------- CLI
+
+def test_cli_help_and_errors(empty, capsys):
+    assert cli.main(["--help"]) == 0
+    assert "--photons" in capsys.readouterr().out
+    assert cli.main([]) == 2
+    assert cli.main(["/nonexistent/file.blend"]) == 1
+    assert "no such .blend file" in capsys.readouterr().err
+    assert cli.main(["x.blend", "--method", "BOGUS"]) == 2

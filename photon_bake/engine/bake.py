@@ -44,7 +44,7 @@ class BakeSettings:
     max_bounces: int = 64
     survival: str = "MAX"  # roulette rule: "MAX" or "MEAN" of the photon's colour
     padding_texels: int = 2
-    batch_photons: int = 65536
+    batch_photons: int = 262144
 
 
 @dataclass

@@ -25,45 +25,61 @@ _TWO_PI = 2.0 * np.pi
 
 @dataclass
 class EmittedPhotons:
-    """A batch of photons leaving the lights. Shapes: (n, 3); float64."""
+    """A batch of photons leaving the lights, as (3, n) float32 arrays (one row per component)."""
 
     origin: np.ndarray  # m
-    direction: np.ndarray  # unit vectors
+    direction: np.ndarray  # any length (the tracer needs no unit vectors)
     power: np.ndarray  # W: flux estimate per photon, RGB
     paper_color: np.ndarray  # light colour, brightest channel 1 (paper method only)
 
 
+def _random(rng: np.random.Generator, rows: int, n: int) -> np.ndarray:
+    return rng.random((rows, n), dtype=np.float32)
+
+
+def _constant(rgb: np.ndarray, n: int) -> np.ndarray:
+    return np.repeat(np.asarray(rgb, np.float32)[:, None], n, axis=1)
+
+
 # ---------------------------------------------------------------------------------------------------------------
-# Sampling primitives (u arguments are uniform random numbers in [0, 1))
+# Sampling primitives: u arguments are uniform random numbers in [0, 1); vectors are (3, n) arrays
 
 
 def uniform_sphere(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
-    """Uniform unit vectors on the sphere, (n, 3); pdf 1/(4π) sr⁻¹."""
-    z = 1.0 - 2.0 * u1
+    """Uniform unit vectors on the sphere, (3, n) of the dtype of ``u1``; pdf 1/(4π) sr⁻¹."""
+    out = np.empty((3, len(u1)), u1.dtype)
+    z = out[2]
+    np.multiply(u1, -2.0, out=z)
+    z += 1.0
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    phi = _TWO_PI * u2
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    phi = u2 * _TWO_PI
+    np.multiply(np.cos(phi), r, out=out[0])
+    np.multiply(np.sin(phi), r, out=out[1])
+    return out
 
 
 def uniform_cone(axis: np.ndarray, cos_max: float, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
-    """Uniform unit vectors within ``acos(cos_max)`` of the unit ``axis``, (n, 3); pdf 1/(2π(1 − cos_max))."""
-    cos_t = 1.0 - u1 * (1.0 - cos_max)
+    """Uniform unit vectors within ``acos(cos_max)`` of the unit ``axis`` (3,), (3, n); pdf 1/(2π(1 − cos_max))."""
+    cos_t = 1.0 - u1 * np.float32(1.0 - cos_max)
     sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
-    phi = _TWO_PI * u2
-    e1, e2 = orthonormal_basis(axis)
-    return (np.cos(phi) * sin_t)[:, None] * e1 + (np.sin(phi) * sin_t)[:, None] * e2 + cos_t[:, None] * axis
+    phi = u2 * _TWO_PI
+    e1, e2 = (e.astype(np.float32)[:, None] for e in orthonormal_basis(axis))
+    return e1 * (np.cos(phi) * sin_t) + e2 * (np.sin(phi) * sin_t) + axis.astype(np.float32)[:, None] * cos_t
 
 
 def cosine_hemisphere(normal: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
-    """Cosine-distributed unit vectors about the unit ``normal`` (3,), (n, 3); pdf cosθ/π."""
-    d = normal[None, :] + uniform_sphere(u1, u2)
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
+    """Cosine-distributed directions (not unit length) about the unit ``normal`` (3,) or (3, n); pdf cosθ/π.
+
+    A unit normal plus a uniform unit vector points in a cosine-distributed direction."""
+    d = uniform_sphere(u1, u2)
+    d += normal.reshape(3, -1).astype(d.dtype)
+    return d
 
 
 def uniform_disk(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Uniform points (x, y) in the unit disk."""
     r = np.sqrt(u1)
-    phi = _TWO_PI * u2
+    phi = u2 * _TWO_PI
     return r * np.cos(phi), r * np.sin(phi)
 
 
@@ -86,19 +102,25 @@ def _peak(rgb: np.ndarray) -> float:
 
 
 def _sphere_surface_origins(centre, radius, direction, u1, u2):
-    """Origins on a sphere of ``radius`` seen from ``direction``: a uniformly lit disk pushed onto the sphere.
-
-    Together with its direction this samples a uniformly emitting (Lambertian) sphere exactly."""
+    """Origins (3, n) on a sphere of ``radius`` seen from each unit ``direction`` (3, n): a uniformly lit disk
+    pushed onto the sphere. Together with its direction this samples a uniformly emitting sphere exactly."""
+    centre = np.asarray(centre, np.float32)[:, None]
     if radius <= 0.0:
-        return np.broadcast_to(centre, direction.shape).copy()
+        return np.repeat(centre, direction.shape[1], axis=1)
     x, y = uniform_disk(u1, u2)
-    helper = np.where(np.abs(direction[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = np.cross(direction, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(direction, e1)
+    dx, dy, dz = direction
+    # e1 = direction × helper, helper = x axis unless the direction is close to it (then y axis)
+    use_y = np.abs(dx) >= 0.9
+    e1 = np.stack([np.where(use_y, -dz, 0.0), np.where(use_y, 0.0, dz), np.where(use_y, dx, -dy)])
+    e1 /= np.sqrt((e1 * e1).sum(axis=0))
+    e2 = np.stack([dy * e1[2] - dz * e1[1], dz * e1[0] - dx * e1[2], dx * e1[1] - dy * e1[0]])
     height = np.sqrt(np.maximum(0.0, 1.0 - x * x - y * y))
-    offset = x[:, None] * e1 + y[:, None] * e2 + height[:, None] * direction
-    return centre + radius * offset
+    return (centre + np.float32(radius) * (x * e1 + y * e2 + height * direction)).astype(np.float32)
+
+
+def _disk_facing(direction, centre, radius_m, u1, u2):
+    """Origins on disks of ``radius_m`` perpendicular to each unit ``direction``, upstream of the scene."""
+    return _sphere_surface_origins(centre, radius_m, -direction, u1, u2) - direction * np.float32(2.0 * radius_m)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -113,11 +135,10 @@ class PointEmitter:
         self.flux_w = light.power_w * light.color
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = rng.random((4, n))
+        u = _random(rng, 4, n)
         direction = uniform_sphere(u[0], u[1])
         origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[2], u[3])
-        power = np.broadcast_to(self.flux_w, (n, 3))
-        return EmittedPhotons(origin, direction, power, power / _peak(self.flux_w))
+        return EmittedPhotons(origin, direction, _constant(self.flux_w, n), _constant(self.flux_w / _peak(self.flux_w), n))
 
 
 class SpotEmitter:
@@ -135,8 +156,8 @@ class SpotEmitter:
         width = (1.0 - self.cos_half) * self.light.blend
         inside = cos_angle > self.cos_half
         if width <= 0.0:
-            return inside.astype(np.float64)
-        return np.where(inside, smoothstep((cos_angle - self.cos_half) / width), 0.0)
+            return inside.astype(np.float32)
+        return np.where(inside, smoothstep((cos_angle - self.cos_half) / width), 0.0).astype(np.float32)
 
     def _mean_mask(self) -> float:
         """Average of ``mask`` over the cone's solid angle, integrated in closed form over cosθ."""
@@ -152,12 +173,14 @@ class SpotEmitter:
         return integral / span
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = rng.random((4, n))
-        direction = uniform_cone(self.light.direction, self.cos_half, u[0], u[1])
+        u = _random(rng, 4, n)
+        axis = self.light.direction
+        direction = uniform_cone(axis, self.cos_half, u[0], u[1])
         origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[2], u[3])
-        mask = self.mask(direction @ self.light.direction)[:, None]
-        power = self.intensity_w_sr * self.cone_sr * mask
-        return EmittedPhotons(origin, direction, power, mask * (self.light.color / _peak(self.light.color)))
+        mask = self.mask(axis.astype(np.float32) @ direction)
+        power = _constant(self.intensity_w_sr * self.cone_sr, n) * mask
+        colour = _constant(self.light.color / _peak(self.light.color), n) * mask
+        return EmittedPhotons(origin, direction, power, colour)
 
 
 class AreaEmitter:
@@ -169,17 +192,17 @@ class AreaEmitter:
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         light = self.light
-        u = rng.random((4, n))
+        u = _random(rng, 4, n)
         if light.shape in ("DISK", "ELLIPSE"):
             x, y = uniform_disk(u[0], u[1])
             x, y = 0.5 * x, 0.5 * y
         else:
             x, y = u[0] - 0.5, u[1] - 0.5
-        origin = (light.position + (x * light.size_x_m)[:, None] * light.axis_x
-                  + (y * light.size_y_m)[:, None] * light.axis_y)
+        axis_x = (light.axis_x * light.size_x_m).astype(np.float32)[:, None]
+        axis_y = (light.axis_y * light.size_y_m).astype(np.float32)[:, None]
+        origin = light.position.astype(np.float32)[:, None] + x * axis_x + y * axis_y
         direction = cosine_hemisphere(light.normal, u[2], u[3])
-        power = np.broadcast_to(self.flux_w, (n, 3))
-        return EmittedPhotons(origin, direction, power, power / _peak(self.flux_w))
+        return EmittedPhotons(origin, direction, _constant(self.flux_w, n), _constant(self.flux_w / _peak(self.flux_w), n))
 
 
 class SunEmitter:
@@ -195,14 +218,13 @@ class SunEmitter:
         self.flux_w = light.irradiance_w_m2 * light.color * np.pi * radius_m**2
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = rng.random((4, n))
+        u = _random(rng, 4, n)
         if self.cos_half < 1.0:
             direction = uniform_cone(self.light.direction, self.cos_half, u[0], u[1])
         else:
-            direction = np.broadcast_to(self.light.direction, (n, 3)).copy()
+            direction = np.repeat(self.light.direction.astype(np.float32)[:, None], n, axis=1)
         origin = _disk_facing(direction, self.centre, self.radius_m, u[2], u[3])
-        power = np.broadcast_to(self.flux_w, (n, 3))
-        return EmittedPhotons(origin, direction, power, power / _peak(self.flux_w))
+        return EmittedPhotons(origin, direction, _constant(self.flux_w, n), _constant(self.flux_w / _peak(self.flux_w), n))
 
 
 class WorldEmitter:
@@ -216,16 +238,10 @@ class WorldEmitter:
         self.flux_w = radiance * np.pi * radius_m**2 * 4.0 * np.pi
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = rng.random((4, n))
+        u = _random(rng, 4, n)
         direction = uniform_sphere(u[0], u[1])
         origin = _disk_facing(direction, self.centre, self.radius_m, u[2], u[3])
-        power = np.broadcast_to(self.flux_w, (n, 3))
-        return EmittedPhotons(origin, direction, power, power / _peak(self.flux_w))
-
-
-def _disk_facing(direction, centre, radius_m, u1, u2):
-    """Origins on disks of ``radius_m`` perpendicular to each ``direction``, 2R upstream of ``centre``."""
-    return _sphere_surface_origins(centre, radius_m, -direction, u1, u2) - direction * (2.0 * radius_m)
+        return EmittedPhotons(origin, direction, _constant(self.flux_w, n), _constant(self.flux_w / _peak(self.flux_w), n))
 
 
 class EmissiveTriangleEmitter:
@@ -239,32 +255,29 @@ class EmissiveTriangleEmitter:
         e2 = corners[:, 2] - corners[:, 0]
         cross = np.cross(e1, e2)
         area = 0.5 * np.linalg.norm(cross, axis=1)
-        self.corners = corners
-        self.normal = cross / np.maximum(2.0 * area, 1e-30)[:, None]
-        self.radiance = radiance
-        self.offset_m = offset_m
+        normal = cross / np.maximum(2.0 * area, 1e-30)[:, None]
         weight = area * radiance.mean(axis=1)
         self.cdf = np.cumsum(weight)
-        self.total_weight = float(self.cdf[-1])
-        self.cdf /= self.total_weight
+        total_weight = float(self.cdf[-1])
+        self.cdf /= total_weight
         self.flux_w = np.pi * (area[:, None] * radiance).sum(axis=0)
+        peak = np.max(radiance, axis=1, keepdims=True)
+        # one row per triangle: lifted first corner, edges, normal, flux estimate π·A·L/p (W), paper colour
+        self.table = np.concatenate([
+            corners[:, 0] + normal * offset_m, e1, e2, normal,
+            np.pi * total_weight * radiance / radiance.mean(axis=1, keepdims=True),
+            radiance / np.where(peak > 0, peak, 1.0)], axis=1).astype(np.float32)
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = rng.random((5, n))
+        u = _random(rng, 5, n)
         tri = np.minimum(np.searchsorted(self.cdf, u[0], side="right"), len(self.cdf) - 1)
-        c = self.corners[tri]
+        col = np.take(self.table, tri, axis=0).T  # gathering rows is faster than gathering columns
         s = np.sqrt(u[1])
         b1, b2 = s * (1.0 - u[2]), s * u[2]  # uniform barycentrics
-        normal = self.normal[tri]
-        origin = c[:, 0] + b1[:, None] * (c[:, 1] - c[:, 0]) + b2[:, None] * (c[:, 2] - c[:, 0])
-        origin += normal * self.offset_m
-        d = normal + uniform_sphere(u[3], u[4])
-        direction = d / np.linalg.norm(d, axis=1, keepdims=True)
-        radiance = self.radiance[tri]
-        # flux estimate: π·A_t·L_t / p_t with p_t = A_t·mean(L_t) / Σ A·mean(L)
-        power = np.pi * self.total_weight * radiance / radiance.mean(axis=1, keepdims=True)
-        peak = np.max(radiance, axis=1, keepdims=True)
-        return EmittedPhotons(origin, direction, power, radiance / np.where(peak > 0, peak, 1.0))
+        origin = col[0:3] + b1 * col[3:6] + b2 * col[6:9]
+        direction = uniform_sphere(u[3], u[4])
+        direction += col[9:12]
+        return EmittedPhotons(origin, direction, col[12:15], col[15:18])
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -283,14 +296,16 @@ class EmitterSet:
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         """``n`` photons; ``power`` is each photon's flux estimate divided by its emitter's probability (W)."""
+        if len(self.emitters) == 1:  # the probability is 1
+            return self.emitters[0].sample(n, rng)
         counts = rng.multinomial(n, self.pmf)
         parts = [e.sample(int(k), rng) for e, k in zip(self.emitters, counts) if k > 0]
-        scale = np.concatenate([np.full(k, 1.0 / p) for p, k in zip(self.pmf, counts) if k > 0])[:, None]
+        scale = np.concatenate([np.full(k, 1.0 / p, np.float32) for p, k in zip(self.pmf, counts) if k > 0])
         return EmittedPhotons(
-            np.concatenate([p.origin for p in parts]),
-            np.concatenate([p.direction for p in parts]),
-            np.concatenate([p.power for p in parts]) * scale,
-            np.concatenate([p.paper_color for p in parts]),
+            np.concatenate([p.origin for p in parts], axis=1),
+            np.concatenate([p.direction for p in parts], axis=1),
+            np.concatenate([p.power for p in parts], axis=1) * scale,
+            np.concatenate([p.paper_color for p in parts], axis=1),
         )
 
 

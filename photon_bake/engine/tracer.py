@@ -18,7 +18,7 @@ Estimators (both deposit at front-face hits only; back faces reflect but do not 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -42,7 +42,7 @@ class TraceRules:
     survival: str = "MAX"
     max_bounces: int = 64
     seed: int = 0
-    batch_photons: int = 65536
+    batch_photons: int = 262144
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -138,23 +138,54 @@ class TracePlan:
                        TraceRules(**meta["rules"]), meta["surface_offset_m"])
 
 
-@dataclass
 class FluxTally:
-    """Flux deposited per texel, summed in float64. ``flux``: (texel_count + 1, 3) W·photons (the sum of photon
-    powers; divide by the photon count); the last row is the dummy texel of objects without a lightmap."""
+    """Flux deposited per texel, summed in float64.
 
-    flux: np.ndarray
-    photons: int = 0
-    segments: int = 0
-    deposited: np.ndarray = field(default_factory=lambda: np.zeros(3))  # total deposited into real texels
+    ``flux``: (texel_count + 1, 3) the sum of deposited photon powers (W·photons: divide by ``photons``); the
+    last row is the dummy texel of objects without a lightmap. Deposits are buffered and added with one
+    ``bincount`` per channel when the buffer fills, so a deposit costs the same however many texels there are.
+    ``deposited``: (3,) the plain sum of all deposits, for conservation checks.
+    """
+
+    _BUFFER_DEPOSITS = 1 << 22
+
+    def __init__(self, flux: np.ndarray, photons: int = 0, segments: int = 0, deposited=None):
+        self._flux = flux
+        self.photons = photons
+        self.segments = segments
+        self.deposited = np.zeros(3) if deposited is None else np.asarray(deposited, dtype=np.float64)
+        self._pending: list[tuple[np.ndarray, np.ndarray]] = []
+        self._pending_count = 0
 
     @classmethod
     def empty(cls, texel_count: int) -> "FluxTally":
         return cls(np.zeros((texel_count + 1, 3)))
 
+    def add(self, texel: np.ndarray, rgb: np.ndarray) -> None:
+        """Deposit ``rgb`` (3, n) W into flat texels ``texel`` (n,)."""
+        self._pending.append((texel, rgb))
+        self._pending_count += len(texel)
+        if self._pending_count >= self._BUFFER_DEPOSITS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        texel = np.concatenate([t for t, _ in self._pending])
+        rgb = np.concatenate([c for _, c in self._pending], axis=1)
+        self.deposited += rgb.sum(axis=1, dtype=np.float64)
+        for c in range(3):
+            self._flux[:, c] += np.bincount(texel, weights=rgb[c], minlength=len(self._flux))
+        self._pending, self._pending_count = [], 0
+
+    @property
+    def flux(self) -> np.ndarray:
+        self._flush()
+        return self._flux
+
     def merge(self, other: "FluxTally") -> None:
         """Add another tally (same layout) into this one."""
-        self.flux += other.flux
+        self.flux[:] += other.flux
         self.photons += other.photons
         self.segments += other.segments
         self.deposited = self.deposited + other.deposited
@@ -168,39 +199,11 @@ class FluxTally:
             return cls(data["flux"], int(data["photons"]), int(data["segments"]), data["deposited"])
 
 
-class _DepositBuffer:
-    """Collects (texel, RGB) deposits and adds them to a tally with one ``bincount`` per channel when full, so
-    the cost of a deposit does not grow with the number of texels."""
-
-    def __init__(self, tally: FluxTally, capacity: int = 1 << 21):
-        self.tally = tally
-        self.texel = np.empty(capacity, np.intp)
-        self.rgb = np.empty((3, capacity), np.float64)
-        self.size = 0
-
-    def add(self, texel: np.ndarray, rgb: np.ndarray) -> None:
-        n = len(texel)
-        if self.size + n > len(self.texel):
-            self.flush()
-        if n > len(self.texel):
-            self.texel = np.empty(n, np.intp)
-            self.rgb = np.empty((3, n), np.float64)
-        self.texel[self.size:self.size + n] = texel
-        self.rgb[:, self.size:self.size + n] = rgb.T
-        self.size += n
-
-    def flush(self) -> None:
-        n, size = len(self.tally.flux), self.size
-        if size == 0:
-            return
-        texel = self.texel[:size]
-        for c in range(3):
-            self.tally.flux[:, c] += np.bincount(texel, weights=self.rgb[c, :size], minlength=n)
-        self.size = 0
-
-
 class PhotonTracer:
-    """Traces photon batches of a ``TracePlan`` against one Embree scene (one per process)."""
+    """Traces photon batches of a ``TracePlan`` against one Embree scene (one per process).
+
+    Photon state is kept as (3, n) float32 arrays (one row per component), so every numpy operation runs over
+    long contiguous rows; Embree gets (n, 3) copies."""
 
     def __init__(self, plan: TracePlan):
         from embreex import rtcore_scene
@@ -211,76 +214,103 @@ class PhotonTracer:
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
         self.emitters = plan.sources.emitters(plan.surface_offset_m)
+        # one 64-byte float32 row per triangle (row 0: padding for misses), integer columns stored bit for bit:
+        # gathering whole rows is the fastest lookup for large scenes (one cache line per hit)
+        table = np.zeros((len(plan.tri_float), 16), np.float32)
+        table[:, :12] = plan.tri_float
+        table[:, 12:].view(np.int32)[:] = plan.tri_int
+        self.table = table
+        self.offset = np.float32(plan.surface_offset_m)
+        self.wavefront = 32768  # rays per Embree call: large enough to amortise numpy, small enough for cache
+
+    def _emit(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        emitted = self.emitters.sample(n, rng)
+        power = emitted.paper_color if self.rules.method == "PAPER" else emitted.power
+        return emitted.origin, emitted.direction, power
 
     def trace_batch(self, batch_index: int, photons: int, tally: FluxTally) -> None:
-        """Trace ``photons`` photons drawn from the random stream (seed, ``batch_index``) into ``tally``."""
+        """Trace ``photons`` photons drawn from the random stream (seed, ``batch_index``) into ``tally``.
+
+        The photons go through a wavefront of at most ``wavefront`` rays: whenever half of it has died, new
+        photons are emitted into it, so Embree and numpy always work on large arrays."""
         rng = np.random.default_rng([self.rules.seed, batch_index])
-        buffer = _DepositBuffer(tally, capacity=max(4 * photons, 1 << 16))
-        emitted = self.emitters.sample(photons, rng)
         paper = self.rules.method == "PAPER"
-        origin = emitted.origin.astype(np.float32)
-        direction = emitted.direction.astype(np.float32)
-        power = (emitted.paper_color if paper else emitted.power).astype(np.float32)
-        plan = self.plan
-        for bounce in range(self.rules.max_bounces + 1):
-            if len(origin) == 0:
+        covered, max_bounces = self.plan.covered, self.rules.max_bounces
+        origin = direction = power = np.empty((3, 0), np.float32)  # (3, n): m, any length, W or colour
+        bounces = np.empty(0, np.int32)  # bounces each photon has made
+        to_emit = photons
+        while True:
+            if to_emit and origin.shape[1] <= self.wavefront // 2:
+                n = min(to_emit, self.wavefront - origin.shape[1])
+                origin, direction, power = (np.concatenate([old, new], axis=1) for old, new in
+                                            zip((origin, direction, power), self._emit(n, rng)))
+                bounces = np.concatenate([bounces, np.zeros(n, np.int32)])
+                to_emit -= n
+            if origin.shape[1] == 0:
                 break
-            hit = self.embree.run(origin, direction, output=1)
-            tally.segments += len(origin)
+            hit = self.embree.run(np.ascontiguousarray(origin.T), np.ascontiguousarray(direction.T), output=1)
+            tally.segments += origin.shape[1]
             keep = np.flatnonzero(hit["primID"] >= 0)
-            tri = hit["primID"][keep] + 1
-            origin, direction, power = origin[keep], direction[keep], power[keep]
-            t, u, v = hit["tfar"][keep], hit["u"][keep], hit["v"][keep]
-            table = np.take(plan.tri_float, tri, axis=0)
-            ints = np.take(plan.tri_int, tri, axis=0)
-            normal, albedo = table[:, _NORMAL], table[:, _ALBEDO]
-            position = origin + t[:, None] * direction
-            d_dot_n = np.einsum("ij,ij->i", direction, normal)
+            col = np.take(self.table, hit["primID"].take(keep) + 1, axis=0).T  # (16, n) view
+            origin, direction, power = origin.take(keep, 1), direction.take(keep, 1), power.take(keep, 1)
+            bounces = bounces.take(keep)
+            u, v = hit["u"].take(keep), hit["v"].take(keep)
+            position = direction * hit["tfar"].take(keep)
+            position += origin
+            normal = col[0:3]
+            d_dot_n = direction[0] * normal[0] + direction[1] * normal[1] + direction[2] * normal[2]
             front = d_dot_n < 0.0
 
-            # deposit into the texel the hit falls in
-            tex = table[:, _TEX0] + u[:, None] * table[:, _TEX_E1] + v[:, None] * table[:, _TEX_E2]
-            x = np.clip(np.floor(tex[:, 0]).astype(np.int64), 0, ints[:, _WIDTH] - 1)
-            y = np.clip(np.floor(tex[:, 1]).astype(np.int64), 0, ints[:, _HEIGHT] - 1)
-            texel = ints[:, _BASE] + y * ints[:, _WIDTH] + x
-            empty = ~plan.covered[texel]
-            texel[empty] = ints[empty, _FALLBACK]
-            reflected = power * albedo
-            deposit = reflected if paper else power
+            # deposit into the texel the hit falls in (x, y ≥ 0 up to rounding, so truncation is floor)
+            ints = col[12:16].T.view(np.int32).T
+            x = (col[6] + u * col[8] + v * col[10]).astype(np.int32)
+            y = (col[7] + u * col[9] + v * col[11]).astype(np.int32)
+            np.minimum(x, ints[1] - 1, out=x)
+            np.minimum(y, ints[2] - 1, out=y)
+            texel = ints[0] + y * ints[1] + x
+            empty = np.flatnonzero(~covered.take(texel))
+            texel[empty] = ints[3].take(empty)
+            reflected = power * col[3:6]
             at = np.flatnonzero(front)
-            buffer.add(texel[at], deposit[at])
-            tally.deposited += deposit[at][texel[at] < plan.texel_count].sum(axis=0, dtype=np.float64)
-            if bounce == self.rules.max_bounces:
-                break
+            tally.add(texel.take(at), (reflected if paper else power).take(at, 1))
 
-            # Russian roulette
+            # Russian roulette (and the bounce limit)
             if paper:
-                cos = np.abs(d_dot_n) / np.linalg.norm(direction, axis=1)
-                reflected *= cos[:, None]
+                length = np.sqrt(direction[0] ** 2 + direction[1] ** 2 + direction[2] ** 2)
+                reflected *= np.abs(d_dot_n) / length
                 survive_p = self._survival(reflected, None)
             else:
                 survive_p = self._survival(reflected, power)
-            alive = np.flatnonzero(rng.random(len(survive_p)) < survive_p)
-            power = reflected[alive]
+            survive_p[bounces >= max_bounces] = 0.0
+            alive = np.flatnonzero(rng.random(len(survive_p), dtype=np.float32) < survive_p)
+            power = reflected.take(alive, 1)
             if not paper:
-                power /= survive_p[alive, None]
+                power /= survive_p.take(alive)
+            bounces = bounces.take(alive) + 1
 
-            # cosine-distributed diffuse bounce about the facing normal
-            facing = np.where(front[alive, None], normal[alive], -normal[alive])
+            # cosine-distributed diffuse bounce about the facing normal: normal + a uniform unit vector
+            facing = normal.take(alive, 1)
+            facing *= np.where(front.take(alive), np.float32(1), np.float32(-1))
             n = len(alive)
-            direction = (facing + uniform_sphere(rng.random(n), rng.random(n))).astype(np.float32)
-            origin = (position[alive] + facing * np.float32(plan.surface_offset_m)).astype(np.float32)
-        buffer.flush()
+            direction = uniform_sphere(rng.random(n, dtype=np.float32), rng.random(n, dtype=np.float32))
+            direction += facing
+            origin = position.take(alive, 1)
+            origin += facing * self.offset
         tally.photons += photons
 
     def _survival(self, reflected: np.ndarray, power: np.ndarray | None) -> np.ndarray:
-        """Survival probability per photon from its colour after reflection (relative to before, if given)."""
-        reduce = np.max if self.rules.survival == "MAX" else np.mean
-        p = reduce(reflected, axis=1)
+        """Survival probability per photon from its colour (3, n) after reflection (relative to before)."""
+        if self.rules.survival == "MAX":
+            def reduce(c):
+                return np.maximum(np.maximum(c[0], c[1]), c[2])
+        else:
+            def reduce(c):
+                return (c[0] + c[1] + c[2]) / np.float32(3)
+        p = reduce(reflected)
         if power is not None:
-            before = reduce(power, axis=1)
+            before = reduce(power)
             p = np.divide(p, before, out=np.zeros_like(p), where=before > 0)
-        return np.minimum(p, 1.0)
+        return np.minimum(p, np.float32(1))
 
 
 def batch_sizes(photons: int, batch_photons: int) -> list[int]:

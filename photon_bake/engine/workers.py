@@ -126,7 +126,10 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
             worker.stop()
     tally = FluxTally.empty(plan.texel_count)
     for k in range(workers):
-        tally.merge(FluxTally.load(os.path.join(job_dir, f"tally_{k}.npz")))
+        try:
+            tally.merge(FluxTally.load(os.path.join(job_dir, f"tally_{k}.npz")))
+        except OSError as error:
+            raise WorkerError(f"photon worker {k} ended without writing its result: {error}") from error
     return tally
 
 

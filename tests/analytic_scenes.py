@@ -1,0 +1,71 @@
+"""Meshes for the analytic tests: planes, boxes and spheres with known orientation (no bpy)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from photon_bake.engine.scene import MeshObject
+
+
+def quad_mesh(name: str, centre, half_x: float, half_y: float, facing_up: bool = True, **kwargs) -> MeshObject:
+    """An axis-aligned rectangle in the plane z = centre[2], normal +z (or −z), 2 triangles."""
+    cx, cy, cz = centre
+    positions = np.array([[cx - half_x, cy - half_y, cz], [cx + half_x, cy - half_y, cz],
+                          [cx + half_x, cy + half_y, cz], [cx - half_x, cy + half_y, cz]])
+    triangles = np.array([[0, 1, 2], [0, 2, 3]]) if facing_up else np.array([[0, 2, 1], [0, 3, 2]])
+    return MeshObject(name, positions, triangles, **kwargs)
+
+
+def grid_plane(name: str, half_size: float, cells: int, z: float = 0.0, **kwargs) -> MeshObject:
+    """A square plane of ``cells`` × ``cells`` quads in z = ``z``, facing +z (more triangles for xatlas)."""
+    c = np.linspace(-half_size, half_size, cells + 1)
+    x, y = np.meshgrid(c, c)
+    positions = np.stack([x.ravel(), y.ravel(), np.full(x.size, z)], axis=1)
+    i = np.arange(cells)
+    a = (i[:, None] * (cells + 1) + i[None, :]).ravel()
+    triangles = np.concatenate([np.stack([a, a + 1, a + cells + 2], 1), np.stack([a, a + cells + 2, a + cells + 1], 1)])
+    return MeshObject(name, positions, triangles, **kwargs)
+
+
+def box_mesh(name: str, half_size: float, inward: bool = True, **kwargs) -> MeshObject:
+    """A closed cube centred at the origin, 12 triangles, normals facing in (or out)."""
+    h = half_size
+    corners = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)])
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]  # outward
+    triangles = []
+    for a, b, c, d in faces:
+        triangles += [(a, b, c), (a, c, d)]
+    triangles = np.array(triangles)
+    if inward:
+        triangles = triangles[:, ::-1]
+    return MeshObject(name, corners, triangles, **kwargs)
+
+
+def icosphere(name: str, radius: float, subdivisions: int, inward: bool = True, **kwargs) -> MeshObject:
+    """A geodesic sphere (20·4^subdivisions triangles) with vertices on the sphere of ``radius``."""
+    t = (1.0 + 5.0**0.5) / 2.0
+    verts = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t), (0, -1, -t), (0, 1, -t),
+             (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1)]
+    faces = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2),
+             (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11),
+             (6, 2, 10), (8, 6, 7), (9, 8, 1)]
+    v = [np.array(p, float) / np.linalg.norm(p) for p in verts]
+    for _ in range(subdivisions):
+        midpoint, new_faces = {}, []
+
+        def mid(i, j):
+            key = (min(i, j), max(i, j))
+            if key not in midpoint:
+                m = v[i] + v[j]
+                v.append(m / np.linalg.norm(m))
+                midpoint[key] = len(v) - 1
+            return midpoint[key]
+
+        for a, b, c in faces:
+            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            new_faces += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+        faces = new_faces
+    triangles = np.array(faces)
+    if inward:
+        triangles = triangles[:, ::-1]
+    return MeshObject(name, np.array(v) * radius, triangles, **kwargs)

@@ -1,0 +1,224 @@
+"""Physics of the photon tracer against closed-form answers.
+
+Every Monte Carlo tolerance here is derived from the photon count, with fixed seeds:
+* per-texel checks use Poisson statistics: a texel expected to receive n photons of equal power has a relative
+  standard deviation of 1/√n, so z = (E − E_exact)·√n / E_exact must look standard normal (mean ≈ 0 within
+  5/√texels, mean z² ≈ 1, no |z| beyond 6);
+* totals use the standard error of the mean measured from independent batches (each batch is an independent
+  sample of the same estimator), with a 5σ bound.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from analytic_scenes import box_mesh, icosphere, quad_mesh
+from photon_bake.engine.bake import BakeSettings, bake
+from photon_bake.engine.rasterize import rasterize
+from photon_bake.engine.scene import PointLight, Scene, SpotLight, SunLight
+from photon_bake.engine.tracer import FluxTally, PhotonTracer, TracePlan, TraceRules, batch_sizes
+from photon_bake.engine.unwrap import unwrap
+
+
+def planar_uv(mesh, half_size):
+    """Existing lightmap UVs mapping the square [−half, half]² of the xy plane onto [0, 1]²."""
+    return ((mesh.corners[:, :, :2] + half_size) / (2 * half_size)).astype(np.float32)
+
+
+def texel_centres(resolution, half_size):
+    """World x, y of texel centres for ``planar_uv`` at ``resolution``² (row 0 = low y)."""
+    c = (np.arange(resolution) + 0.5) / resolution * 2 * half_size - half_size
+    return np.meshgrid(c, c)
+
+
+def batch_totals(scene, rules, photons, maps):
+    """Per-batch deposited flux per photon (B, 3) W for objects with a map: independent samples of the total."""
+    plan = TracePlan.build(scene, maps, rules)
+    tracer = PhotonTracer(plan)
+    totals = []
+    for batch, size in enumerate(batch_sizes(photons, rules.batch_photons)):
+        tally = FluxTally.empty(plan.texel_count)
+        tracer.trace_batch(batch, size, tally)
+        totals.append(tally.flux[:-1].sum(axis=0) / size)
+    return np.array(totals)
+
+
+def assert_mean_within(samples, expected, sigmas=5.0):
+    """The mean of independent ``samples`` (B, 3) equals ``expected`` within ``sigmas`` standard errors."""
+    mean = samples.mean(axis=0)
+    stderr = samples.std(axis=0, ddof=1) / np.sqrt(len(samples))
+    assert np.all(np.abs(mean - expected) <= sigmas * stderr + 1e-12), (mean, expected, stderr)
+    return mean, stderr
+
+
+def assert_poisson(measured, exact, expected_counts):
+    """Texel values agree with ``exact`` as Poisson photon counts ``expected_counts`` predict."""
+    z = (measured - exact) * np.sqrt(expected_counts) / exact
+    assert abs(z.mean()) < 5.0 / np.sqrt(z.size), z.mean()
+    assert 0.8 < np.mean(z**2) < 1.2, np.mean(z**2)
+    assert np.abs(z).max() < 6.0, np.abs(z).max()
+
+
+def test_point_light_over_plane_matches_inverse_square_law():
+    half, res, height, power = 4.0, 64, 1.0, 1000.0
+    plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
+    plane.lightmap_uv = planar_uv(plane, half)
+    photons = 2_000_000
+    scene = Scene([plane], [PointLight((0, 0, height), power)])
+    result = bake(scene, BakeSettings(photons=photons, seed=1, workers=1))
+    e_over_pi = result.lightmaps[0].pixels[..., 0].astype(np.float64)
+    # exact texel average of E = I·h/(h² + r²)^{3/2}, by 8×8 sub-sampling of every texel
+    sub = (np.arange(8) + 0.5) / 8
+    texel = 2 * half / res
+    x, y = texel_centres(res, half)
+    exact = np.zeros_like(x)
+    for dx in sub:
+        for dy in sub:
+            xs, ys = x + (dx - 0.5) * texel, y + (dy - 0.5) * texel
+            exact += power / (4 * np.pi) * height / (height**2 + xs**2 + ys**2) ** 1.5
+    exact /= 64
+    counts = photons * exact * texel**2 / power
+    inside = np.hypot(x, y) < 3.0
+    assert_poisson(np.pi * e_over_pi[inside], exact[inside], counts[inside])
+
+
+def test_sun_casts_a_sharp_shadow_behind_a_blocker():
+    half, res, irradiance = 2.0, 128, 3.0
+    floor = quad_mesh("floor", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
+    floor.lightmap_uv = planar_uv(floor, half)
+    blocker = quad_mesh("blocker", (0, 0, 1.0), 0.515625, 0.515625, albedo=0.0, emission=0.0, bake=False)
+    photons = 3_000_000
+    scene = Scene([floor, blocker], [SunLight((0, 0, -1), irradiance)])
+    result = bake(scene, BakeSettings(photons=photons, seed=2, workers=1))
+    e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)
+    x, y = texel_centres(res, half)
+    texel = 2 * half / res
+    # lit fraction of each texel: the shadow is the square |x|, |y| < 0.515625, whose edges halve texels
+    edge = 0.515625
+    overlap_x = np.clip(np.minimum(x + texel / 2, edge) - np.maximum(x - texel / 2, -edge), 0, None) / texel
+    overlap_y = np.clip(np.minimum(y + texel / 2, edge) - np.maximum(y - texel / 2, -edge), 0, None) / texel
+    lit = 1.0 - overlap_x * overlap_y
+    assert np.all(e[lit == 0.0] == 0.0), "light leaked into the umbra"
+    # every photon carries E·πR² / N watts (R: the scene's bounding radius), so counts follow from the flux
+    radius = 1.01 * np.sqrt(2 * half**2 + 0.5**2)  # bounding sphere about the box centre (0, 0, 0.5)
+    counts = photons * lit * texel**2 / (np.pi * radius**2)
+    some = lit > 0
+    assert_poisson(e[some], irradiance * lit[some], counts[some])
+    half_lit = np.isclose(lit, 0.5)
+    assert half_lit.sum() == 4 * 32, "test set-up: the shadow edge should halve one ring of texels"
+    # a blurred edge would fail the Poisson check on those half-lit texels
+
+
+def test_point_light_in_closed_sphere_gives_flux_over_one_minus_albedo():
+    radius, albedo, power = 1.0, 0.5, 100.0
+    sphere = icosphere("sphere", radius, 3, albedo=albedo, emission=0.0)
+    scene = Scene([sphere], [PointLight((0, 0, 0), power)])
+    photons = 1_000_000
+    result = bake(scene, BakeSettings(photons=photons, seed=3, workers=1, texels_per_metre=12))
+    lm = result.lightmaps[0]
+    e = np.pi * lm.pixels[..., 0].astype(np.float64)[lm.covered]
+    area = lm.texel_area_m2[lm.covered]
+    # closed surface: every emitted and every surviving photon hits it, so Σ E·A = Φ / (1 − ρ);
+    # the number of hits per photon is geometric with variance ρ/(1 − ρ)², so σ_rel = √ρ / √N
+    total = (e * area).sum()
+    assert abs(total / (power / (1 - albedo)) - 1) < 5 * np.sqrt(albedo) / np.sqrt(photons)
+    # each texel: E ≈ Φ/(4πr²)/(1 − ρ); the inscribed polyhedron's faces are up to 1.5 % closer than r
+    expected = power / (4 * np.pi * radius**2) / (1 - albedo)
+    counts = photons * e * area / power / 2  # at least half the deposits are direct, equal-power photons
+    ok = np.abs(e / expected - 1) < 5 / np.sqrt(counts) + 0.04
+    assert ok.mean() > 0.999, ok.mean()
+
+
+@pytest.mark.parametrize("survival", ["MAX", "MEAN"])
+def test_closed_box_energy_balance(survival):
+    albedo = np.array([0.7, 0.5, 0.3])
+    box = box_mesh("box", 1.0, albedo=albedo, emission=0.0)
+    power, colour = 50.0, np.array([1.0, 0.8, 0.6])
+    scene = Scene([box], [PointLight((0.2, 0.1, -0.3), power, colour)])
+    atlas = unwrap(box, 8, 256)
+    maps = [(atlas, rasterize(box, atlas))]
+    rules = TraceRules(survival=survival, seed=4, batch_photons=16384)
+    totals = batch_totals(scene, rules, 40 * 16384, maps)
+    # every photon ends on a wall, each wall reflects ρ of what reaches it: Σ flux = Φ / (1 − ρ) per channel
+    assert_mean_within(totals, power * colour / (1 - albedo))
+
+
+def test_roulette_rule_does_not_change_physical_means():
+    albedo = np.array([0.9, 0.2, 0.5])
+    box = box_mesh("box", 1.0, albedo=albedo, emission=0.0)
+    scene = Scene([box], [PointLight((0, 0, 0.5), 10.0)])
+    atlas = unwrap(box, 4, 64)
+    maps = [(atlas, rasterize(box, atlas))]
+    means = []
+    for survival in ("MAX", "MEAN"):
+        totals = batch_totals(scene, TraceRules(survival=survival, seed=5, batch_photons=16384), 30 * 16384, maps)
+        means.append((totals.mean(axis=0), totals.std(axis=0, ddof=1) / np.sqrt(len(totals))))
+    (m1, s1), (m2, s2) = means
+    assert np.all(np.abs(m1 - m2) < 5 * np.hypot(s1, s2)), (m1, m2)
+    # and the paper's rule without reweighting would not: it loses energy at every bounce
+    paper = batch_totals(scene, TraceRules(method="PAPER", seed=5, batch_photons=16384), 4 * 16384, maps)
+    assert paper.mean(axis=0)[0] < 0.5 * m1[0] / 10.0
+
+
+def test_flux_is_conserved_from_deposit_to_tally():
+    box = box_mesh("box", 1.0, albedo=0.6, emission=0.0)
+    outside = quad_mesh("unbaked", (0, 0, -0.5), 0.3, 0.3, albedo=0.5, emission=0.0, bake=False)
+    scene = Scene([box, outside], [PointLight((0, 0, 0.2), 10.0)])
+    atlas = unwrap(box, 16, 256)
+    plan = TracePlan.build(scene, [(atlas, rasterize(box, atlas)), None], TraceRules(seed=6))
+    tally = FluxTally.empty(plan.texel_count)
+    PhotonTracer(plan).trace_batch(0, 100_000, tally)
+    np.testing.assert_allclose(tally.flux.sum(axis=0), tally.deposited, rtol=1e-9)
+    assert tally.flux[-1].sum() > 0  # the unbaked quad received flux too, in the dummy texel
+    assert np.all(tally.flux[:-1][~plan.covered[:-1]] == 0), "flux landed in texels without surface"
+
+
+def test_paper_mode_brightest_texel_is_one_per_channel():
+    box = box_mesh("box", 1.0, albedo=(0.8, 0.4, 0.2), emission=0.0)
+    floor = quad_mesh("floor", (0, 0, -0.9), 0.5, 0.5, albedo=(0.2, 0.9, 0.4), emission=0.0)
+    scene = Scene([box, floor], [PointLight((0, 0, 0.5), 10.0, (1.0, 0.9, 0.7))])
+    result = bake(scene, BakeSettings(photons=200_000, seed=7, workers=1, method="PAPER", texels_per_metre=8))
+    peak = np.max([lm.pixels[lm.covered].max(axis=0) for lm in result.lightmaps], axis=0)
+    np.testing.assert_array_equal(peak, np.ones(3, np.float32))
+
+
+def paper_two_plane_deposits(rho_floor, rho_ceiling, hits=40):
+    """Expected paper-mode deposit per photon on floor and ceiling for a collimated beam hitting the floor at
+    normal incidence between two infinite parallel planes.
+
+    Hit k+1 deposits c_k·ρ_{k+1}, with c_k = ρ_1…ρ_k·cosθ_1…cosθ_{k−1} (θ_i: the cosine-distributed incidence
+    angles after the first hit) and the photon reaches it with probability c_1·…·c_k. So cosθ_i appears
+    k − i + 1 times, and with E[cos^m θ] = 2/(m + 2) for a cosine-distributed direction,
+    E[deposit_{k+1}] = Π_{j≤k}(ρ_1…ρ_j)·(ρ_1…ρ_k)·ρ_{k+1}·Π_{i=1}^{k−1} 2/(k − i + 3)."""
+    rho = [rho_floor if k % 2 == 0 else rho_ceiling for k in range(hits + 1)]  # rho[0]: first hit (floor)
+    floor = ceiling = 0.0
+    for k in range(hits):  # deposit at hit k+1, after k survivals
+        prefix = np.cumprod(rho[:k])  # ρ_1…ρ_j for j = 1..k
+        value = np.prod(prefix) * (prefix[-1] if k else 1.0) * rho[k]
+        value *= np.prod([2.0 / (k - i + 3) for i in range(1, k)])
+        if k % 2 == 0:
+            floor += value
+        else:
+            ceiling += value
+    return floor, ceiling
+
+
+def test_paper_mode_follows_the_papers_decay_rule_between_two_planes():
+    rho_floor, rho_ceiling, gap = 0.8, 0.6, 0.1
+    floor = quad_mesh("floor", (0, 0, 0), 20.0, 20.0, albedo=rho_floor, emission=0.0, resolution=64)
+    ceiling = quad_mesh("ceiling", (0, 0, gap), 20.0, 20.0, facing_up=False, albedo=rho_ceiling, emission=0.0,
+                        resolution=64)
+    for mesh in (floor, ceiling):
+        mesh.lightmap_uv = planar_uv(mesh, 20.0)
+    beam = SpotLight((0, 0, gap * 0.99), (0, 0, -1), 1.0, cone_angle_rad=np.radians(0.5), blend=0.0)
+    photons = 400_000
+    result = bake(Scene([floor, ceiling], [beam]),
+                  BakeSettings(photons=photons, seed=8, workers=1, method="PAPER"))
+    flux = [(lm.pixels[..., 0].astype(np.float64) * lm.texel_area_m2).sum() for lm in result.lightmaps]
+    expected_floor, expected_ceiling = paper_two_plane_deposits(rho_floor, rho_ceiling)
+    # the ratio survives the per-channel normalization; σ from the photon count (≈ binomial survival of the
+    # first bounce, p = ρ_floor): the ceiling flux is a mean over N photons of a 0/ρ-valued variable
+    ratio, expected = flux[1] / flux[0], expected_ceiling / expected_floor
+    sigma = expected * np.sqrt((1 - rho_floor) / (rho_floor * photons)) * 1.5
+    assert abs(ratio - expected) < 5 * sigma + 0.005 * expected, (ratio, expected)

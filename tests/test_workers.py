@@ -1,0 +1,79 @@
+"""Worker processes: determinism across worker counts, failures, cancellation, and the bpy-free engine."""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from analytic_scenes import box_mesh
+from photon_bake.engine import workers
+from photon_bake.engine.bake import BakeJob, BakeSettings, bake
+from photon_bake.engine.errors import BakeCancelled, WorkerError
+from photon_bake.engine.scene import PointLight, Scene
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+def small_scene():
+    box = box_mesh("box", 1.0, albedo=(0.7, 0.6, 0.5), emission=0.0)
+    return Scene([box], [PointLight((0.1, 0.2, 0.3), 20.0)])
+
+
+def test_same_seed_gives_the_same_maps_with_one_and_two_workers():
+    settings = dict(photons=150_000, seed=11, texels_per_metre=8, batch_photons=16384)
+    one = bake(small_scene(), BakeSettings(workers=1, **settings)).lightmaps[0].pixels
+    two = bake(small_scene(), BakeSettings(workers=2, **settings)).lightmaps[0].pixels
+    np.testing.assert_allclose(one, two, rtol=1e-5, atol=1e-7)
+
+
+def test_different_seeds_give_different_noise():
+    settings = dict(photons=100_000, texels_per_metre=8, workers=1, batch_photons=16384)
+    a = bake(small_scene(), BakeSettings(seed=1, **settings)).lightmaps[0]
+    b = bake(small_scene(), BakeSettings(seed=2, **settings)).lightmaps[0]
+    assert np.abs(a.pixels - b.pixels)[a.covered].max() > 0
+    # ... but the same estimate: the means agree to a few percent at this photon count
+    assert abs(a.pixels[a.covered].mean() / b.pixels[b.covered].mean() - 1) < 0.05
+
+
+def test_a_failing_worker_becomes_a_clear_error(monkeypatch):
+    monkeypatch.setattr(workers, "_BOOT", "import sys; sys.stderr.write('disk on fire\\n'); sys.exit(3)")
+    with pytest.raises(WorkerError, match=r"exit code 3:\ndisk on fire"):
+        bake(small_scene(), BakeSettings(photons=10_000, workers=2, texels_per_metre=4))
+
+
+def test_a_worker_killed_mid_bake_becomes_an_error_not_a_hang(monkeypatch):
+    monkeypatch.setattr(workers, "_BOOT", "import os, signal; os.kill(os.getpid(), signal.SIGKILL)")
+    started = time.monotonic()
+    with pytest.raises(WorkerError, match="exit code -9"):
+        bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_metre=4))
+    assert time.monotonic() - started < 30
+
+
+def test_cancel_stops_the_workers_promptly():
+    job = BakeJob(small_scene(), BakeSettings(photons=50_000_000, workers=2, texels_per_metre=4,
+                                             batch_photons=16384))
+    job.start()
+    deadline = time.monotonic() + 60
+    while job.fraction < 0.12 and time.monotonic() < deadline:  # wait until tracing has started
+        time.sleep(0.05)
+    cancelled_at = time.monotonic()
+    job.cancel()
+    with pytest.raises(BakeCancelled):
+        job.result(timeout=30)
+    assert time.monotonic() - cancelled_at < 10
+    assert not any(t.name == "photon_bake" for t in threading.enumerate())
+
+
+def test_engine_imports_no_bpy():
+    code = ("import sys; import photon_bake.engine.bake, photon_bake.engine.worker, photon_bake.engine.cornell_box;"
+            "assert 'bpy' not in sys.modules, 'bpy was imported'")
+    subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)
+    offenders = [p.name for p in (REPO / "photon_bake" / "engine").glob("*.py")
+                 if any(line.strip().startswith(("import bpy", "from bpy")) for line in p.read_text().splitlines())]
+    assert offenders == []

@@ -125,7 +125,7 @@ def test_point_light_in_closed_sphere_gives_flux_over_one_minus_albedo():
     assert abs(total / (power / (1 - albedo)) - 1) < 5 * np.sqrt(albedo) / np.sqrt(photons)
     # each texel: E ≈ Φ/(4πr²)/(1 − ρ); the inscribed polyhedron's faces are up to 1.5 % closer than r
     expected = power / (4 * np.pi * radius**2) / (1 - albedo)
-    counts = photons * e * area / power / 2  # at least half the deposits are direct, equal-power photons
+    counts = photons * expected * area / power / 2  # at least half the deposits are direct, equal-power photons
     ok = np.abs(e / expected - 1) < 5 / np.sqrt(counts) + 0.04
     assert ok.mean() > 0.999, ok.mean()
 

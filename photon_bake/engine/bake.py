@@ -1,4 +1,4 @@
-"""The bake as a row of named passes: validate → unwrap → rasterize → trace → normalize → dilate.
+"""The bake as a row of named passes: validate → unwrap (with exact texel areas) → trace → normalize → dilate.
 
 ``bake(scene, settings)`` runs them synchronously (scripts, the CLI, tests); ``BakeJob`` runs the same function on
 a background thread for Blender's modal operator. Tracing happens in worker processes either way.
@@ -19,11 +19,9 @@ from .dilate import dilate
 from .errors import BakeCancelled, BakeError
 from .lights import LightSources
 from .normalize import paper_lightmaps, physical_lightmaps
-from .rasterize import rasterize
 from .scene import Scene
 from .tracer import METHODS, SURVIVAL_RULES, TracePlan, TraceRules
-from .unwrap import unwrap
-from .workers import default_worker_count, trace_in_workers
+from .workers import default_worker_count, layout_in_workers, trace_in_workers
 
 # float64 flux per worker and for the merge, areas, coverage, output and dilation copies: bytes per texel
 _BYTES_PER_TEXEL = 24 * 3 + 8 + 1 + 12 * 3
@@ -152,43 +150,38 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     workers = settings.workers or default_worker_count()
     seconds = {}
 
-    # -- unwrap: one atlas per baked object ---------------------------------------------------------------------
-    start = time.perf_counter()
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
-    atlases = {}
-    for n, i in enumerate(baked):
-        bar.report(0.05 * n / len(baked), f"Unwrapping {scene.objects[i].name}")
-        try:
-            atlases[i] = unwrap(scene.objects[i], settings.texels_per_metre, settings.max_resolution,
-                                settings.padding_texels)
-        except ValueError as error:
-            raise BakeError(str(error)) from error
-    seconds["unwrap"] = time.perf_counter() - start
-    texels = sum(a.width * a.height for a in atlases.values())
-    _check_memory(texels, workers)
-
-    # -- rasterize: exact world area of every texel --------------------------------------------------------------
-    start = time.perf_counter()
-    grids = {}
-    for i in baked:
-        bar.report(0.05 + 0.05 * len(grids) / len(baked), f"Measuring texels of {scene.objects[i].name}")
-        grids[i] = rasterize(scene.objects[i], atlases[i])
-    seconds["rasterize"] = time.perf_counter() - start
-
-    # -- trace: photons in worker processes ----------------------------------------------------------------------
-    start = time.perf_counter()
-    rules = TraceRules(settings.method, settings.survival, settings.max_bounces, settings.seed,
-                       settings.batch_photons)
-    plan = TracePlan.build(scene, [(atlases[i], grids[i]) if i in grids else None
-                                   for i in range(len(scene.objects))], rules)
-    bar.report(0.1, "Tracing photons")
-
-    def traced(done: int, total: int) -> None:
-        bar.report(0.1 + 0.85 * done / total, f"Tracing photons: {done:,} / {total:,}")
-
     with tempfile.TemporaryDirectory(prefix="photon_bake_job_") as job_dir:
+        # -- unwrap: one xatlas atlas per baked object and the exact world area of every texel (workers) ------
+        start = time.perf_counter()
+        bar.report(0.0, "Unwrapping")
+
+        def laid_out(done: int, total: int) -> None:
+            bar.report(0.1 * done / total, f"Unwrapped {done} of {total} objects")
+
+        options = {"texels_per_metre": settings.texels_per_metre, "max_resolution": settings.max_resolution,
+                   "padding_texels": settings.padding_texels}
+        layouts = layout_in_workers([scene.objects[i] for i in baked], options, workers, job_dir, laid_out,
+                                    bar.cancel)
+        atlases = {i: atlas for i, (atlas, _) in zip(baked, layouts)}
+        grids = {i: grid for i, (_, grid) in zip(baked, layouts)}
+        seconds["unwrap"] = time.perf_counter() - start
+        texels = sum(a.width * a.height for a in atlases.values())
+        _check_memory(texels, workers)
+
+        # -- trace: photons in worker processes -------------------------------------------------------------
+        start = time.perf_counter()
+        rules = TraceRules(settings.method, settings.survival, settings.max_bounces, settings.seed,
+                           settings.batch_photons)
+        plan = TracePlan.build(scene, [(atlases[i], grids[i]) if i in grids else None
+                                       for i in range(len(scene.objects))], rules)
+        bar.report(0.1, "Tracing photons")
+
+        def traced(done: int, total: int) -> None:
+            bar.report(0.1 + 0.85 * done / total, f"Tracing photons: {done:,} / {total:,}")
+
         tally = trace_in_workers(plan, settings.photons, workers, job_dir, traced, bar.cancel)
-    seconds["trace"] = time.perf_counter() - start
+        seconds["trace"] = time.perf_counter() - start
 
     # -- normalize: flux → E/π (physical) or the paper's per-channel scaling ------------------------------------
     start = time.perf_counter()

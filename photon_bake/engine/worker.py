@@ -1,8 +1,13 @@
-"""Entry point of a tracing worker process (no bpy): trace some batches of a saved ``TracePlan``.
+"""Entry point of a worker process (no bpy): one task of a bake, on files in a job folder.
 
-Started by ``workers.start_worker`` as ``python -I -c <boot> <paths> plan.npz tally.npz photons batch,batch,...``.
-Progress goes to stdout as one JSON object per line (``{"batch": i, "photons": n, "segments": s}``), the final
-tally to ``tally.npz``; any failure ends the process with a non-zero exit code and a traceback on stderr.
+Started by ``workers`` as ``python -I -c <boot> <paths> TASK ARGS...``:
+
+* ``layout meshes.npz OUT_DIR i,j,...``: unwrap and rasterize objects i, j, ... (``layout_meshes`` wrote the
+  file), writing ``OUT_DIR/layout_<i>.npz`` each;
+* ``trace plan.npz tally.npz PHOTONS b,c,...``: trace batches b, c, ... of a saved ``TracePlan``.
+
+Progress goes to stdout as one JSON object per line; any failure ends the process with a non-zero exit code and a
+traceback on stderr.
 """
 
 from __future__ import annotations
@@ -10,20 +15,48 @@ from __future__ import annotations
 import json
 import sys
 
+from .layout import load_meshes, save_layout
 from .tracer import FluxTally, PhotonTracer, TracePlan, batch_sizes
 
 
-def main(argv: list[str]) -> int:
-    plan_path, tally_path, photons, batches = argv
+def _indices(text: str) -> list[int]:
+    return [int(i) for i in text.split(",") if i]
+
+
+def layout_task(meshes_path: str, out_dir: str, objects: str) -> None:
+    from .rasterize import rasterize
+    from .unwrap import unwrap
+
+    meshes, options = load_meshes(meshes_path)
+    for i in _indices(objects):
+        try:
+            atlas = unwrap(meshes[i], options["texels_per_metre"], options["max_resolution"],
+                           options["padding_texels"])
+        except ValueError as error:  # bad input: the message is for the user
+            print(json.dumps({"object": i, "error": str(error)}), flush=True)
+            return
+        save_layout(f"{out_dir}/layout_{i}.npz", atlas, rasterize(meshes[i], atlas))
+        print(json.dumps({"object": i}), flush=True)
+
+
+def trace_task(plan_path: str, tally_path: str, photons: str, batches: str) -> None:
     plan = TracePlan.load(plan_path)
     tracer = PhotonTracer(plan)
     sizes = batch_sizes(int(photons), plan.rules.batch_photons)
     tally = FluxTally.empty(plan.texel_count)
-    for batch in (int(b) for b in batches.split(",") if b):
+    for batch in _indices(batches):
         before = tally.segments
         tracer.trace_batch(batch, sizes[batch], tally)
         print(json.dumps({"batch": batch, "photons": sizes[batch], "segments": tally.segments - before}),
               flush=True)
     tally.save(tally_path)
+
+
+TASKS = {"layout": layout_task, "trace": trace_task}
+
+
+def main(argv: list[str]) -> int:
+    task, *args = argv
+    TASKS[task](*args)
     print(json.dumps({"done": True, "bpy_loaded": "bpy" in sys.modules}), flush=True)
     return 0

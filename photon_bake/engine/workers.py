@@ -83,26 +83,18 @@ class _Worker:
         return WorkerError(f"photon worker {self.index} failed with exit code {self.process.returncode}:\n{tail}")
 
 
-def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
-                     progress: Callable[[int, int], None] | None = None,
-                     cancel: Callable[[], bool] | None = None) -> FluxTally:
-    """Trace ``photons`` photons of ``plan`` in ``workers`` processes (working files in ``job_dir``).
-
-    ``progress(photons_done, photons)`` is called as batches finish; when ``cancel()`` turns true the workers are
-    terminated and ``BakeCancelled`` is raised. A worker that fails raises ``WorkerError``."""
-    sizes = batch_sizes(photons, plan.rules.batch_photons)
-    workers = max(1, min(workers, len(sizes)))
-    plan_path = os.path.join(job_dir, "plan.npz")
-    plan.save(plan_path)
+def _run_pool(worker_args: list[list[str]], job_dir: str, on_event: Callable[[int, dict], None],
+              cancel: Callable[[], bool] | None) -> None:
+    """Run one worker per argument list until all have finished; ``on_event(worker, event)`` gets each JSON
+    line they print. Raises ``BakeCancelled`` when ``cancel()`` turns true and ``WorkerError`` when a worker
+    fails; in every case all workers are stopped before it returns."""
     events: queue.Queue = queue.Queue()
     pool = []
     try:
-        for k in range(workers):
-            batches = ",".join(str(b) for b in range(k, len(sizes), workers))
-            pool.append(_Worker(k, [plan_path, os.path.join(job_dir, f"tally_{k}.npz"), photons, batches],
-                                job_dir, events))
-        done_photons, finished = 0, set()
-        while len(finished) < workers:
+        for k, args in enumerate(worker_args):
+            pool.append(_Worker(k, args, job_dir, events))
+        finished = set()
+        while len(finished) < len(pool):
             if cancel is not None and cancel():
                 raise BakeCancelled("bake cancelled")
             try:
@@ -115,15 +107,67 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
                 if worker.process.returncode != 0:
                     raise worker.failure()
                 finished.add(index)
-            elif "photons" in event:
-                done_photons += event["photons"]
-                if progress is not None:
-                    progress(done_photons, photons)
             elif event.get("bpy_loaded"):
                 raise WorkerError(f"photon worker {index} imported bpy; the engine must stay bpy-free")
+            elif not event.get("done"):
+                on_event(index, event)
     finally:
         for worker in pool:
             worker.stop()
+
+
+def _deal(count: int, workers: int) -> list[str]:
+    """Round-robin shares of ``count`` items for ``workers`` workers, as comma-separated index lists."""
+    return [",".join(str(i) for i in range(k, count, workers)) for k in range(workers)]
+
+
+def layout_in_workers(objects: list, options: dict, workers: int, job_dir: str,
+                      progress: Callable[[int, int], None] | None = None,
+                      cancel: Callable[[], bool] | None = None) -> list:
+    """Unwrap and rasterize every ``MeshObject`` of ``objects`` in up to ``workers`` processes.
+
+    ``options``: ``texels_per_metre``, ``max_resolution``, ``padding_texels``. Returns ``(Atlas, TexelGrid)`` per
+    object. An object the unwrap rejects raises ``BakeError`` with its message."""
+    from .errors import BakeError
+    from .layout import load_layout, save_meshes
+
+    meshes_path = os.path.join(job_dir, "meshes.npz")
+    save_meshes(meshes_path, objects, options)
+    workers = max(1, min(workers, len(objects)))
+    done = []
+
+    def on_event(_worker: int, event: dict) -> None:
+        if "error" in event:
+            raise BakeError(event["error"])
+        done.append(event["object"])
+        if progress is not None:
+            progress(len(done), len(objects))
+
+    _run_pool([["layout", meshes_path, job_dir, share] for share in _deal(len(objects), workers)], job_dir,
+              on_event, cancel)
+    return [load_layout(os.path.join(job_dir, f"layout_{i}.npz")) for i in range(len(objects))]
+
+
+def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
+                     progress: Callable[[int, int], None] | None = None,
+                     cancel: Callable[[], bool] | None = None) -> FluxTally:
+    """Trace ``photons`` photons of ``plan`` in ``workers`` processes (working files in ``job_dir``).
+
+    ``progress(photons_done, photons)`` is called as batches finish; when ``cancel()`` turns true the workers are
+    terminated and ``BakeCancelled`` is raised. A worker that fails raises ``WorkerError``."""
+    sizes = batch_sizes(photons, plan.rules.batch_photons)
+    workers = max(1, min(workers, len(sizes)))
+    plan_path = os.path.join(job_dir, "plan.npz")
+    plan.save(plan_path)
+    done = [0]
+
+    def on_event(_worker: int, event: dict) -> None:
+        done[0] += event["photons"]
+        if progress is not None:
+            progress(done[0], photons)
+
+    _run_pool([["trace", plan_path, os.path.join(job_dir, f"tally_{k}.npz"), photons, share]
+               for k, share in enumerate(_deal(len(sizes), workers))], job_dir, on_event, cancel)
     tally = FluxTally.empty(plan.texel_count)
     for k in range(workers):
         try:

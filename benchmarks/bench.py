@@ -1,0 +1,150 @@
+"""Engine benchmark: bakes the Cornell box and the Japanese classroom (103 832 triangles) and prints figures.
+
+For each scene, from one run: wall time per pass, ray segments per second of the photon tracer in one process,
+raw embreex rays per second on the very same rays (same triangles, same batch size), their ratio, photons per
+second with one worker and with all workers, and peak memory. The last line is JSON:
+``tracer_efficiency``, ``worker_scaling``, ``peak_rss_mb``, ``texels`` (of the large scene) and every figure per
+scene. Usage: ``make bench`` (or ``python benchmarks/bench.py [--photons N] [--scenes DIR]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import resource
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(REPO), str(REPO / "benchmarks")]
+
+from glb_scene import load_glb  # noqa: E402
+from photon_bake.engine.bake import BakeSettings, bake  # noqa: E402
+from photon_bake.engine.cornell_box import cornell_box_scene  # noqa: E402
+from photon_bake.engine.rasterize import rasterize  # noqa: E402
+from photon_bake.engine.tracer import FluxTally, PhotonTracer, TracePlan, TraceRules  # noqa: E402
+from photon_bake.engine.unwrap import unwrap  # noqa: E402
+from photon_bake.engine.workers import default_worker_count, trace_in_workers  # noqa: E402
+
+
+def peak_rss_mb() -> tuple[float, float]:
+    """Peak resident memory of this process and of its largest child so far, MiB (Linux reports KiB)."""
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    return own, child
+
+
+class RecordingEmbree:
+    """Wraps an Embree scene, keeping a copy of the first rays cast through it."""
+
+    def __init__(self, scene, keep: int):
+        self.scene, self.keep, self.rays = scene, keep, []
+
+    def run(self, origin, direction, output=1):
+        if len(self.rays) < self.keep:
+            self.rays.append((origin.copy(), direction.copy()))
+        return self.scene.run(origin, direction, output=output)
+
+
+def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 3) -> dict:
+    """Segments/s of the tracer vs raw ``embree.run`` on the same rays, measured alternately; medians."""
+    tracer = PhotonTracer(plan)
+    recorder = RecordingEmbree(tracer.embree, keep=40)
+    tracer.embree = recorder
+    tracer.trace_batch(0, min(photons, 200_000), FluxTally.empty(plan.texel_count))  # warm-up and ray capture
+    tracer.embree = recorder.scene
+    rays = recorder.rays
+    ray_count = sum(len(o) for o, _ in rays)
+    traced, raw = [], []
+    for r in range(rounds):
+        tally = FluxTally.empty(plan.texel_count)
+        start = time.perf_counter()
+        tracer.trace_batch(r + 1, photons, tally)
+        traced.append(tally.segments / (time.perf_counter() - start))
+        start = time.perf_counter()
+        for origin, direction in rays:
+            recorder.scene.run(origin, direction, output=1)
+        raw.append(ray_count / (time.perf_counter() - start))
+    seg, ray = float(np.median(traced)), float(np.median(raw))
+    return {"tracer_segments_per_s": seg, "raw_embree_rays_per_s": ray, "tracer_efficiency": seg / ray,
+            "segments_per_photon": tally.segments / photons, "batch_rays": tracer.wavefront}
+
+
+def photons_per_second(plan: TracePlan, photons: int, workers: int) -> float:
+    with tempfile.TemporaryDirectory(prefix="photon_bake_bench_") as job:
+        start = time.perf_counter()
+        trace_in_workers(plan, photons, workers, job)
+        return photons / (time.perf_counter() - start)
+
+
+def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int) -> dict:
+    print(f"\n== {name}: {len(scene.objects)} objects, {sum(len(o.triangles) for o in scene.objects):,} triangles")
+    result = bake(scene, settings)
+    stats = result.stats
+    for stage, seconds in stats.seconds.items():
+        print(f"  {stage:<10} {seconds:8.2f} s")
+    print(f"  texels     {stats.texels:,}   photons {stats.photons:,}   segments {stats.ray_segments:,}")
+
+    maps = []
+    for obj in scene.objects:
+        if obj.bake:
+            atlas = unwrap(obj, settings.texels_per_metre, settings.max_resolution, settings.padding_texels)
+            maps.append((atlas, rasterize(obj, atlas)))
+        else:
+            maps.append(None)
+    plan = TracePlan.build(scene, maps, TraceRules(seed=1, batch_photons=settings.batch_photons))
+    eff = tracer_efficiency(plan, efficiency_photons)
+    print(f"  tracer     {eff['tracer_segments_per_s'] / 1e6:6.2f} M segments/s (1 process, "
+          f"{eff['segments_per_photon']:.2f} segments/photon)")
+    print(f"  embreex    {eff['raw_embree_rays_per_s'] / 1e6:6.2f} M rays/s on the same rays, batches of "
+          f"{eff['batch_rays']}")
+    print(f"  ratio      {eff['tracer_efficiency']:.3f}")
+    workers = default_worker_count()
+    one = photons_per_second(plan, settings.photons, 1)
+    all_ = photons_per_second(plan, settings.photons, workers)
+    print(f"  photons/s  {one / 1e6:.2f} M with 1 worker, {all_ / 1e6:.2f} M with {workers} workers "
+          f"(×{all_ / one:.2f})")
+    own, child = peak_rss_mb()
+    peak = own + workers * child
+    print(f"  peak RSS   {own:.0f} MiB main process, {child:.0f} MiB largest worker, "
+          f"{peak:.0f} MiB with {workers} workers")
+    return {"texels": stats.texels, "seconds": stats.seconds, **eff, "photons_per_s_1_worker": one,
+            "photons_per_s_all_workers": all_, "workers": workers, "worker_scaling": all_ / one,
+            "peak_rss_mb": peak, "triangles": int(sum(len(o.triangles) for o in scene.objects))}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--photons", type=int, default=4_000_000, help="photons per bake (default 4 M)")
+    parser.add_argument("--scenes", default=str(REPO.parent / "shared" / "scenes"),
+                        help="folder of the shared test scenes")
+    args = parser.parse_args(argv)
+    print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, numpy {np.__version__}")
+    figures = {}
+    figures["cornell_box"] = run_scene(
+        "Cornell box", cornell_box_scene(),
+        BakeSettings(photons=args.photons, texels_per_metre=200, max_resolution=256), 1_000_000)
+    classroom = pathlib.Path(args.scenes) / "japanese-classroom" / "japanese_classroom.glb"
+    if not classroom.exists():
+        print(f"error: {classroom} not found (pass --scenes)", file=sys.stderr)
+        return 1
+    scene = load_glb(str(classroom))
+    for obj in scene.objects:
+        obj.bake = obj.name != "Floor_035"  # the 221 m outdoor ground quad only occludes
+    scene.world_radiance = np.array([0.3, 0.35, 0.45])  # stands in for the sunsky's sky
+    figures["japanese_classroom"] = run_scene(
+        "Japanese classroom", scene,
+        BakeSettings(photons=args.photons, texels_per_metre=40, max_resolution=1024), 1_000_000)
+    big = figures["japanese_classroom"]
+    print(json.dumps({"tracer_efficiency": big["tracer_efficiency"], "worker_scaling": big["worker_scaling"],
+                      "peak_rss_mb": big["peak_rss_mb"], "texels": big["texels"], "scenes": figures}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,187 @@
+"""Lightmap UVs for one object: the user's own UV layer, or an xatlas unwrap packed to a texel density.
+
+xatlas's own "fit this resolution" estimate is far off (a 128² request can give 170 × 144), so sizes are met here:
+the charts are computed once from the mesh (the slow part, ~1 min for 150 k triangles), then, when the atlas must
+fit a size, only the resulting UV charts are re-packed by xatlas at smaller or larger scales (fast), keeping
+``padding_texels`` of gutter exact in the final texels.
+
+Triangles xatlas leaves out of every chart (zero area) get all three UVs at the UV centroid of a charted
+neighbour (a triangle sharing a vertex, else any charted one): they carry no area, and any lookup lands in a
+covered texel next to them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import xatlas
+
+from .scene import MeshObject
+
+MIN_SIZE = 4
+"""Smallest lightmap width or height in texels."""
+
+UV_TOLERANCE = 1e-6
+"""How far user UVs may stray outside [0, 1] (float rounding) before they are an error; within it they are clamped."""
+
+FIT_TRIES = 8
+"""How many re-packs may be tried to fit the charts into a size."""
+
+_FILLED_ENOUGH = 0.95
+_NO_CHART = 0xFFFFFFFF
+
+
+@dataclass
+class Atlas:
+    """One object's lightmap layout: ``width`` × ``height`` texels and ``uv`` (T, 3, 2) float32 per-corner UVs in
+    [0, 1] (V up: v = 0 is the bottom row, row 0 of the [y, x] arrays)."""
+
+    width: int
+    height: int
+    uv: np.ndarray
+
+
+def unwrap(mesh: MeshObject, texels_per_metre: float, max_resolution: int, padding_texels: int = 2) -> Atlas:
+    """Lay out ``mesh``'s lightmap.
+
+    With ``mesh.lightmap_uv`` the user's UVs are used as they are, on a square map of ``mesh.resolution`` texels,
+    or (resolution 0) of the size that gives ``texels_per_metre`` on average, clamped to [MIN_SIZE, max_resolution].
+    Otherwise xatlas unwraps the mesh with charts ``padding_texels`` apart (plus bilinear margins): at
+    ``texels_per_metre`` (width ≠ height allowed), scaled down to fit ``max_resolution`` × ``max_resolution`` when
+    larger, or exactly ``mesh.resolution`` × ``mesh.resolution`` when that is set (it overrides max_resolution).
+
+    Raises ValueError, naming the object, for unusable input: no faces, NaN/infinite positions, zero total area,
+    bad UVs, or charts that cannot fit the requested size.
+    """
+    _check_input(mesh, texels_per_metre, max_resolution, padding_texels)
+    if mesh.lightmap_uv is not None:
+        return _existing_uv(mesh, texels_per_metre, max_resolution)
+    return _xatlas_unwrap(mesh, texels_per_metre, max_resolution, padding_texels)
+
+
+def _check_input(mesh: MeshObject, texels_per_metre: float, max_resolution: int, padding_texels: int) -> None:
+    name = mesh.name
+    if not (math.isfinite(texels_per_metre) and texels_per_metre > 0):
+        raise ValueError(f"Object '{name}': texels per metre must be positive, not {texels_per_metre}.")
+    if max_resolution < MIN_SIZE:
+        raise ValueError(f"Object '{name}': the maximum resolution must be at least {MIN_SIZE}, not {max_resolution}.")
+    if padding_texels < 0:
+        raise ValueError(f"Object '{name}': padding must be zero or more texels, not {padding_texels}.")
+    if 0 < mesh.resolution < MIN_SIZE or mesh.resolution < 0:
+        raise ValueError(f"Object '{name}': lightmap resolution {mesh.resolution} is too small; use 0 (automatic) "
+                         f"or at least {MIN_SIZE}.")
+    if len(mesh.triangles) == 0:
+        raise ValueError(f"Object '{name}' has no faces: remove it from the bake or give it geometry.")
+    if mesh.triangles.min() < 0 or mesh.triangles.max() >= len(mesh.positions):
+        raise ValueError(f"Object '{name}' has triangles that index missing vertices.")
+    if not np.isfinite(mesh.positions).all():
+        raise ValueError(f"Object '{name}' has vertices with NaN or infinite coordinates: fix or delete them.")
+    if not mesh.triangle_areas().sum() > 0:
+        raise ValueError(f"Object '{name}' has zero surface area: every face is degenerate.")
+
+
+def _existing_uv(mesh: MeshObject, texels_per_metre: float, max_resolution: int) -> Atlas:
+    """The user's UV layer, validated, on a square map."""
+    uv = mesh.lightmap_uv
+    if not np.isfinite(uv).all():
+        raise ValueError(f"Object '{mesh.name}': its lightmap UV layer has NaN or infinite coordinates; fix the UV "
+                         "map or let photon_bake unwrap the object.")
+    lo, hi = uv.reshape(-1, 2).min(axis=0), uv.reshape(-1, 2).max(axis=0)
+    if lo.min() < -UV_TOLERANCE or hi.max() > 1 + UV_TOLERANCE:
+        raise ValueError(f"Object '{mesh.name}': its lightmap UVs reach outside [0, 1] (u {lo[0]:.4g} to {hi[0]:.4g}, "
+                         f"v {lo[1]:.4g} to {hi[1]:.4g}); pack the UV islands into the unit square "
+                         "(UV > Pack Islands) or let photon_bake unwrap the object.")
+    uv = np.clip(uv, 0.0, 1.0).astype(np.float32)
+    size = mesh.resolution
+    if size == 0:
+        d = uv.astype(np.float64)
+        e1, e2 = d[:, 1] - d[:, 0], d[:, 2] - d[:, 0]
+        uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+        if uv_area <= 0:
+            raise ValueError(f"Object '{mesh.name}': its lightmap UVs have zero area (every face is collapsed to a "
+                             "point or line); unwrap the UV map or let photon_bake unwrap the object.")
+        density = math.sqrt(mesh.triangle_areas().sum() / uv_area) * texels_per_metre
+        size = int(np.clip(math.ceil(density), MIN_SIZE, max_resolution))
+    return Atlas(size, size, uv)
+
+
+def _xatlas_unwrap(mesh: MeshObject, texels_per_metre: float, max_resolution: int, padding: int) -> Atlas:
+    """xatlas charts, packed at the texel density or fitted to a size (see ``unwrap``)."""
+    side_m = math.sqrt(mesh.triangle_areas().sum())
+    forced = mesh.resolution
+    # Chart layout does not depend on the scale, so the first pack uses a scale near the final one: this keeps
+    # xatlas from packing a huge atlas that is then scaled down anyway.
+    scale = forced / side_m if forced else min(texels_per_metre, max_resolution / side_m)
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(mesh.positions, mesh.triangles.astype(np.uint32))
+    atlas.generate(xatlas.ChartOptions(), _pack_options(scale, padding))
+    vertex_uv, faces, charted = _read(atlas, mesh.triangles, mesh.name)
+    width, height = atlas.width, atlas.height
+
+    target = forced or (max_resolution if scale < texels_per_metre or max(width, height) > max_resolution else 0)
+    if target:
+        vertex_uv, faces, charted, width, height = _fit(vertex_uv * (width, height), faces, target, padding,
+                                                        mesh.name, atlas.chart_count)
+    uv = _place_uncharted(vertex_uv[faces], charted, mesh.triangles, mesh.name)
+    size = (forced, forced) if forced else (max(width, MIN_SIZE), max(height, MIN_SIZE))
+    uv *= (width / size[0], height / size[1])                # same texel grid, in a larger map
+    return Atlas(size[0], size[1], np.clip(uv, 0.0, 1.0).astype(np.float32))
+
+
+def _pack_options(texels_per_unit: float, padding: int) -> xatlas.PackOptions:
+    options = xatlas.PackOptions()
+    options.texels_per_unit = texels_per_unit
+    options.resolution = 0                                   # one atlas, as large as the scale needs
+    options.padding = padding
+    options.bilinear = True
+    return options
+
+
+def _read(atlas: xatlas.Atlas, faces_in: np.ndarray, name: str):
+    """(vertex UVs (V', 2) float64 normalised, faces (T, 3) uint32 into them, charted (T,) bool) of mesh 0."""
+    vmapping, faces, vertex_uv = atlas[0]
+    if atlas.atlas_count != 1 or not np.array_equal(vmapping[faces], faces_in):
+        raise RuntimeError(f"Object '{name}': xatlas returned {atlas.atlas_count} atlases or reordered the faces.")
+    charted = (atlas.get_mesh_vertex_assignment(0)[1][faces] != _NO_CHART).all(axis=1)
+    return vertex_uv.astype(np.float64), faces, charted
+
+
+def _fit(texel_uv: np.ndarray, faces: np.ndarray, target: int, padding: int, name: str, charts: int):
+    """Re-pack the charts (``texel_uv`` (V', 2) in texels, ``faces`` (T, 3)) to fit target × target texels.
+
+    Padding stays ``padding`` texels whatever the scale, so the scale is found by a few multiplicative steps;
+    the largest scale that fits wins. Returns (vertex UVs, faces, charted, width, height) like ``_read``."""
+    scale = target / max(texel_uv.max(initial=1.0), 1.0)
+    best, best_scale = None, 0.0
+    for _ in range(FIT_TRIES):
+        atlas = xatlas.Atlas()
+        atlas.add_uv_mesh(texel_uv.astype(np.float32), faces)
+        atlas.generate(xatlas.ChartOptions(), _pack_options(scale, padding))
+        longest = max(atlas.width, atlas.height)
+        if longest <= target and scale > best_scale:
+            best, best_scale = (*_read(atlas, faces, name), atlas.width, atlas.height), scale
+            if longest >= _FILLED_ENOUGH * target:
+                break
+        scale *= 0.98 * target / longest
+    if best is None:
+        raise ValueError(f"Object '{name}': its {charts} charts do not fit a {target} × {target} lightmap with "
+                         f"{padding} texels of padding; raise the resolution or lower the padding.")
+    return best
+
+
+def _place_uncharted(uv: np.ndarray, charted: np.ndarray, triangles: np.ndarray, name: str) -> np.ndarray:
+    """Collapse the UVs of triangles outside every chart onto the UV centroid of a charted neighbour."""
+    if charted.all():
+        return uv
+    keep = np.flatnonzero(charted)
+    if len(keep) == 0:
+        raise ValueError(f"Object '{name}' has zero surface area: every face is degenerate.")
+    owner = np.full(int(triangles.max()) + 1, -1)
+    owner[triangles[keep].ravel()] = np.repeat(keep, 3)
+    lost = np.flatnonzero(~charted)
+    neighbour = owner[triangles[lost]].max(axis=1)
+    neighbour[neighbour < 0] = keep[0]
+    uv[lost] = uv[neighbour].mean(axis=1, keepdims=True)
+    return uv

@@ -248,7 +248,7 @@ class PhotonTracer:
                 to_emit -= n
             if origin.shape[1] == 0:
                 break
-            hit = self.embree.run(np.ascontiguousarray(origin.T), np.ascontiguousarray(direction.T), output=1)
+            hit = self.embree.run(_rows_to_points(origin), _rows_to_points(direction), output=1)
             tally.segments += origin.shape[1]
             keep = np.flatnonzero(hit["primID"] >= 0)
             col = np.take(self.table, hit["primID"].take(keep) + 1, axis=0).T  # (16, n) view
@@ -311,6 +311,13 @@ class PhotonTracer:
             before = reduce(power)
             p = np.divide(p, before, out=np.zeros_like(p), where=before > 0)
         return np.minimum(p, np.float32(1))
+
+
+def _rows_to_points(rows: np.ndarray) -> np.ndarray:
+    """(3, n) → C-contiguous (n, 3) for Embree; three strided row copies beat numpy's transposing copy."""
+    points = np.empty((rows.shape[1], 3), np.float32)
+    points[:, 0], points[:, 1], points[:, 2] = rows
+    return points
 
 
 def batch_sizes(photons: int, batch_photons: int) -> list[int]:

@@ -77,6 +77,11 @@ def main(argv) -> int:
         return _fail("bake cancelled")
     except (extract.PrepareError, BakeError) as exc:
         return _fail(str(exc))
+    except Exception as exc:  # an engine bug: traceback on stderr, non-zero exit
+        import traceback
+
+        traceback.print_exc()
+        return _fail(f"unexpected {type(exc).__name__}: {exc}")
     for w in warnings:
         print(f"Photon Bake: warning: {w}", flush=True)
     print(f"Photon Bake: {msg}", flush=True)

@@ -101,6 +101,7 @@ class MaterialReader:
     def __init__(self, warnings: list):
         self.warnings = warnings
         self.cache: dict = {}
+        self.one_sided = False
 
     def warn(self, msg: str):
         if msg not in self.warnings:
@@ -160,6 +161,10 @@ class MaterialReader:
                 parts.append((zero, zero))
             if t == 'ADD_SHADER':
                 return parts[0][0] + parts[1][0], parts[0][1] + parts[1][1]
+            fac_node, fac_out = _follow(node.inputs[0])
+            if fac_node is not None and fac_node.type == 'NEW_GEOMETRY' and fac_out.name == "Backfacing":
+                self.one_sided = True  # the usual one-sided idiom: the front face shows the first shader
+                return parts[0]
             f = min(max(self.scalar(node.inputs[0], what, 0.5), 0.0), 1.0)
             return ((1 - f) * parts[0][0] + f * parts[1][0], (1 - f) * parts[0][1] + f * parts[1][1])
         if t in ('BSDF_TRANSPARENT', 'HOLDOUT'):
@@ -176,6 +181,7 @@ class MaterialReader:
         if key in self.cache:
             return self.cache[key]
         what = f"Material '{mat.name}'"
+        self.one_sided = False
         if mat.use_nodes and mat.node_tree is not None:
             nt = mat.node_tree
             out = nt.get_output_node('CYCLES') or nt.get_output_node('ALL')
@@ -187,6 +193,9 @@ class MaterialReader:
         else:
             res = (np.array(mat.diffuse_color[:3], dtype=np.float64), np.zeros(3))
         res = (np.clip(res[0], 0.0, 1.0), np.maximum(res[1], 0.0))
+        if np.any(res[1] > 0) and not self.one_sided:
+            self.warn(f"{what}: emission is baked from the front face only (Cycles also emits from the back; "
+                      "mix with Geometry ▸ Backfacing to make it one-sided in renders too)")
         self.cache[key] = res
         return res
 

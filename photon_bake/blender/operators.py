@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 import time
+import traceback
 
 import bpy
 
@@ -111,6 +112,10 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
         except (extract.PrepareError, BakeError) as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
+        except Exception as exc:  # an engine bug: say so, with the traceback on stderr, scene unchanged
+            traceback.print_exc()
+            self.report({'ERROR'}, f"Photon Bake failed unexpectedly ({type(exc).__name__}: {exc})")
+            return {'CANCELLED'}
         self._report_warnings(warnings)
         self.report({'INFO'}, msg)
         print(f"Photon Bake: {msg}", flush=True)
@@ -172,7 +177,9 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
             self.report({'WARNING'}, "Bake cancelled; nothing was changed")
             self._end(context)
             return {'CANCELLED'}
-        except (extract.PrepareError, BakeError) as exc:
+        except Exception as exc:
+            if not isinstance(exc, (extract.PrepareError, BakeError)):
+                traceback.print_exc()
             wm.photon_bake_status = f"Failed: {exc}"
             self.report({'ERROR'}, str(exc))
             self._end(context)

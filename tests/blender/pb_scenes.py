@@ -102,3 +102,20 @@ def down():
 
 def tilt(deg):
     return (math.radians(deg), 0.0, 0.0)
+
+
+def one_sided_emitter(name, emission, strength):
+    """An emission material that emits from the front face only (Mix Shader by Geometry ▸ Backfacing), the
+    engine's convention; Cycles' plain Emission shader emits from both sides."""
+    mat = material(name, emission=emission, strength=strength, shader="EMISSION")
+    nt = mat.node_tree
+    em = [n for n in nt.nodes if n.type == 'EMISSION'][0]
+    black = nt.nodes.new("ShaderNodeEmission")
+    black.inputs["Strength"].default_value = 0.0
+    geo = nt.nodes.new("ShaderNodeNewGeometry")
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    nt.links.new(geo.outputs["Backfacing"], mix.inputs[0])
+    nt.links.new(em.outputs[0], mix.inputs[1])
+    nt.links.new(black.outputs[0], mix.inputs[2])
+    nt.links.new(mix.outputs[0], nt.nodes["Material Output"].inputs["Surface"])
+    return mat

@@ -16,6 +16,8 @@ import pytest
 import pb_scenes as S
 from photon_bake.blender import assign, cli, extract
 
+pytestmark = pytest.mark.blender
+
 
 def snapshot():
     """Everything a bake may change, as plain data."""

@@ -1,0 +1,205 @@
+"""End to end with the photon engine: the demo's Cornell box, re-bake, cancel, headless script and CLI."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import runpy
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+import pb_scenes as S
+from photon_bake.blender import assign, cli, extract, operators
+from test_blender_glue import snapshot
+
+pytestmark = pytest.mark.blender
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def load_demo():
+    spec = importlib.util.spec_from_file_location("photon_bake_demo", os.path.join(REPO, "tools", "demo.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def small_scene():
+    S.simple_scene()
+    for ob in bpy.data.objects:
+        if ob.type == 'MESH':
+            ob.photon_bake.resolution = 32
+
+
+def test_demo_cornell_box(empty, tmp_path):
+    """``make demo`` at toy settings: images saved as EXR, UVs written, materials wired, stats filled, PNG."""
+    demo = load_demo()
+    out = tmp_path / "out"
+    assert demo.main(["--out", str(out), "--photons", "100000", "--texels-per-unit", "32", "--workers", "1",
+                      "--size", "48", "--samples", "1"]) == 0
+    assert (out / "cornell_box.blend").is_file() and (out / "cornell_box.png").is_file()
+    bpy.ops.wm.open_mainfile(filepath=str(out / "cornell_box.blend"))
+    s = bpy.context.scene.photon_bake
+    assert s.has_stats and s.stat_photons >= 100000 and s.stat_ray_segments > s.stat_photons
+    assert s.stat_objects == 7 and s.stat_texels > 0 and s.stat_seconds_trace > 0
+    for name in ("floor", "ceiling", "back_wall", "left_wall", "right_wall", "short_block", "tall_block"):
+        ob = bpy.data.objects[name]
+        img = ob.photon_bake.image
+        assert img is not None and img.source == 'FILE' and img.is_float
+        assert os.path.isfile(bpy.path.abspath(img.filepath)) and img.filepath.endswith(".exr")
+        assert [l.name for l in ob.data.uv_layers] == ["PhotonBake"]  # the box has no other UV maps
+        mat = ob.material_slots[0].material
+        assert ob.material_slots[0].link == 'OBJECT' and mat.get("photon_bake_source") == name
+        assert any(n.type == 'TEX_IMAGE' and n.image == img for n in mat.node_tree.nodes)
+        px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
+        img.pixels.foreach_get(px)
+        assert px.reshape(-1, 4)[:, :3].mean() > 0
+    assert bpy.data.objects["light"].photon_bake.image is None
+
+
+def test_rebake_and_clear(empty):
+    small_scene()
+    before = snapshot()
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    first = snapshot()
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    assert snapshot() == first  # the re-bake replaced everything, nothing duplicated
+    assert bpy.ops.photon_bake.clear() == {'FINISHED'}
+    assert snapshot() == before
+
+
+def test_cancel_leaves_scene_unchanged(empty):
+    small_scene()
+    before = snapshot()
+    from photon_bake.engine.errors import BakeCancelled
+
+    calls = []
+
+    def cancel():
+        calls.append(1)
+        return len(calls) > 3  # after the bake has started tracing
+
+    with pytest.raises(BakeCancelled):
+        operators.run_bake(bpy.context, cancel=cancel)
+    assert snapshot() == before and not bpy.context.scene.photon_bake.has_stats
+
+
+def test_operator_error_is_clear(empty):
+    S.plane("Floor")
+    with pytest.raises(RuntimeError, match="no light"):
+        bpy.ops.photon_bake.bake()
+
+
+def test_headless_script_and_cli(empty, tmp_path, monkeypatch, capsys):
+    small_scene()
+    blend = tmp_path / "scene.blend"
+    bpy.context.scene.photon_bake.photons = 20000
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+
+    # blender -b scene.blend --python bake.py -- --photons 30000
+    script = tmp_path / "bake.py"
+    script.write_text(
+        "import sys, bpy\n"
+        "args = sys.argv[sys.argv.index('--') + 1:]\n"
+        "bpy.context.scene.photon_bake.photons = int(args[args.index('--photons') + 1])\n"
+        "bpy.ops.photon_bake.bake()\n"
+        "bpy.ops.wm.save_mainfile()\n")
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    monkeypatch.setattr(sys, "argv", ["blender", "-b", str(blend), "--python", str(script), "--",
+                                      "--photons", "30000"])
+    runpy.run_path(str(script), run_name="__main__")
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    assert bpy.context.scene.photon_bake.stat_photons >= 30000
+    assert bpy.data.objects["Floor"].photon_bake.image is not None
+    assert (tmp_path / "lightmaps").is_dir()
+
+    # blender --command photon_bake scene.blend --photons 40000 --seed 3 --output maps --save
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    rc = cli.main([str(blend), "--photons", "40000", "--seed", "3", "--method", "physical", "--output", "maps",
+                   "--save"])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    assert "Photon Bake:" in out.out and "%" in out.out
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    s = bpy.context.scene.photon_bake
+    assert s.stat_photons >= 40000 and s.seed == 3
+    img = bpy.data.objects["Floor"].photon_bake.image
+    assert os.path.dirname(bpy.path.abspath(img.filepath)) == str(tmp_path / "maps")
+
+    # a failing bake: exit code 1, message on stderr
+    for ob in [o for o in bpy.data.objects if o.type == 'LIGHT']:
+        bpy.data.objects.remove(ob)
+    bpy.ops.wm.save_mainfile()
+    rc = cli.main([str(blend)])
+    assert rc == 1 and "no light" in capsys.readouterr().err
+
+
+def test_packed_when_unsaved(empty):
+    small_scene()
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    for ob in bpy.data.objects:
+        if ob.type == 'MESH':
+            assert ob.photon_bake.image.packed_file is not None
+
+
+def test_shared_mesh_and_material(empty):
+    S.light("POINT", 300.0, location=(0, 0, 3))
+    mat = S.material("Shared", (0.6, 0.6, 0.6))
+    a = S.box("A", mat=mat, location=(-1, 0, 0.5))
+    b = bpy.data.objects.new("B", a.data)
+    b.location = (1, 0, 0.5)
+    bpy.context.scene.collection.objects.link(b)
+    S.plane("Floor", 6.0, mat=S.material("FloorMat"))
+    for ob in (a, b):
+        ob.photon_bake.resolution = 32
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    assert a.photon_bake.image != b.photon_bake.image
+    assert a.material_slots[0].material != b.material_slots[0].material
+
+
+def _drive_modal(job, prepared, first_event):
+    """Run the operator's modal() the way Blender's event loop would (the bpy module never calls invoke())."""
+    import time
+    import types
+
+    op_cls = operators.PHOTONBAKE_OT_bake
+    fake = types.SimpleNamespace(_job=job, _prepared=prepared, _started=time.perf_counter(), _timer=None,
+                                 reports=[])
+    fake.report = lambda kind, msg: fake.reports.append((set(kind), msg))
+    fake._end = lambda ctx: op_cls._end(fake, ctx)
+    operators._state["running"] = job
+    job.start()
+    event = types.SimpleNamespace(type=first_event)
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        res = op_cls.modal(fake, bpy.context, event)
+        if res != {'PASS_THROUGH'}:
+            return res, fake.reports
+        event = types.SimpleNamespace(type='TIMER')
+        time.sleep(0.05)
+    raise AssertionError("modal bake did not finish")
+
+
+def test_modal_progress_cancel_and_finish(empty):
+    from photon_bake.engine.bake import BakeJob
+
+    small_scene()
+    bpy.context.scene.photon_bake.photons = 400_000
+    before = snapshot()
+    prepared = extract.prepare(bpy.context)
+    job = BakeJob(prepared.engine_scene, operators.engine_settings(prepared.settings))
+    res, reports = _drive_modal(job, prepared, 'ESC')
+    assert res == {'CANCELLED'} and any("cancelled" in m for _k, m in reports)
+    assert snapshot() == before and operators._state["running"] is None
+    wm = bpy.context.window_manager
+    assert not wm.photon_bake_running and "Cancelled" in wm.photon_bake_status
+
+    prepared = extract.prepare(bpy.context)
+    job = BakeJob(prepared.engine_scene, operators.engine_settings(prepared.settings))
+    res, reports = _drive_modal(job, prepared, 'TIMER')
+    assert res == {'FINISHED'}, reports
+    assert wm.photon_bake_progress == 1.0 and "Baked 2 lightmap(s)" in wm.photon_bake_status
+    assert bpy.data.objects["Floor"].photon_bake.image is not None

@@ -1,0 +1,175 @@
+"""PHYSICAL lightmaps agree with Cycles, one small scene per light type and one lit by an emissive mesh.
+
+The reference is ``bpy.ops.object.bake(type='DIFFUSE', pass_filter={'DIRECT', 'INDIRECT'})`` without ``COLOR``
+(= E/π, the same quantity as a PHYSICAL map) into the same lightmap UV layer, with Cycles set to full global
+illumination (64 max and diffuse bounces, no clamping, no denoising, CPU).
+
+Tolerances come from both noise levels, measured rather than guessed: each side bakes twice with different
+seeds. For two independent estimates X1, X2 of one texel, the variance of their mean is estimated by
+(X1 − X2)² / 4. With P, C the photon and Cycles means and v = v_P + v_C per texel:
+
+* per-object mean: |mean(P) − mean(C)| ≤ 4 · sqrt(Σ v) / n + 3 % of mean(C). The 4 standard errors are the noise
+  allowance; the 3 % covers what is not noise (texel-footprint differences: Cycles samples points, the photon
+  tally averages over each texel's surface area);
+* per texel: z = (P − C) / sqrt(v̄), with v̄ the 3×3 local mean of v (a single difference is a one-sample variance
+  estimate, too noisy to divide by); unbiased noise gives mean(z²) ≈ 1, we require ≤ 3 (bias would show as
+  growth with the sample count).
+
+Only interior texels are compared: covered texels whose 8 neighbours are covered too (chart borders are
+partially covered and dilated). Maps are 32², 3 objects, ~250 k photons and 64 Cycles samples per bake.
+"""
+
+from __future__ import annotations
+
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+import pb_scenes as S
+from photon_bake.blender import assign, extract, operators
+
+pytestmark = [pytest.mark.blender, pytest.mark.slow]
+
+RES = 32
+PHOTONS = 250_000
+SAMPLES = 64
+
+
+def room():
+    """A floor, a back wall and a cube, each with its own material (Cycles bakes into the active image node)."""
+    floor = S.plane("Floor", 2.0, mat=S.material("FloorMat", (0.7, 0.7, 0.7)), subdiv=2)
+    wall = S.plane("Wall", 2.0, mat=S.material("WallMat", (0.3, 0.6, 0.3)), subdiv=2)
+    wall.rotation_euler = (math.radians(90), 0, 0)
+    wall.location = (0, 1.0, 1.0)
+    cube = S.box("Cube", 0.5, mat=S.material("CubeMat", (0.8, 0.3, 0.2)), location=(-0.3, 0.2, 0.25))
+    for ob in (floor, wall, cube):
+        ob.photon_bake.resolution = RES
+    return [floor, wall, cube]
+
+
+def photon_maps(seed):
+    """Bake with the engine (no material wiring): {object: (pixels, covered)}."""
+    from photon_bake.engine.bake import bake
+
+    s = bpy.context.scene.photon_bake
+    s.seed = seed
+    prepared = extract.prepare(bpy.context)
+    result = bake(prepared.engine_scene, operators.engine_settings(prepared.settings))
+    if seed == 0:  # writes the lightmap UV layer that the other bakes reuse
+        s.apply_materials = False
+        assign.apply(bpy.context, prepared, result)
+        s.unwrap = 'EXISTING'
+    return {lm.name: (np.asarray(lm.pixels, np.float64), np.asarray(lm.covered)) for lm in result.lightmaps}
+
+
+def cycles_maps(objects, seed):
+    scene = bpy.context.scene
+    scene.render.engine = 'CYCLES'
+    c = scene.cycles
+    c.device = 'CPU'
+    c.samples = SAMPLES
+    c.seed = seed
+    c.use_denoising = False
+    c.max_bounces = c.diffuse_bounces = 64
+    c.glossy_bounces = c.transmission_bounces = c.volume_bounces = c.transparent_max_bounces = 0
+    c.sample_clamp_direct = c.sample_clamp_indirect = 0.0
+    if hasattr(c, "use_adaptive_sampling"):
+        c.use_adaptive_sampling = False
+    if hasattr(c, "light_sampling_threshold"):
+        c.light_sampling_threshold = 0.0
+    images = {}
+    for ob in objects:
+        img = bpy.data.images.new(f"ref_{ob.name}", RES, RES, alpha=True, float_buffer=True)
+        nt = ob.material_slots[0].material.node_tree
+        node = nt.nodes.new("ShaderNodeTexImage")
+        node.image = img
+        nt.nodes.active = node
+        images[ob.name] = (img, nt, node)
+        ob.select_set(True)
+    bpy.context.view_layer.objects.active = objects[0]
+    bpy.ops.object.bake(type='DIFFUSE', pass_filter={'DIRECT', 'INDIRECT'}, uv_layer="PhotonBake", margin=0,
+                        use_clear=True, target='IMAGE_TEXTURES')
+    out = {}
+    for name, (img, nt, node) in images.items():
+        px = np.empty(RES * RES * 4, np.float32)
+        img.pixels.foreach_get(px)
+        out[name] = px.reshape(RES, RES, 4)[..., :3].astype(np.float64)
+        nt.nodes.remove(node)
+        bpy.data.images.remove(img)
+    return out
+
+
+def interior(covered):
+    m = covered.copy()
+    h, w = covered.shape
+    pad = np.pad(covered, 1)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            m &= pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+    return m
+
+
+def box3(a):
+    pad = np.pad(a, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    return sum(pad[1 + dy:1 + dy + a.shape[0], 1 + dx:1 + dx + a.shape[1]] for dy in (-1, 0, 1)
+               for dx in (-1, 0, 1)) / 9.0
+
+
+def compare(objects):
+    p1, p2 = photon_maps(0), photon_maps(1)
+    c1, c2 = cycles_maps(objects, 0), cycles_maps(objects, 1)
+    report = []
+    for ob in objects:
+        name = ob.name
+        mask = interior(p1[name][1])
+        P, C = (p1[name][0] + p2[name][0]) / 2, (c1[name] + c2[name]) / 2
+        v = (p1[name][0] - p2[name][0]) ** 2 / 4 + (c1[name] - c2[name]) ** 2 / 4
+        vbar = box3(v)
+        n = int(mask.sum())
+        assert n > RES * RES // 8, f"{name}: only {n} interior texels"
+        mp, mc = P[mask].mean(axis=0), C[mask].mean(axis=0)
+        se = np.sqrt(v[mask].sum(axis=0)) / n
+        tol = 4 * se + 0.03 * mc
+        valid = mask[..., None] & (vbar > 1e-12 * max(mc.max(), 1e-9))
+        z2 = float(((P - C) ** 2 / np.where(valid, vbar, 1.0))[np.broadcast_to(valid, P.shape)].mean())
+        report.append(f"{name}: photon {mp.round(4)} cycles {mc.round(4)} tol {tol.round(4)} mean z² {z2:.2f}")
+        assert np.all(np.abs(mp - mc) <= tol), "\n".join(report)
+        assert z2 <= 3.0, "\n".join(report)
+    print("\n".join(report))
+
+
+def test_point(empty):
+    objects = room()
+    S.light("POINT", 60.0, location=(0.4, -0.4, 1.4))
+    compare(objects)
+
+
+def test_spot(empty):
+    objects = room()
+    S.light("SPOT", 150.0, location=(0.0, -0.6, 1.6), rotation=(math.radians(25), 0, 0),
+            spot_size=math.radians(80), spot_blend=0.3)
+    compare(objects)
+
+
+def test_area(empty):
+    objects = room()
+    S.light("AREA", 80.0, location=(0.2, -0.2, 1.5), shape='RECTANGLE', size=0.6, size_y=0.3)
+    compare(objects)
+
+
+def test_sun(empty):
+    objects = room()
+    S.light("SUN", 2.0, rotation=(math.radians(35), math.radians(20), 0), angle=math.radians(2))
+    compare(objects)
+
+
+def test_emissive_mesh(empty):
+    objects = room()
+    lamp = S.plane("Lamp", 0.4, z=1.4, flip=True, mat=S.one_sided_emitter("LampMat", (1.0, 0.9, 0.7), 25.0))
+    lamp.photon_bake.include = False
+    prepared = extract.prepare(bpy.context)
+    assert not any("front face only" in w for w in prepared.warnings)  # the one-sided idiom is understood
+    assert np.allclose(prepared.engine_scene.objects[-1].emission, np.array([1.0, 0.9, 0.7]) * 25.0)
+    compare(objects)

@@ -29,6 +29,7 @@ METHODS = ("PHYSICAL", "PAPER")
 SURVIVAL_RULES = ("MAX", "MEAN")
 
 # Columns of TracePlan.tri_float
+_ROW_TABLE_LIMIT = 1 << 18  # triangles up to which the per-triangle table is gathered row by row
 _NORMAL, _ALBEDO, _TEX0, _TEX_E1, _TEX_E2 = slice(0, 3), slice(3, 6), slice(6, 8), slice(8, 10), slice(10, 12)
 # Columns of TracePlan.tri_int
 _BASE, _WIDTH, _HEIGHT, _FALLBACK = 0, 1, 2, 3
@@ -214,14 +215,22 @@ class PhotonTracer:
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
         self.emitters = plan.sources.emitters(plan.surface_offset_m)
-        # one 64-byte float32 row per triangle (row 0: padding for misses), integer columns stored bit for bit:
-        # gathering whole rows is the fastest lookup for large scenes (one cache line per hit)
+        # 16 float32 values per triangle (index 0: padding for misses), the integer ones stored bit for bit
         table = np.zeros((len(plan.tri_float), 16), np.float32)
         table[:, :12] = plan.tri_float
         table[:, 12:].view(np.int32)[:] = plan.tri_int
+        # Gathering from 16 contiguous rows is fastest while they stay in cache; for big scenes one 64-byte row per
+        # triangle (one cache line per hit), transposed after the gather, wins.
+        self.rows_table = np.ascontiguousarray(table.T) if len(table) <= _ROW_TABLE_LIMIT else None
         self.table = table
         self.offset = np.float32(plan.surface_offset_m)
         self.wavefront = 32768  # rays per Embree call: large enough to amortise numpy, small enough for cache
+
+    def _lookup(self, tri: np.ndarray) -> np.ndarray:
+        """Per-triangle constants of ``tri`` (table indices) as contiguous (16, n) float32 rows."""
+        if self.rows_table is not None:
+            return np.take(self.rows_table, tri, axis=1)
+        return _rows_of(np.take(self.table, tri, axis=0))
 
     def _emit(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         emitted = self.emitters.sample(n, rng)
@@ -251,7 +260,7 @@ class PhotonTracer:
             hit = self.embree.run(_rows_to_points(origin), _rows_to_points(direction), output=1)
             tally.segments += origin.shape[1]
             keep = np.flatnonzero(hit["primID"] >= 0)
-            col = np.take(self.table, hit["primID"].take(keep) + 1, axis=0).T  # (16, n) view
+            col = self._lookup(hit["primID"].take(keep) + 1)
             origin, direction, power = origin.take(keep, 1), direction.take(keep, 1), power.take(keep, 1)
             bounces = bounces.take(keep)
             u, v = hit["u"].take(keep), hit["v"].take(keep)
@@ -262,7 +271,7 @@ class PhotonTracer:
             front = d_dot_n < 0.0
 
             # deposit into the texel the hit falls in (x, y ≥ 0 up to rounding, so truncation is floor)
-            ints = col[12:16].T.view(np.int32).T
+            ints = col[12:16].view(np.int32)
             x = (col[6] + u * col[8] + v * col[10]).astype(np.int32)
             y = (col[7] + u * col[9] + v * col[11]).astype(np.int32)
             np.minimum(x, ints[1] - 1, out=x)
@@ -311,6 +320,14 @@ class PhotonTracer:
             before = reduce(power)
             p = np.divide(p, before, out=np.zeros_like(p), where=before > 0)
         return np.minimum(p, np.float32(1))
+
+
+def _rows_of(points: np.ndarray) -> np.ndarray:
+    """(n, k) → C-contiguous (k, n), one strided column copy at a time (faster than a transposing copy)."""
+    rows = np.empty(points.shape[::-1], points.dtype)
+    for k in range(points.shape[1]):
+        rows[k] = points[:, k]
+    return rows
 
 
 def _rows_to_points(rows: np.ndarray) -> np.ndarray:

@@ -38,6 +38,7 @@ SELECTIONS = [
     ("SELECTED", "Selected", "Bake only the selected mesh objects; the others still cast shadows and reflect"),
 ]
 SURVIVALS = [
+    ("AUTO", "Method Default", "Max for Physical; the mean of RGB for Paper, as the paper does"),
     ("MAX", "Max Albedo", "Russian roulette with the largest RGB albedo component"),
     ("MEAN", "Mean Albedo", "Russian roulette with the mean RGB albedo"),
 ]
@@ -94,7 +95,7 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     method: EnumProperty(name="Method", items=METHODS, default="PHYSICAL")
     max_bounces: IntProperty(name="Max Bounces", description="Longest photon path (diffuse bounces)",
                              default=64, min=0, soft_max=256)
-    survival: EnumProperty(name="Survival", items=SURVIVALS, default="MAX")
+    survival: EnumProperty(name="Survival", items=SURVIVALS, default="AUTO")
     padding: IntProperty(name="Padding", description="Texels to dilate the lightmap into beyond the UV charts",
                          default=2, min=0, max=64)
     uv_layer: StringProperty(name="UV Map", description="Name of the lightmap UV map", default="PhotonBake")

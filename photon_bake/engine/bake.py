@@ -40,7 +40,7 @@ class BakeSettings:
     max_resolution: int = 1024
     method: str = "PHYSICAL"  # or "PAPER"
     max_bounces: int = 64
-    survival: str = "MAX"  # roulette rule: "MAX" or "MEAN" of the photon's colour
+    survival: str = "AUTO"  # roulette rule: "MAX" or "MEAN" of the photon's colour; AUTO: MAX, or MEAN for PAPER
     padding_texels: int = 2
     batch_photons: int = 262144
 

@@ -26,7 +26,7 @@ from . import scene as scene_types
 from .lights import LightSources, uniform_sphere
 
 METHODS = ("PHYSICAL", "PAPER")
-SURVIVAL_RULES = ("MAX", "MEAN")
+SURVIVAL_RULES = ("AUTO", "MAX", "MEAN")  # AUTO: MAX for PHYSICAL, MEAN (the paper's (r+g+b)/3) for PAPER
 
 # Columns of TracePlan.tri_float
 _ROW_TABLE_LIMIT = 1 << 18  # triangles up to which the per-triangle table is gathered row by row
@@ -40,7 +40,7 @@ class TraceRules:
     """How photons are traced (JSON-serialisable)."""
 
     method: str = "PHYSICAL"
-    survival: str = "MAX"
+    survival: str = "AUTO"
     max_bounces: int = 64
     seed: int = 0
     batch_photons: int = 262144
@@ -50,6 +50,8 @@ class TraceRules:
             raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
         if self.survival not in SURVIVAL_RULES:
             raise ValueError(f"survival must be one of {SURVIVAL_RULES}, not {self.survival!r}")
+        if self.survival == "AUTO":
+            self.survival = "MEAN" if self.method == "PAPER" else "MAX"
 
 
 @dataclass

@@ -261,12 +261,13 @@ class PhotonTracer:
                 break
             hit = self.embree.run(_rows_to_points(origin), _rows_to_points(direction), output=1)
             tally.segments += origin.shape[1]
-            keep = np.flatnonzero(hit["primID"] >= 0)
-            col = self._lookup(hit["primID"].take(keep) + 1)
-            origin, direction, power = origin.take(keep, 1), direction.take(keep, 1), power.take(keep, 1)
-            bounces = bounces.take(keep)
-            u, v = hit["u"].take(keep), hit["v"].take(keep)
-            position = direction * hit["tfar"].take(keep)
+            prim, u, v, t = hit["primID"], hit["u"], hit["v"], hit["tfar"]
+            keep = np.flatnonzero(prim >= 0)
+            if len(keep) < len(prim):  # drop the photons that left the scene
+                origin, direction, power = origin.take(keep, 1), direction.take(keep, 1), power.take(keep, 1)
+                bounces, prim, u, v, t = bounces.take(keep), prim.take(keep), u.take(keep), v.take(keep), t.take(keep)
+            col = self._lookup(prim + 1)
+            position = direction * t
             position += origin
             normal = col[0:3]
             d_dot_n = direction[0] * normal[0] + direction[1] * normal[1] + direction[2] * normal[2]
@@ -318,10 +319,9 @@ class PhotonTracer:
             def reduce(c):
                 return (c[0] + c[1] + c[2]) / np.float32(3)
         p = reduce(reflected)
-        if power is not None:
-            before = reduce(power)
-            p = np.divide(p, before, out=np.zeros_like(p), where=before > 0)
-        return np.minimum(p, np.float32(1))
+        if power is not None:  # a photon of zero power (outside a spot's cone) gets p = 0
+            p /= np.maximum(reduce(power), np.float32(1e-30))
+        return np.minimum(p, np.float32(1), out=p)
 
 
 def _rows_of(points: np.ndarray) -> np.ndarray:

@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 def parse(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=str(REPO / "out"), help="output folder (default: out/)")
-    p.add_argument("--photons", type=int, default=2_000_000, help="photons to trace (default 2,000,000)")
+    p.add_argument("--photons", type=int, default=4_000_000, help="photons to trace (default 4,000,000)")
     p.add_argument("--texels-per-unit", type=float, default=128.0, help="lightmap texels per metre")
     p.add_argument("--workers", type=int, default=0, help="worker processes (0 = all cores)")
     p.add_argument("--size", type=int, default=384, help="rendered image size in pixels")
@@ -47,6 +47,7 @@ def build_cornell_box():
     """Create the Cornell box objects, materials and camera in the current (empty) scene."""
     import bpy
 
+    from photon_bake.blender import compat
     from photon_bake.engine import cornell_box as cb
 
     scene = bpy.context.scene
@@ -58,7 +59,7 @@ def build_cornell_box():
         me.from_pydata(verts, [], faces)
         me.update()
         mat = bpy.data.materials.new(name)
-        mat.use_nodes = True
+        compat.ensure_nodes(mat)
         bsdf = mat.node_tree.nodes["Principled BSDF"]
         bsdf.inputs["Base Color"].default_value = (*cb.ALBEDO[name], 1.0)
         bsdf.inputs["Roughness"].default_value = 1.0
@@ -69,6 +70,7 @@ def build_cornell_box():
             strength = max(radiance)
             bsdf.inputs["Emission Color"].default_value = (*[c / strength for c in radiance], 1.0)
             bsdf.inputs["Emission Strength"].default_value = strength
+            one_sided(mat.node_tree, bsdf)  # the lamp lights the box from its front face only
         me.materials.append(mat)
         ob = bpy.data.objects.new(name, me)
         scene.collection.objects.link(ob)
@@ -83,6 +85,20 @@ def build_cornell_box():
     cam.rotation_euler = (math.pi / 2, 0.0, 0.0)  # look along +y, z up
     scene.collection.objects.link(cam)
     scene.camera = cam
+
+
+def one_sided(nt, shader):
+    """Show ``shader`` on front faces and black on back faces (Geometry ▸ Backfacing into a Mix Shader), the
+    emitter convention photon_bake bakes; Cycles would otherwise emit from both sides."""
+    out = nt.get_output_node('ALL') or [n for n in nt.nodes if n.type == 'OUTPUT_MATERIAL'][0]
+    geo = nt.nodes.new("ShaderNodeNewGeometry")
+    black = nt.nodes.new("ShaderNodeEmission")
+    black.inputs["Strength"].default_value = 0.0
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    nt.links.new(geo.outputs["Backfacing"], mix.inputs[0])
+    nt.links.new(shader.outputs[0], mix.inputs[1])
+    nt.links.new(black.outputs[0], mix.inputs[2])
+    nt.links.new(mix.outputs[0], out.inputs["Surface"])
 
 
 def render(scene, path, size, samples):

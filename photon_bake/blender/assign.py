@@ -162,8 +162,7 @@ def lightmap_material(source, ob, image, uv_name: str, multiply_albedo: bool, re
         mat = bpy.data.materials.new(f"Default [PhotonBake {ob.name}]")
         mat[SOURCE_KEY] = ""
         albedo_c, emission_c = np.array([0.8, 0.8, 0.8]), np.zeros(3)
-    mat.use_nodes = True
-    nt = mat.node_tree
+    nt = compat.ensure_nodes(mat)
     nodes, links = nt.nodes, nt.links
     albedo_link, albedo_const = _albedo_source(nt, reader, f"Material '{mat.name}'")
     if albedo_link is None:

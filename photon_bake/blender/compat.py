@@ -6,6 +6,8 @@ numbers, so that point releases and later versions behave by what they actually 
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 
@@ -92,11 +94,41 @@ def has_layout_progress(bpy) -> bool:
 
 def blend_relative_path_options() -> dict:
     """``options={'PATH_SUPPORTS_BLEND_RELATIVE'}`` for path properties where Blender knows that flag (4.5+
-    warns about a '//' value without it; older versions reject the flag)."""
-    import bpy
+    warns about a '//' value without it; 4.2 rejects the flag when the class registers). Probed once by
+    registering a throwaway PropertyGroup."""
+    global _BLEND_RELATIVE
+    if _BLEND_RELATIVE is None:
+        import bpy
 
-    try:
-        bpy.props.StringProperty(options={'PATH_SUPPORTS_BLEND_RELATIVE'})
-    except (TypeError, ValueError):
-        return {}
-    return {"options": {'PATH_SUPPORTS_BLEND_RELATIVE'}}
+        probe = type("PHOTONBAKE_PG_probe", (bpy.types.PropertyGroup,), {
+            "__annotations__": {"p": bpy.props.StringProperty(options={'PATH_SUPPORTS_BLEND_RELATIVE'})}})
+        try:
+            bpy.utils.register_class(probe)
+        except (TypeError, ValueError):
+            _BLEND_RELATIVE = False
+        else:
+            bpy.utils.unregister_class(probe)
+            _BLEND_RELATIVE = True
+    return {"options": {'PATH_SUPPORTS_BLEND_RELATIVE'}} if _BLEND_RELATIVE else {}
+
+
+_BLEND_RELATIVE = None
+
+
+def uses_nodes(idblock) -> bool:
+    """Whether a material/world/light renders from its node tree. ``use_nodes`` is deprecated in Blender 5.x
+    (node trees are always used there) and is read with its DeprecationWarning silenced."""
+    if getattr(idblock, "node_tree", None) is None:
+        return False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return bool(getattr(idblock, "use_nodes", True))
+
+
+def ensure_nodes(idblock):
+    """Give a material/world a node tree that is used for rendering (``use_nodes = True`` where needed)."""
+    if not uses_nodes(idblock):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            idblock.use_nodes = True
+    return idblock.node_tree

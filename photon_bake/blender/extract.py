@@ -182,7 +182,7 @@ class MaterialReader:
             return self.cache[key]
         what = f"Material '{mat.name}'"
         self.one_sided = False
-        if mat.use_nodes and mat.node_tree is not None:
+        if compat.uses_nodes(mat):
             nt = mat.node_tree
             out = nt.get_output_node('CYCLES') or nt.get_output_node('ALL')
             if out is None:
@@ -222,6 +222,22 @@ def _world_axes(matrix):
     return m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3]
 
 
+def _light_nodes_matter(light) -> bool:
+    """Whether a light's node tree does more than the default Emission node at strength 1 (which Cycles'
+    light result equals the plain light's)."""
+    out = light.node_tree.get_output_node('CYCLES') or light.node_tree.get_output_node('ALL')
+    if out is None:
+        return False
+    node, _ = _follow(out.inputs["Surface"])
+    if node is None:
+        return True
+    if node.type != 'EMISSION':
+        return True
+    col, strength = node.inputs["Color"], node.inputs["Strength"]
+    return (col.is_linked or strength.is_linked or abs(strength.default_value - 1.0) > 1e-6
+            or any(abs(c - 1.0) > 1e-6 for c in col.default_value[:3]))
+
+
 def convert_light(ob_eval, warnings: list):
     """One Blender light object → an engine light (or None when it emits nothing)."""
     from ..engine.scene import AreaLight, PointLight, SpotLight, SunLight
@@ -232,7 +248,7 @@ def convert_light(ob_eval, warnings: list):
     color = compat.light_color(light)
     if power <= 0.0 or not np.any(color > 0):
         return None
-    if getattr(light, "use_nodes", False) and light.node_tree is not None:
+    if compat.uses_nodes(light) and _light_nodes_matter(light):
         warnings.append(f"{name}: its shader nodes are ignored (only colour and power are used)")
     x, y, z, pos = _world_axes(ob_eval.matrix_world)
     down = -z / (np.linalg.norm(z) or 1.0)
@@ -273,7 +289,7 @@ def world_radiance(world, reader: MaterialReader) -> np.ndarray:
     if world is None:
         return np.zeros(3)
     what = f"World '{world.name}'"
-    if world.use_nodes and world.node_tree is not None:
+    if compat.uses_nodes(world):
         nt = world.node_tree
         out = nt.get_output_node('CYCLES') or nt.get_output_node('ALL')
         if out is None:

@@ -7,10 +7,12 @@ import math
 import bpy
 import numpy as np
 
+from photon_bake.blender import compat
+
 
 def material(name, color=(0.8, 0.8, 0.8), emission=None, strength=0.0, shader="PRINCIPLED"):
     mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
+    compat.ensure_nodes(mat)
     nt = mat.node_tree
     bsdf = nt.nodes.get("Principled BSDF")
     out = nt.nodes.get("Material Output")

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import pb_scenes as S
-from photon_bake.blender import assign, cli, extract
+from photon_bake.blender import assign, cli, compat, extract
 
 pytestmark = pytest.mark.blender
 
@@ -122,7 +122,7 @@ def test_world(empty):
     S.plane("Floor")
     world = bpy.data.worlds.new("W")
     empty.world = world
-    world.use_nodes = True
+    compat.ensure_nodes(world)
     bg = world.node_tree.nodes["Background"]
     bg.inputs["Color"].default_value = (0.5, 0.25, 1.0, 1.0)
     bg.inputs["Strength"].default_value = 2.0

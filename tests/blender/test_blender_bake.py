@@ -151,6 +151,8 @@ def test_shared_mesh_and_material(empty):
     a = S.box("A", mat=mat, location=(-1, 0, 0.5))
     b = bpy.data.objects.new("B", a.data)
     b.location = (1, 0, 0.5)
+    b.rotation_euler = (0.3, 0.7, 1.1)  # xatlas alone would chart a rotated, scaled instance differently
+    b.scale = (1.5, 1.0, 0.8)
     bpy.context.scene.collection.objects.link(b)
     S.plane("Floor", 6.0, mat=S.material("FloorMat"))
     for ob in (a, b):
@@ -158,6 +160,14 @@ def test_shared_mesh_and_material(empty):
     assert bpy.ops.photon_bake.bake() == {'FINISHED'}
     assert a.photon_bake.image != b.photon_bake.image
     assert a.material_slots[0].material != b.material_slots[0].material
+    assert [l.name for l in a.data.uv_layers] == ["PhotonBake"]
+    pa, pb = (np.empty(32 * 32 * 4, np.float32) for _ in range(2))
+    a.photon_bake.image.pixels.foreach_get(pa)
+    b.photon_bake.image.pixels.foreach_get(pb)
+    assert not np.array_equal(pa, pb)  # each instance got its own lighting
+    before = snapshot()
+    assert bpy.ops.photon_bake.clear() == {'FINISHED'}
+    assert "PhotonBake" not in a.data.uv_layers and snapshot() != before
 
 
 def _drive_modal(job, prepared, first_event):

@@ -1,14 +1,14 @@
 """Exact world-space surface area inside every lightmap texel.
 
-Each triangle's UV footprint is intersected with every texel of its bounding box. The intersection area comes from
-Green's theorem along the triangle's own edges only: for the texel [0, 1]² (texel-local coordinates),
+Each triangle is scanned row by row in texel space. In a row, the texels whose four corners lie inside the
+triangle form one run that gets 1 texel² each; only the few texels on the triangle's border are intersected
+exactly, by Green's theorem along the triangle's own edges: for the texel [0, 1]² (texel-local coordinates),
 
     area(T ∩ texel) = ∮_∂T clamp(x, 0, 1) · [0 ≤ y ≤ 1] dy,
 
-so no polygon clipping with variable vertex counts is needed and shared edges are never counted twice. Texels whose
-four corners lie inside the triangle get 1 texel² without that work, texels wholly outside are dropped. A triangle's
-world area is then split over its texels in proportion to its pieces (so each triangle deposits exactly its world
-area), and a triangle whose pieces add up to (almost) nothing puts its whole area into one texel.
+which needs no polygon clipping and never counts a shared edge twice. A triangle's world area is then split over
+its texels in proportion to these UV pieces, so each triangle deposits exactly its world area; a triangle whose
+pieces add up to (almost) nothing puts its whole area into the texel of its UV centroid.
 
 Conventions (shared with the tracer): arrays are (H, W) indexed [y, x], row 0 is v in [0, 1/H); a UV (u, v) lies in
 texel x = floor(u·W), y = floor(v·H); flat index y·W + x.
@@ -17,17 +17,24 @@ texel x = floor(u·W), y = floor(v·H); flat index y·W + x.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from .scene import MeshObject
 from .unwrap import Atlas
 
-PAIRS_PER_CHUNK = 1 << 19
-"""(triangle, texel) pairs handled at once: bounds the temporary memory (~ 250 B per pair)."""
+ROWS_PER_CHUNK = 1 << 16
+"""(triangle, texel row) pairs scanned at once (~ 1 kB each)."""
+
+BORDER_PER_BATCH = 1 << 18
+"""Border texels intersected exactly at once (~ 500 B each)."""
+
+FILL_PER_BATCH = 1 << 19
+"""Interior texels deposited at once (~ 40 B each)."""
 
 MIN_PIECES_TEXEL2 = 1e-12
-"""A triangle whose UV pieces add up to less than this many texels² puts its whole area into its fallback texel."""
+"""A triangle whose UV pieces add up to less than this many texels² puts its whole area into one texel."""
 
 
 @dataclass
@@ -36,10 +43,10 @@ class TexelGrid:
 
     ``area_m2``: (H, W) float64 world-space area of the surface inside each texel, m².
     ``covered``: (H, W) bool, ``area_m2 > 0``.
-    ``fallback_texel``: (T,) int32 flat index (y·W + x) of a texel each triangle covers: the texel holding its
-    largest UV piece, or, for a triangle with (almost) zero UV area, the texel of its UV centroid, which then holds
-    its whole area. It is covered for every triangle of positive world area; for a triangle of zero world area it
-    is the texel of its UV centroid and may be uncovered (such triangles receive no photons).
+    ``fallback_texel``: (T,) int32 flat index (y·W + x) of a texel each triangle covers: one holding its largest
+    UV piece, or, for a triangle of (almost) zero UV area, the texel of its UV centroid, which then holds its whole
+    area. It is covered for every triangle of positive world area; a triangle of zero world area (which receives
+    no photons) gets the texel of its UV centroid, covered or not.
     """
 
     width: int
@@ -47,6 +54,31 @@ class TexelGrid:
     area_m2: np.ndarray
     covered: np.ndarray
     fallback_texel: np.ndarray
+
+
+class _Strips(NamedTuple):
+    """Each triangle's edges clipped to each texel row of its box (R rows): the clipped ends' x ``xa``, ``xb``
+    (R, 3) in the box frame, their y extent ``dy`` (R, 3) (signed, 0 for edges missing the row) and the
+    triangle's orientation ``sign`` (R,) (+1 counter-clockwise in UV, -1 clockwise)."""
+
+    xa: np.ndarray
+    xb: np.ndarray
+    dy: np.ndarray
+    sign: np.ndarray
+
+
+class _Runs(NamedTuple):
+    """Horizontal runs of texels in each triangle's box frame: triangle (index into the chunk), row, first column,
+    length, and the strip (index into ``_Strips``) they lie in."""
+
+    tri: np.ndarray
+    row: np.ndarray
+    col: np.ndarray
+    length: np.ndarray
+    strip: np.ndarray
+
+    def take(self, index) -> "_Runs":
+        return _Runs(*(a[index] for a in self))
 
 
 def rasterize(mesh: MeshObject, atlas: Atlas) -> TexelGrid:
@@ -66,143 +98,174 @@ def rasterize(mesh: MeshObject, atlas: Atlas) -> TexelGrid:
         raise ValueError(f"Object '{mesh.name}' has vertices with NaN or infinite coordinates.")
 
     tex = uv.astype(np.float64) * (width, height)            # (T, 3, 2) texel coordinates
-    lo = np.floor(tex.min(axis=1)).astype(np.int64)
-    hi = np.ceil(tex.max(axis=1)).astype(np.int64) - 1
-    lo = np.minimum(lo, (width - 1, height - 1))
-    hi = np.clip(hi, lo, (width - 1, height - 1))
-    box = hi - lo + 1                                        # (T, 2) bounding box size in texels
-    centroid = np.minimum(np.floor(tex.mean(axis=1)).astype(np.int64), (width - 1, height - 1))
+    size = np.array([width, height])
+    lo = np.minimum(np.floor(tex.min(axis=1)).astype(np.int64), size - 1)
+    hi = np.clip(np.ceil(tex.max(axis=1)).astype(np.int64) - 1, lo, size - 1)
+    box = hi - lo + 1                                        # (T, 2) bounding box in texels
+    local = tex - lo[:, None, :]                             # corners in the box frame (keeps precision)
+    centroid = np.minimum(np.floor(tex.mean(axis=1)).astype(np.int64), size - 1)
     fallback = centroid[:, 1] * width + centroid[:, 0]
 
     area = np.zeros(width * height, np.float64)
     todo = np.flatnonzero(world > 0)
-    pairs = box[todo, 0] * box[todo, 1]
-    local = tex - lo[:, None, :]                             # corners relative to the bounding box, texels
-    unresolved = []
-    for group in _chunks(pairs):
+    lost = []
+    for group in _batches(box[todo, 1], ROWS_PER_CHUNK):
         tris = todo[group]
-        if len(tris) == 1 and pairs[group[0]] > PAIRS_PER_CHUNK:
-            t = tris[0]
-            total, best = _big_triangle_summary(local[t], lo[t], box[t], width)
-            if total > MIN_PIECES_TEXEL2:
-                fallback[t] = best
-                for texel, piece in _big_triangle_pieces(local[t], lo[t], box[t], width):
-                    area += np.bincount(texel, piece * (world[t] / total), minlength=area.size)
-            else:
-                unresolved.append(tris)
-            continue
-        index, texel, piece = _pieces(local[tris], lo[tris], box[tris], width)
-        total = np.bincount(index, piece, minlength=len(tris))
-        ok = total > MIN_PIECES_TEXEL2
-        weight = np.divide(world[tris], total, out=np.zeros(len(tris)), where=ok)
-        area += np.bincount(texel, piece * weight[index], minlength=area.size)
-        fallback[tris[ok]] = _largest_piece_texel(index, texel, piece, len(tris))[ok]
-        unresolved.append(tris[~ok])
-    if unresolved:
-        lost = np.concatenate(unresolved)
+        best = _deposit(area, local[tris], lo[tris], box[tris], world[tris], width)
+        fallback[tris[best >= 0]] = best[best >= 0]
+        lost.append(tris[best < 0])
+    if lost:
+        lost = np.concatenate(lost)
         area += np.bincount(fallback[lost], world[lost], minlength=area.size)
 
     area = area.reshape(height, width)
     return TexelGrid(width, height, area, area > 0, fallback.astype(np.int32))
 
 
-def _chunks(pairs: np.ndarray):
-    """Yield index arrays of consecutive triangles whose pair counts sum to at most ``PAIRS_PER_CHUNK`` (a triangle
-    with more pairs comes alone)."""
-    ends = np.cumsum(pairs)
+def _batches(lengths: np.ndarray, limit: int):
+    """Yield slices of consecutive items whose ``lengths`` add up to at most ``limit`` (a longer item comes alone)."""
+    ends = np.cumsum(lengths)
     start = 0
-    while start < len(pairs):
+    while start < len(lengths):
         base = ends[start - 1] if start else 0
-        stop = max(int(np.searchsorted(ends, base + PAIRS_PER_CHUNK, side="right")), start + 1)
-        yield np.arange(start, stop)
+        stop = max(int(np.searchsorted(ends, base + limit, side="right")), start + 1)
+        yield slice(start, stop)
         start = stop
 
 
-def _pieces(local: np.ndarray, lo: np.ndarray, box: np.ndarray, width: int):
-    """UV pieces of n triangles over their bounding boxes.
+def _deposit(area: np.ndarray, local: np.ndarray, lo: np.ndarray, box: np.ndarray, world: np.ndarray,
+             width: int) -> np.ndarray:
+    """Add n triangles' world areas ``world`` (n,) to the flat ``area``; ``local`` (n, 3, 2) are their corners
+    relative to their bounding boxes ``lo`` (n, 2), ``box`` (n, 2).
 
-    ``local``: (n, 3, 2) corners relative to the box corner ``lo`` (n, 2) int; ``box``: (n, 2) box size in texels.
-    Returns (index into the n triangles, flat texel, piece in texels²) of the pairs with a positive piece, ordered
-    by triangle."""
-    counts = box[:, 0] * box[:, 1]
-    index = np.repeat(np.arange(len(local)), counts)
-    cell = np.arange(len(index)) - np.repeat(np.cumsum(counts) - counts, counts)
-    jx, jy = cell % box[index, 0], cell // box[index, 0]
-    piece = _pair_pieces(local, index, jx, jy)
-    keep = np.flatnonzero(piece > 0)
-    index = index[keep]
-    texel = (lo[index, 1] + jy[keep]) * width + lo[index, 0] + jx[keep]
-    return index, texel, piece[keep]
-
-
-def _big_triangle_pieces(local: np.ndarray, lo: np.ndarray, box: np.ndarray, width: int):
-    """Yield (flat texel, piece) arrays for one triangle (``local`` (3, 2)) over sub-ranges of its box."""
-    cells = int(box[0] * box[1])
-    for start in range(0, cells, PAIRS_PER_CHUNK):
-        cell = np.arange(start, min(start + PAIRS_PER_CHUNK, cells))
-        jx, jy = cell % box[0], cell // box[0]
-        piece = _pair_pieces(local[None], np.zeros(len(cell), np.int64), jx, jy)
-        keep = np.flatnonzero(piece > 0)
-        yield (lo[1] + jy[keep]) * width + lo[0] + jx[keep], piece[keep]
-
-
-def _big_triangle_summary(local: np.ndarray, lo: np.ndarray, box: np.ndarray, width: int) -> tuple[float, int]:
-    """(sum of the pieces, texel of the largest piece) of one big triangle."""
-    total, best, best_piece = 0.0, -1, 0.0
-    for texel, piece in _big_triangle_pieces(local, lo, box, width):
-        total += piece.sum()
-        if len(piece) and piece.max() > best_piece:
-            best, best_piece = int(texel[np.argmax(piece)]), piece.max()
-    return total, best
-
-
-def _largest_piece_texel(index: np.ndarray, texel: np.ndarray, piece: np.ndarray, n: int) -> np.ndarray:
-    """(n,) texel of each triangle's largest piece (-1 for triangles without pieces); ``index`` is sorted."""
+    Returns (n,) the flat texel of each triangle's largest piece, or -1 where the pieces add up to almost nothing
+    (those triangles deposit nothing here)."""
+    n = len(local)
+    strips, border, inner = _scan_rows(local, box)
+    total = np.bincount(inner.tri, inner.length, minlength=n).astype(np.float64)
     best = np.full(n, -1, np.int64)
-    if len(index) == 0:
-        return best
-    starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
-    peak = np.maximum.reduceat(piece, starts)
-    at_peak = np.flatnonzero(piece == np.repeat(peak, np.diff(np.r_[starts, len(index)])))
-    first = at_peak[np.r_[True, index[at_peak][1:] != index[at_peak][:-1]]]
-    best[index[first]] = texel[first]
+    best_piece = np.zeros(n)
+    border_batches = list(_batches(border.length, BORDER_PER_BATCH))
+    kept = None
+    for batch in border_batches:
+        index, texel, piece = _border_pieces(strips, lo, border.take(batch), width)
+        total += np.bincount(index, piece, minlength=n)
+        _keep_largest(best, best_piece, index, texel, piece)
+        if len(border_batches) == 1:
+            kept = index, texel, piece
+    if len(inner.tri):                                       # an interior texel (piece 1) is a largest piece
+        first = np.flatnonzero(np.r_[True, inner.tri[1:] != inner.tri[:-1]])
+        best[inner.tri[first]] = _flat(lo, inner.tri[first], inner.col[first], inner.row[first], width)
+
+    ok = total > MIN_PIECES_TEXEL2
+    weight = np.divide(world, total, out=np.zeros(n), where=ok)
+    for batch in border_batches:
+        index, texel, piece = kept or _border_pieces(strips, lo, border.take(batch), width)
+        _accumulate(area, texel, piece * weight[index])
+    for batch in _batches(inner.length, FILL_PER_BATCH):
+        tri, col, row, _ = _expand(inner.take(batch))
+        _accumulate(area, _flat(lo, tri, col, row, width), weight[tri])
+    best[~ok] = -1
     return best
 
 
-def _pair_pieces(local: np.ndarray, index: np.ndarray, jx: np.ndarray, jy: np.ndarray) -> np.ndarray:
-    """(N,) area in texels² of triangle ``local[index]`` inside the texel [jx, jx+1) × [jy, jy+1) (same frame)."""
-    # Edge functions e(X) = a·X.x + b·X.y + c, ≥ 0 inside (sign-corrected for clockwise triangles); per edge the
-    # value at the texel's (0, 0) corner plus the smallest / largest change over the texel's four corners.
-    edge = np.roll(local, -1, axis=1) - local                               # (n, 3, 2)
-    orient = np.sign(edge[:, 0, 0] * edge[:, 1, 1] - edge[:, 0, 1] * edge[:, 1, 0])
-    a, b = -edge[..., 1] * orient[:, None], edge[..., 0] * orient[:, None]
-    c = -(a * local[..., 0] + b * local[..., 1])
-    coef = np.stack([a, b, c, np.minimum(a, 0) + np.minimum(b, 0), np.maximum(a, 0) + np.maximum(b, 0)], axis=-1)
-    g = coef[index]                                                          # (N, 3, 5)
-    e00 = g[..., 0] * jx[:, None] + g[..., 1] * jy[:, None] + g[..., 2]
-    inside = (e00 + g[..., 3] >= 0).all(axis=1) & (orient[index] != 0)
-    border = np.flatnonzero(~inside & (e00 + g[..., 4] > 0).all(axis=1))
-
-    piece = inside.astype(np.float64)
-    i = index[border]
-    start = local[i] - np.stack([jx[border], jy[border]], axis=-1)[:, None, :]  # (B, 3, 2) texel-local corners
-    piece[border] = np.clip(_green(start, edge[i]) * orient[i], 0.0, 1.0)
-    return piece
+def _accumulate(area: np.ndarray, texel: np.ndarray, value: np.ndarray) -> None:
+    """``area[texel] += value`` with repeated texels summed, over just the span of texels touched."""
+    if len(texel):
+        first = int(texel.min())
+        sums = np.bincount(texel - first, value)
+        area[first:first + len(sums)] += sums
 
 
-def _green(start: np.ndarray, edge: np.ndarray) -> np.ndarray:
-    """(B,) ∮ clamp(x, 0, 1)·[0 ≤ y ≤ 1] dy along the 3 edges start + t·edge, t ∈ [0, 1], of (B, 3, 2) arrays."""
+def _scan_rows(local: np.ndarray, box: np.ndarray) -> tuple[_Strips, _Runs, _Runs]:
+    """Clip every triangle to every texel row of its box and split the row into border runs (to intersect
+    exactly) and one interior run (texels wholly inside). Returns (strips, border, inner), runs ordered by
+    triangle."""
+    tri = np.repeat(np.arange(len(local)), box[:, 1])
+    row = np.arange(len(tri)) - np.repeat(np.cumsum(box[:, 1]) - box[:, 1], box[:, 1])
+    start = local[tri]                                       # (R, 3, 2)
     x0, y0 = start[..., 0], start[..., 1]
+    edge = np.roll(start, -1, axis=1) - start
     dx, dy = edge[..., 0], edge[..., 1]
+    sign = np.sign(dx[:, 0] * dy[:, 1] - dy[:, 0] * dx[:, 1])
+    bottom, top = row[:, None].astype(np.float64), row[:, None] + 1.0
+
+    # The edges clipped to the strip bottom ≤ y ≤ top; their ends give the triangle's x extent in the row.
+    t_lo, t_hi = _strip_clip(y0, dy, bottom, top)
+    valid = t_hi >= t_lo
+    xa, xb = x0 + t_lo * dx, x0 + t_hi * dx
+    strips = _Strips(xa, xb, np.where(valid, dy * (t_hi - t_lo), 0.0), sign)
+    has_any = valid.any(axis=1)                              # else the row is left empty: [0, -1]
+    x_min = np.where(has_any, np.where(valid, np.minimum(xa, xb), np.inf).min(axis=1), 0.0)
+    x_max = np.where(has_any, np.where(valid, np.maximum(xa, xb), -np.inf).max(axis=1), 0.0)
+    first, last = np.floor(x_min).astype(np.int64), np.ceil(x_max).astype(np.int64) - 1
+    first, last = np.clip(first, 0, box[tri, 0] - 1), np.minimum(last, box[tri, 0] - 1)
+
+    # Texels wholly inside: the strip lies within the triangle's y range and x ≥ left(y), x + 1 ≤ right(y) on
+    # both strip lines (the triangle ∩ strip is convex, so its corners decide).
+    left_b, right_b = _line_extent(x0, y0, dx, dy, bottom)
+    left_t, right_t = _line_extent(x0, y0, dx, dy, top)
+    within = (y0.min(axis=1) <= row) & (y0.max(axis=1) >= row + 1)
+    inner_first = np.ceil(np.where(within, np.maximum(left_b, left_t), 0.0)).astype(np.int64)
+    inner_last = np.floor(np.where(within, np.minimum(right_b, right_t), 0.0)).astype(np.int64) - 1
+    inner_first, inner_last = np.maximum(inner_first, first), np.minimum(inner_last, last)
+    has_inner = within & (inner_last >= inner_first)
+    inner_first = np.where(has_inner, inner_first, last + 1)
+    inner_last = np.where(has_inner, inner_last, last)
+
+    strip = np.arange(len(tri))
+    inner = _Runs(tri, row, inner_first, inner_last - inner_first + 1, strip).take(has_inner)
+    border = _Runs(*(np.repeat(a, 2) for a in (tri, row)),                   # left, then right of the interior
+                   np.stack([first, inner_last + 1], axis=1).ravel(),
+                   np.stack([inner_first - first, last - inner_last], axis=1).ravel(),
+                   np.repeat(strip, 2))
+    return strips, border.take(border.length > 0), inner
+
+
+def _strip_clip(y0: np.ndarray, dy: np.ndarray, bottom, top) -> tuple[np.ndarray, np.ndarray]:
+    """Parameter range [t_lo, t_hi] ⊂ [0, 1] of the edges y0 + t·dy inside bottom ≤ y ≤ top (empty: t_hi < t_lo)."""
     moving = dy != 0
     step = np.where(moving, dy, 1.0)
-    t_a, t_b = -y0 / step, (1.0 - y0) / step
-    t_lo = np.maximum(np.minimum(t_a, t_b), 0.0)
-    t_hi = np.minimum(np.maximum(t_a, t_b), 1.0)
-    span = np.where(moving, np.maximum(t_hi - t_lo, 0.0), 0.0)
-    xa, xb = x0 + t_lo * dx, x0 + t_hi * dx
+    t_a, t_b = (bottom - y0) / step, (top - y0) / step
+    t_lo = np.where(moving, np.maximum(np.minimum(t_a, t_b), 0.0), 0.0)
+    flat_inside = (y0 >= bottom) & (y0 <= top)
+    t_hi = np.where(moving, np.minimum(np.maximum(t_a, t_b), 1.0), np.where(flat_inside, 1.0, -1.0))
+    return t_lo, t_hi
+
+
+def _line_extent(x0, y0, dx, dy, y) -> tuple[np.ndarray, np.ndarray]:
+    """(R,) leftmost and rightmost x where the triangle's slanted edges cross the line ``y`` (R, 1); ±inf if none.
+    (A horizontal edge's ends lie on its slanted neighbours, so they need no separate case.)"""
+    moving = dy != 0
+    crosses = moving & (y >= np.minimum(y0, y0 + dy)) & (y <= np.maximum(y0, y0 + dy))
+    x = x0 + (y - y0) * np.divide(dx, dy, out=np.zeros_like(dx), where=moving)
+    return np.where(crosses, x, np.inf).min(axis=1), np.where(crosses, x, -np.inf).max(axis=1)
+
+
+def _expand(runs: _Runs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(triangle, column, row, strip) of every texel in ``runs``."""
+    step = np.arange(runs.length.sum()) - np.repeat(np.cumsum(runs.length) - runs.length, runs.length)
+    tri, col, row, strip = (np.repeat(a, runs.length) for a in (runs.tri, runs.col, runs.row, runs.strip))
+    return tri, col + step, row, strip
+
+
+def _flat(lo: np.ndarray, tri: np.ndarray, col: np.ndarray, row: np.ndarray, width: int) -> np.ndarray:
+    """Flat texel index of box-frame texel (col, row) of triangle ``tri``."""
+    return (lo[tri, 1] + row) * width + lo[tri, 0] + col
+
+
+def _border_pieces(strips: _Strips, lo: np.ndarray, runs: _Runs, width: int):
+    """(triangle, flat texel, piece in texels²) for the texels of ``runs`` with a positive piece.
+
+    Green's theorem on the edges already clipped to the texel's row: piece = Σ dy · mean of clamp(x − col, 0, 1)
+    along each clipped edge."""
+    tri, col, row, strip = _expand(runs)
+    xa, xb = strips.xa[strip] - col[:, None], strips.xb[strip] - col[:, None]
     mean_clamped = _mean_ramp(xa, xb) - _mean_ramp(xa - 1.0, xb - 1.0)
-    return (dy * span * mean_clamped).sum(axis=1)
+    piece = np.clip((strips.dy[strip] * mean_clamped).sum(axis=1) * strips.sign[strip], 0.0, 1.0)
+    keep = np.flatnonzero(piece > 0)
+    tri = tri[keep]
+    return tri, _flat(lo, tri, col[keep], row[keep], width), piece[keep]
 
 
 def _mean_ramp(ua: np.ndarray, ub: np.ndarray) -> np.ndarray:
@@ -211,3 +274,17 @@ def _mean_ramp(ua: np.ndarray, ub: np.ndarray) -> np.ndarray:
     crossing = (high > 0) & (low < 0)
     out = np.divide(high * high, 2.0 * (high - low), out=np.zeros_like(high), where=crossing)
     return np.where(low >= 0, 0.5 * (high + low), out)
+
+
+def _keep_largest(best: np.ndarray, best_piece: np.ndarray, index: np.ndarray, texel: np.ndarray,
+                  piece: np.ndarray) -> None:
+    """Update ``best`` / ``best_piece`` (n,) with each triangle's largest piece in this batch (``index`` sorted)."""
+    if len(index) == 0:
+        return
+    starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
+    peak = np.maximum.reduceat(piece, starts)
+    at_peak = np.flatnonzero(piece == np.repeat(peak, np.diff(np.r_[starts, len(index)])))
+    first = at_peak[np.r_[True, index[at_peak][1:] != index[at_peak][:-1]]]
+    better = piece[first] > best_piece[index[first]]
+    best[index[first][better]] = texel[first][better]
+    best_piece[index[first][better]] = piece[first][better]

@@ -1,0 +1,190 @@
+"""Lightmap layout: sizes from texel density, forced and clamped sizes, chart separation, the user's UV path and
+clear errors for unusable input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from analytic_scenes import box_mesh, grid_plane, icosphere, quad_mesh
+from photon_bake.engine.dilate import dilate
+from photon_bake.engine.rasterize import rasterize
+from photon_bake.engine.scene import MeshObject
+from photon_bake.engine.unwrap import MIN_SIZE, Atlas, unwrap
+
+MATERIAL = {"albedo": 0.5, "emission": 0.0}
+
+
+def cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def uv_areas(uv: np.ndarray) -> np.ndarray:
+    d = uv.astype(np.float64)
+    return 0.5 * np.abs(cross2(d[:, 1] - d[:, 0], d[:, 2] - d[:, 0]))
+
+
+def charts(uv: np.ndarray) -> np.ndarray:
+    """(T,) chart label: triangles sharing a UV corner point belong to one chart."""
+    _, corner = np.unique(uv.reshape(-1, 2), axis=0, return_inverse=True)
+    corner = corner.reshape(-1, 3)
+    parent = np.arange(corner.max() + 1)
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for a, b, c in corner:
+        for other in (b, c):
+            parent[root(other)] = root(a)
+    return np.array([root(a) for a in corner[:, 0]])
+
+
+def chart_masks(mesh: MeshObject, layout: Atlas) -> list[np.ndarray]:
+    """(H, W) covered texels of each chart (triangles with UV area only: collapsed ones belong to no chart)."""
+    keep = uv_areas(layout.uv) > 0
+    label = charts(layout.uv[keep])
+    masks = []
+    for chart in np.unique(label):
+        part = MeshObject("chart", mesh.positions, mesh.triangles[keep][label == chart], **MATERIAL)
+        masks.append(rasterize(part, Atlas(layout.width, layout.height, layout.uv[keep][label == chart])).covered)
+    return masks
+
+
+def uv_coverage(layout: Atlas) -> np.ndarray:
+    """(H, W) UV area of all triangles inside each texel, in texels² (a flat copy of the layout as the mesh)."""
+    corners = np.concatenate([layout.uv * (layout.width, layout.height), np.zeros(layout.uv.shape[:2] + (1,))], -1)
+    flat = MeshObject("flat", corners.reshape(-1, 3), np.arange(corners.size // 3).reshape(-1, 3), **MATERIAL)
+    return rasterize(flat, layout).area_m2
+
+
+def assert_valid(layout: Atlas, mesh: MeshObject) -> None:
+    assert layout.uv.shape == (len(mesh.triangles), 3, 2) and layout.uv.dtype == np.float32
+    assert layout.uv.min() >= 0.0 and layout.uv.max() <= 1.0
+    assert layout.width >= MIN_SIZE and layout.height >= MIN_SIZE
+
+
+def test_size_follows_texel_density():
+    quad = quad_mesh("quad", (0, 0, 0), 0.5, 0.5, **MATERIAL)                  # 1 m²
+    layout = unwrap(quad, 32, 1024)
+    assert_valid(layout, quad)
+    assert 32 <= layout.width <= 40 and 32 <= layout.height <= 40
+    bigger = unwrap(quad_mesh("quad", (0, 0, 0), 1.0, 1.0, **MATERIAL), 32, 1024)  # 4 m²: twice as wide
+    assert 64 <= bigger.width <= 72
+
+
+def test_charts_keep_the_texel_density():
+    box = box_mesh("box", 0.5, **MATERIAL)
+    layout = unwrap(box, 20, 1024)
+    texels = uv_areas(layout.uv) * layout.width * layout.height / box.triangle_areas()
+    np.testing.assert_allclose(texels, 20.0**2, rtol=0.02)                      # per face, in its own order
+
+
+@pytest.mark.parametrize("resolution", [17, 64, 200])
+def test_forced_resolution_is_exact(resolution):
+    sphere = icosphere("sphere", 1.0, 2, resolution=resolution, **MATERIAL)
+    layout = unwrap(sphere, 3, 64)                                            # both ignored when forced
+    assert (layout.width, layout.height) == (resolution, resolution)
+    assert_valid(layout, sphere)
+    extent = layout.uv.reshape(-1, 2).max(axis=0) - layout.uv.reshape(-1, 2).min(axis=0)
+    assert extent.max() > 0.8                                                 # the charts use the map
+
+
+def test_max_resolution_scales_the_charts_down():
+    sphere = icosphere("sphere", 1.0, 2, **MATERIAL)
+    free = unwrap(sphere, 64, 4096)
+    assert max(free.width, free.height) > 128
+    layout = unwrap(sphere, 64, 128)
+    assert 100 <= max(layout.width, layout.height) <= 128
+    assert_valid(layout, sphere)
+
+
+def test_tiny_objects_get_the_minimum_size():
+    layout = unwrap(quad_mesh("speck", (0, 0, 0), 0.005, 0.005, **MATERIAL), 32, 1024)
+    assert (layout.width, layout.height) == (MIN_SIZE, MIN_SIZE)
+
+
+@pytest.mark.parametrize("mesh", [icosphere("sphere", 1.0, 2, **MATERIAL), box_mesh("box", 0.5, **MATERIAL),
+                                  grid_plane("plane", 1.0, 6, **MATERIAL)], ids=["sphere", "box", "plane"])
+@pytest.mark.parametrize("texels_per_metre, max_resolution", [(16, 1024), (64, 96)])
+def test_charts_do_not_overlap_and_keep_their_padding(mesh, texels_per_metre, max_resolution):
+    layout = unwrap(mesh, texels_per_metre, max_resolution, padding_texels=2)
+    assert uv_coverage(layout).max() <= 1.0 + 1e-5                             # no UV overlap at all
+    masks = chart_masks(mesh, layout)
+    assert (np.sum(masks, axis=0) <= 1).all()                                  # no texel shared by two charts
+    everything = np.any(masks, axis=0)
+    for mask in masks:                                                         # dilating 2 texels stays clear
+        grown = dilate(mask[..., None].astype(np.float32), mask, 2)[..., 0] > 0
+        assert not (grown & everything & ~mask).any()
+
+
+def test_degenerate_triangles_get_a_point_inside_a_chart():
+    quad = quad_mesh("quad", (0, 0, 0), 0.5, 0.5, **MATERIAL)
+    positions = np.vstack([quad.positions, [[0.5, 0.5, 0.0]]])
+    triangles = np.vstack([quad.triangles, [[0, 0, 1], [1, 2, 4], [4, 4, 4]]])  # repeated index, collinear, point
+    mesh = MeshObject("quad", positions, triangles, **MATERIAL)
+    layout = unwrap(mesh, 32, 1024)
+    assert_valid(layout, mesh)
+    grid = rasterize(mesh, layout)
+    assert grid.area_m2.sum() == pytest.approx(1.0, rel=1e-9)
+    np.testing.assert_array_equal(uv_areas(layout.uv[2:]), 0.0)
+    point = layout.uv[2:, 0].astype(np.float64)
+    texel = np.floor(point * (layout.width, layout.height)).astype(int)
+    assert grid.covered[texel[:, 1], texel[:, 0]].all()
+    a, b, c = (layout.uv[:2, k, None].astype(np.float64) for k in range(3))   # inside one of the real faces
+    det = cross2(b - a, c - a)
+    s, t = cross2(point - a, c - a) / det, cross2(b - a, point - a) / det
+    assert (((s > 0) & (t > 0) & (s + t < 1)).any(axis=0)).all()
+
+
+def test_existing_uvs_are_used_and_sized_by_density():
+    uv = np.array([[[0, 0], [0.5, 0], [0.5, 0.5]], [[0, 0], [0.5, 0.5], [0, 0.5]]], np.float32)
+    quad = quad_mesh("quad", (0, 0, 0), 0.5, 0.5, lightmap_uv=uv, **MATERIAL)  # 1 m² on a quarter of the map
+    layout = unwrap(quad, 32, 1024)
+    np.testing.assert_array_equal(layout.uv, uv)
+    assert (layout.width, layout.height) == (64, 64)
+    assert unwrap(quad, 32, 40).width == 40                                   # clamped to the maximum
+    forced = quad_mesh("quad", (0, 0, 0), 0.5, 0.5, lightmap_uv=uv, resolution=100, **MATERIAL)
+    assert (unwrap(forced, 32, 64).width, unwrap(forced, 32, 64).height) == (100, 100)
+
+
+def test_existing_uvs_outside_the_unit_square_are_an_error():
+    uv = np.array([[[0, 0], [1.25, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], np.float32)
+    quad = quad_mesh("Crate.002", (0, 0, 0), 0.5, 0.5, lightmap_uv=uv, **MATERIAL)
+    with pytest.raises(ValueError, match=r"Crate\.002.*outside \[0, 1\].*Pack Islands"):
+        unwrap(quad, 32, 1024)
+    nearly = uv.copy()
+    nearly[0, 1, 0] = 1.0 + 1e-7                                               # float rounding is tolerated
+    layout = unwrap(quad_mesh("Crate.002", (0, 0, 0), 0.5, 0.5, lightmap_uv=nearly, **MATERIAL), 32, 1024)
+    assert layout.uv.max() == 1.0
+
+
+@pytest.mark.parametrize("bad, message", [(np.nan, "NaN or infinite"), (0.5, "zero area")])
+def test_bad_existing_uvs_name_the_object(bad, message):
+    uv = np.full((2, 3, 2), 0.5, np.float32)
+    uv[0, 0, 0] = bad
+    quad = quad_mesh("Floor", (0, 0, 0), 0.5, 0.5, lightmap_uv=uv, **MATERIAL)
+    with pytest.raises(ValueError, match=f"Floor.*{message}"):
+        unwrap(quad, 32, 1024)
+
+
+def test_unusable_meshes_name_the_object():
+    quad = quad_mesh("Lamp", (0, 0, 0), 0.5, 0.5, **MATERIAL)
+    nan = MeshObject("Lamp", np.where([[1], [0], [0], [0]], np.nan, quad.positions), quad.triangles, **MATERIAL)
+    flat = MeshObject("Lamp", [[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]], **MATERIAL)
+    empty = MeshObject("Lamp", quad.positions, np.zeros((0, 3)), **MATERIAL)
+    for mesh, message in ((nan, "NaN"), (flat, "zero surface area"), (empty, "no faces")):
+        with pytest.raises(ValueError, match=f"Lamp.*{message}"):
+            unwrap(mesh, 32, 1024)
+    with pytest.raises(ValueError, match="Lamp.*resolution"):
+        unwrap(quad_mesh("Lamp", (0, 0, 0), 0.5, 0.5, resolution=2, **MATERIAL), 32, 1024)
+
+
+def test_too_many_charts_for_a_forced_size_is_an_error():
+    rng = np.random.default_rng(0)
+    corners = rng.random((300, 3, 3))
+    mesh = MeshObject("Debris", corners.reshape(-1, 3), np.arange(900).reshape(-1, 3), resolution=16, **MATERIAL)
+    with pytest.raises(ValueError, match="Debris.*charts do not fit"):
+        unwrap(mesh, 32, 1024)

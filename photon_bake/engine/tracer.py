@@ -82,7 +82,9 @@ class TracePlan:
         """Assemble the plan from the scene and, per object, ``(atlas, grid)`` for objects that get a lightmap
         or ``None`` for the others (``Atlas`` from ``unwrap``, ``TexelGrid`` from ``rasterize``)."""
         texel_count = sum(m[1].width * m[1].height for m in maps if m is not None)
-        corners, floats, ints, covered = [], [np.zeros((1, 12), np.float32)], [np.zeros((1, 4), np.int64)], []
+        # row 0 is what misses look up: zero normal and albedo, and the dummy texel
+        corners, floats, covered = [], [np.zeros((1, 12), np.float32)], []
+        ints = [np.array([[texel_count, 1, 1, texel_count]], np.int64)]
         base = 0
         for obj, entry in zip(scene.objects, maps):
             c = obj.corners
@@ -262,10 +264,13 @@ class PhotonTracer:
             hit = self.embree.run(_rows_to_points(origin), _rows_to_points(direction), output=1)
             tally.segments += origin.shape[1]
             prim, u, v, t = hit["primID"], hit["u"], hit["v"], hit["tfar"]
-            keep = np.flatnonzero(prim >= 0)
-            if len(keep) < len(prim):  # drop the photons that left the scene
+            missed = prim < 0
+            if np.count_nonzero(missed) > 0.3 * len(prim):  # many photons left the scene: drop them now
+                keep = np.flatnonzero(~missed)
                 origin, direction, power = origin.take(keep, 1), direction.take(keep, 1), power.take(keep, 1)
                 bounces, prim, u, v, t = bounces.take(keep), prim.take(keep), u.take(keep), v.take(keep), t.take(keep)
+            else:  # the few misses look up table row 0 (zero normal and albedo): they deposit nothing and die
+                t = np.where(missed, np.float32(0), t)
             col = self._lookup(prim + 1)
             position = direction * t
             position += origin

@@ -1,0 +1,145 @@
+"""Emitters: each light type's photons carry its flux, and leave it with the right spatial and angular spread.
+
+Tolerances follow from the photon count: the mean of N photon powers has standard error std/√N (measured from
+the same sample), and texel irradiances follow Poisson statistics (relative σ = 1/√(photons in the texel)).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from analytic_scenes import quad_mesh
+from photon_bake.engine.bake import BakeSettings, bake
+from photon_bake.engine.lights import EmissiveTriangleEmitter, LightSources, SpotEmitter
+from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight, SunLight
+
+N = 400_000
+
+
+def planar_uv(mesh, half):
+    return ((mesh.corners[:, :, :2] + half) / (2 * half)).astype(np.float32)
+
+
+def disk_mesh(name, radius, z, segments, **kwargs):
+    """A downward-facing regular polygon (triangle fan) of circumradius ``radius`` at height z."""
+    angles = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    rim = np.stack([radius * np.cos(angles), radius * np.sin(angles), np.full(segments, z)], axis=1)
+    positions = np.vstack([[0, 0, z], rim])
+    i = np.arange(segments)
+    triangles = np.stack([np.zeros(segments, int), (i + 1) % segments + 1, i + 1], axis=1)  # clockwise: faces −z
+    return MeshObject(name, positions, triangles, **kwargs)
+
+
+def emitted(scene, n=N, seed=0):
+    sources = LightSources.from_scene(scene)
+    emitters = sources.emitters(1e-6)
+    return emitters.sample(n, np.random.default_rng(seed)), sources
+
+
+def assert_mean(samples, expected):
+    mean = samples.mean(axis=1)
+    stderr = samples.std(axis=1) / np.sqrt(samples.shape[1])
+    assert np.all(np.abs(mean - expected) <= 5 * stderr + 1e-6 * np.abs(expected)), (mean, expected, stderr)
+
+
+floor = quad_mesh("floor", (0, 0, 0), 1.0, 1.0, albedo=0.5, emission=0.0)
+
+
+@pytest.mark.parametrize("light, flux", [
+    (PointLight((0, 0, 1), 100.0, (1.0, 0.5, 0.25), radius_m=0.1), 100.0 * np.array([1.0, 0.5, 0.25])),
+    (AreaLight((0, 0, 1), (1, 0, 0), (0, 1, 0), 40.0, "ELLIPSE", 0.5, 0.2), np.full(3, 40.0)),
+    (SunLight((0, 0, -1), 3.0, (1.0, 1.0, 0.5), np.radians(5)), None),
+])
+def test_photon_powers_average_to_the_lights_flux(light, flux):
+    photons, sources = emitted(Scene([floor], [light]))
+    if flux is None:  # the sun's photons cross a disk of the scene's bounding radius
+        flux = 3.0 * np.array([1.0, 1.0, 0.5]) * np.pi * sources.radius_m**2
+    assert_mean(photons.power.astype(np.float64), flux)
+
+
+def test_spot_flux_is_the_point_intensity_integrated_over_its_blended_cone():
+    light = SpotLight((0, 0, 1), (0, 0, -1), 100.0, cone_angle_rad=np.radians(70), blend=0.4)
+    emitter = SpotEmitter(light)
+    # closed form used by the emitter vs. a direct numerical integral of the mask over the sphere
+    cos = np.linspace(-1, 1, 2_000_001)
+    mask = emitter.mask(cos).astype(np.float64)
+    numeric = 100.0 / (4 * np.pi) * 2 * np.pi * np.sum((mask[1:] + mask[:-1]) / 2 * np.diff(cos))  # trapezoids
+    assert emitter.flux_w[0] == pytest.approx(numeric, rel=1e-5)
+    photons, _ = emitted(Scene([floor], [light]))
+    assert_mean(photons.power.astype(np.float64), emitter.flux_w)
+    # no photon outside the cone, none with power where the mask is 0
+    d = photons.direction / np.linalg.norm(photons.direction, axis=0)
+    assert np.all(d[2] <= -np.cos(np.radians(35)) + 1e-6)
+
+
+def test_emissive_triangles_emit_pi_area_radiance_from_their_front():
+    lamp = disk_mesh("lamp", 0.3, 1.0, 16, albedo=0.0, emission=(2.0, 1.0, 0.5))
+    photons, _ = emitted(Scene([floor, lamp]))
+    flux = np.pi * lamp.triangle_areas().sum() * np.array([2.0, 1.0, 0.5])
+    assert_mean(photons.power.astype(np.float64), flux)
+    assert np.all(photons.direction[2] < 0), "an emitter facing down sent photons up"
+    assert np.all(np.abs(photons.origin[2] - 1.0) < 1e-4)
+
+
+def on_axis_disk_irradiance(radiance, radius, height):
+    """E on the axis of a Lambertian disk of ``radius`` at ``height``: πL·R²/(R² + h²) W/m²."""
+    return np.pi * radiance * radius**2 / (radius**2 + height**2)
+
+
+def centre_texels(result, res, half, within):
+    lm = result.lightmaps[0]
+    c = (np.arange(res) + 0.5) / res * 2 * half - half
+    x, y = np.meshgrid(c, c)
+    near = np.hypot(x, y) < within
+    return np.pi * lm.pixels[..., 0][near].astype(np.float64), lm.texel_area_m2[near]
+
+
+@pytest.mark.parametrize("kind", ["area disk", "emissive mesh"])
+def test_disk_emitter_irradiance_on_its_axis(kind):
+    """A disk (area light, or a fine emissive polygon) 1 m above a black plane; texels within 2 cm of the axis
+    must show πL·R²/(R² + h²) (which varies by < 0.1 % over that distance)."""
+    radius, height, radiance, half, res = 0.5, 1.0, 10.0, 2.0, 200
+    plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
+    plane.lightmap_uv = planar_uv(plane, half)
+    if kind == "area disk":
+        power = radiance * np.pi * (np.pi * radius**2)  # Φ = L·π·A
+        scene = Scene([plane], [AreaLight((0, 0, height), (1, 0, 0), (0, 1, 0), power, "DISK", 2 * radius)])
+        expected_radius = radius
+    else:
+        lamp = disk_mesh("lamp", radius, height, 256, albedo=0.0, emission=radiance, bake=False)
+        scene = Scene([plane, lamp])
+        expected_radius = np.sqrt(lamp.triangle_areas().sum() / np.pi)  # same-area disk (the 256-gon is 0.01 % smaller)
+        power = radiance * np.pi * lamp.triangle_areas().sum()
+    photons = 4_000_000
+    result = bake(scene, BakeSettings(photons=photons, seed=21, workers=1))
+    e, area = centre_texels(result, res, half, 0.02)
+    expected = on_axis_disk_irradiance(radiance, expected_radius, height)
+    counts = photons * expected * area.sum() / power  # photons landing in these texels together
+    assert abs(e.mean() / expected - 1) < 5 / np.sqrt(counts) + 1e-3, (e.mean(), expected, counts)
+
+
+def test_uniform_world_gives_pi_radiance_on_an_open_plane():
+    half, res = 1.0, 16
+    plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
+    plane.lightmap_uv = planar_uv(plane, half)
+    radiance = np.array([0.5, 1.0, 2.0])
+    photons = 2_000_000
+    result = bake(Scene([plane], world_radiance=radiance), BakeSettings(photons=photons, seed=22, workers=1))
+    lm = result.lightmaps[0]
+    # every texel sees the full upper hemisphere: E = πL, stored E/π = L; texel counts: N·(πL·A)/(4π²R²L)
+    radius = 1.01 * np.sqrt(2.0)
+    counts = photons * (np.pi * lm.texel_area_m2) / (4 * np.pi**2 * radius**2)
+    for c in range(3):
+        z = (lm.pixels[..., c] / radiance[c] - 1) * np.sqrt(counts)
+        assert abs(z.mean()) < 5 / np.sqrt(z.size) and np.abs(z).max() < 6, (c, z.mean(), np.abs(z).max())
+
+
+def test_emissive_emitter_picks_triangles_by_area_times_radiance():
+    corners = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 0, 1], [2, 0, 1], [0, 2, 1]]], float)
+    radiance = np.array([[1.0, 1.0, 1.0], [0.5, 0.5, 0.5]])
+    emitter = EmissiveTriangleEmitter(corners, radiance, 0.0)
+    photons = emitter.sample(N, np.random.default_rng(3))
+    share_top = np.mean(photons.origin[2] > 0.5)
+    expected = (2.0 * 0.5) / (0.5 * 1.0 + 2.0 * 0.5)  # A·L: 0.5·1 and 2·0.5
+    assert abs(share_top - expected) < 5 * np.sqrt(expected * (1 - expected) / N)

@@ -73,6 +73,64 @@ def write_uv_layer(me, name: str, loop_uv: np.ndarray) -> bool:
     return created
 
 
+def split_polygons(me, tri_loops: np.ndarray, tri_poly: np.ndarray, bad_polys: np.ndarray) -> np.ndarray:
+    """Replace the polygons ``bad_polys`` of ``me`` by exactly the triangles the engine baked (so each corner
+    can hold its own UV), keeping face and corner attributes. Returns the new (T, 3) loop index per corner."""
+    import bmesh
+
+    loop_vert = np.empty(len(me.loops), np.int32)
+    me.loops.foreach_get("vertex_index", loop_vert)
+    tri_verts = loop_vert[tri_loops]
+    bad_set = set(int(p) for p in bad_polys)
+    bm = bmesh.new()
+    try:
+        bm.from_mesh(me)
+        bm.faces.ensure_lookup_table()
+        bm.verts.ensure_lookup_table()
+        old_faces = list(bm.faces)
+        new_face = {}
+        for t in np.nonzero(np.isin(tri_poly, bad_polys))[0]:
+            f = old_faces[int(tri_poly[t])]
+            by_vert = {l.vert.index: l for l in f.loops}
+            nf = bm.faces.new([bm.verts[int(v)] for v in tri_verts[t]], f)
+            for l in nf.loops:
+                l.copy_from(by_vert[l.vert.index])
+            new_face[int(t)] = nf
+        for p in sorted(bad_set, reverse=True):
+            bm.faces.remove(old_faces[p])
+        bm.faces.index_update()
+        old_to_new = np.full(len(old_faces), -1, np.int64)
+        for i, f in enumerate(old_faces):
+            if i not in bad_set:
+                old_to_new[i] = f.index
+        tri_new_poly = old_to_new[tri_poly]
+        for t, nf in new_face.items():
+            tri_new_poly[t] = nf.index
+        bm.to_mesh(me)
+    finally:
+        bm.free()
+    me.update()
+    # corner (polygon, vertex) → loop, vectorised
+    n_poly = len(me.polygons)
+    start = np.empty(n_poly, np.int64)
+    total = np.empty(n_poly, np.int64)
+    me.polygons.foreach_get("loop_start", start)
+    me.polygons.foreach_get("loop_total", total)
+    loop_vert = np.empty(len(me.loops), np.int64)
+    me.loops.foreach_get("vertex_index", loop_vert)
+    loop_poly = np.repeat(np.arange(n_poly, dtype=np.int64), total)
+    n_vert = max(len(me.vertices), 1)
+    keys = loop_poly * n_vert + loop_vert
+    order = np.argsort(keys, kind="stable")
+    want = (tri_new_poly[:, None] * n_vert + tri_verts.astype(np.int64)).ravel()
+    pos = np.searchsorted(keys[order], want)
+    pos = np.minimum(pos, len(order) - 1)
+    found = keys[order][pos] == want
+    if not found.all():
+        raise ApplyError(f"Mesh '{me.name}': could not match the split triangles to its corners")
+    return order[pos].reshape(-1, 3).astype(np.int32)
+
+
 # --------------------------------------------------------------------------------------------------- images
 
 def _unique_file(folder: str, stem: str, used: set) -> str:
@@ -220,8 +278,21 @@ def is_baked(ob) -> bool:
     return ob.type == 'MESH' and getattr(ob, "photon_bake", None) is not None and ob.photon_bake.baked
 
 
-def clear_object(ob, remove_uv: bool = True):
-    """Undo one object's bake: slot links and materials, added slots, the image, the UV map it added."""
+def restore_mesh(me, backup):
+    """Put the pre-bake copy of a mesh back in place of ``me`` for every object using it, under its name."""
+    name = me.name
+    for user in [o for o in bpy.data.objects if o.data == me]:
+        user.data = backup
+    bpy.data.meshes.remove(me)
+    backup.name = name
+    backup.use_fake_user = False
+    if SOURCE_KEY in backup:
+        del backup[SOURCE_KEY]
+
+
+def clear_object(ob, remove_uv: bool = True, keep_mesh: bool = False):
+    """Undo one object's bake: slot links and materials, added slots, the image, the UV map it added, and a
+    mesh whose n-gons it split (once no other baked object uses that mesh; ``keep_mesh`` keeps it split)."""
     pb = ob.photon_bake
     me = ob.data
     for rec in sorted(pb.slots, key=lambda r: -r.index):
@@ -256,6 +327,15 @@ def clear_object(ob, remove_uv: bool = True):
             others[0].photon_bake.uv_layer = pb.uv_layer  # the survivor now owns the layer
     pb.uv_layer = ""
     pb.baked = False
+    backup = pb.mesh_backup
+    if backup is not None and not keep_mesh:
+        pb.mesh_backup = None
+        still = [o for o in bpy.data.objects if o.data == me and is_baked(o)]
+        if still:
+            for o in still:
+                o.photon_bake.mesh_backup = backup
+        else:
+            restore_mesh(me, backup)
 
 
 def clear(objects=None) -> int:
@@ -287,12 +367,15 @@ def check(prepared, result):
         if not target.existing_uv:
             loop_uv, bad = loop_uvs(target, lm, target.topology[3])
             if len(bad):
-                raise ApplyError(
-                    f"Object '{target.object_name}': xatlas split {len(bad)} n-gon(s) (e.g. polygon {bad[0]}) "
-                    "along a diagonal, which one UV per corner cannot store. Triangulate the mesh (Edit Mode ▸ "
-                    "Face ▸ Triangulate Faces, Ctrl+T) or bake into your own UV map (Unwrap: Existing UV map)")
+                if target.mesh_name in bpy.data.meshes and bpy.data.meshes[target.mesh_name].library is not None:
+                    raise ApplyError(
+                        f"Object '{target.object_name}': xatlas split {len(bad)} n-gon(s) along a diagonal, and "
+                        "its linked mesh cannot be triangulated here: triangulate it in its library file or bake "
+                        "into your own UV map (Unwrap: Existing UV map)")
+                loop_uv = bad  # split these polygons first (apply), then compute the loop UVs
             prev = per_mesh.get(target.mesh_name)
-            if prev is not None and not np.allclose(prev[1], loop_uv, atol=1e-5):
+            if prev is not None and (np.shape(prev[1]) != np.shape(loop_uv)
+                                     or not np.allclose(prev[1], loop_uv, atol=1e-5)):
                 raise ApplyError(
                     f"Objects '{prev[0]}' and '{target.object_name}' share mesh '{target.mesh_name}' but got "
                     "different lightmap UVs; make them single user (Object ▸ Relations ▸ Make Single User) or "
@@ -309,17 +392,38 @@ def apply(context, prepared, result, file_names=None):
     if prepared.output_dir is not None:
         probe_output_dir(prepared.output_dir)
 
-    for ob, _t, _lm, _uv in items:  # re-bake: undo the previous one first (keeping a UV map we will rewrite)
-        if is_baked(ob):
-            clear_object(ob, remove_uv=True)
+    backups = {}
+    for ob, _t, _lm, _uv in items:  # re-bake: undo the previous one first, but keep a triangulated mesh (the
+        if is_baked(ob):            # result was baked on it) together with its backup
+            backups[ob.name] = ob.photon_bake.mesh_backup
+            clear_object(ob, remove_uv=True, keep_mesh=True)
 
     reader = MaterialReader([])
     used_files: set = set()
     written_meshes: dict = {}
+    split_meshes: dict = {}
     multiply = True  # the map holds incident light (E/π, or normalized for PAPER): shown = albedo × map
+    warnings = []
     for ob, target, lm, loop_uv in items:
         pb = ob.photon_bake
         me = ob.data
+        if ob.name in backups and backups[ob.name] is not None:
+            pb.mesh_backup = backups[ob.name]
+        if loop_uv is not None and loop_uv.ndim == 1:  # polygons to split (xatlas cut them along a diagonal)
+            if me.name not in split_meshes:
+                backup = pb.mesh_backup or me.copy()
+                if backup is not pb.mesh_backup:
+                    backup.name = f"{me.name} [PhotonBake original]"
+                    backup.use_fake_user = True
+                    backup[SOURCE_KEY] = me.name
+                target.tri_loops = split_polygons(me, target.tri_loops, target.tri_poly, loop_uv)
+                split_meshes[me.name] = (backup, target.tri_loops)
+                warnings.append(f"Object '{ob.name}': {len(loop_uv)} n-gon(s) that xatlas cut along a diagonal "
+                                "were split into triangles so every corner keeps its lightmap UV (Clear restores "
+                                "them)")
+            backup, target.tri_loops = split_meshes[me.name]
+            pb.mesh_backup = backup
+            loop_uv, _bad = loop_uvs(target, lm, len(me.loops))
         if loop_uv is not None:
             if me.name not in written_meshes:
                 created = write_uv_layer(me, target.uv_layer, loop_uv)
@@ -337,6 +441,7 @@ def apply(context, prepared, result, file_names=None):
         if s.apply_materials:
             wire_materials(ob, img, target.uv_layer, multiply, reader)
         pb.baked = True
+    return warnings
 
 
 def wire_materials(ob, img, uv_name: str, multiply: bool, reader):

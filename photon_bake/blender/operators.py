@@ -47,7 +47,7 @@ class StdoutProgress:
 def finish(context, prepared, result, started: float):
     """Write a successful result into the scene and fill the statistics."""
     t0 = time.perf_counter()
-    assign.apply(context, prepared, result)
+    prepared.warnings.extend(assign.apply(context, prepared, result))
     assign.store_stats(context.scene, result, time.perf_counter() - t0, len(prepared.targets))
     total = time.perf_counter() - started
     msg = (f"Baked {len(prepared.targets)} lightmap(s), {result.stats.photons:,} photons in {total:.1f} s")

@@ -75,6 +75,8 @@ class PhotonBakeObjectSettings(bpy.types.PropertyGroup):
     uv_layer: StringProperty(options={'HIDDEN'})  # the UV map the bake added ('' when it existed already)
     added_slots_from: IntProperty(default=-1, options={'HIDDEN'})  # mesh slot count before slots were added
     slots: CollectionProperty(type=PhotonBakeSlotRecord, options={'HIDDEN'})
+    # the mesh as it was before the bake triangulated n-gons that xatlas split (restored by photon_bake.clear)
+    mesh_backup: PointerProperty(type=bpy.types.Mesh, options={'HIDDEN'})
 
 
 class PhotonBakeSceneSettings(bpy.types.PropertyGroup):

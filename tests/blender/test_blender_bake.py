@@ -213,3 +213,18 @@ def test_modal_progress_cancel_and_finish(empty):
     assert res == {'FINISHED'}, reports
     assert wm.photon_bake_progress == 1.0 and "Baked 2 lightmap(s)" in wm.photon_bake_status
     assert bpy.data.objects["Floor"].photon_bake.image is not None
+
+
+def test_suzanne_ngons_split_and_restored(empty):
+    """xatlas cuts some of Suzanne's quads along a diagonal: those are split so every corner keeps its UV."""
+    S.light("POINT", 300.0, location=(0, -2, 2))
+    bpy.ops.mesh.primitive_monkey_add()
+    ob = bpy.context.object
+    ob.photon_bake.resolution = 64
+    before = snapshot()
+    polys = len(ob.data.polygons)
+    msg, warnings = operators.run_bake(bpy.context)
+    assert any("Suzanne" in w and "n-gon(s)" in w for w in warnings), warnings
+    assert len(ob.data.polygons) > polys
+    assert bpy.ops.photon_bake.clear() == {'FINISHED'}
+    assert snapshot() == before and len(ob.data.polygons) == polys

@@ -365,16 +365,41 @@ def test_exr_exact(empty, tmp_path):
     assert np.array_equal(px.reshape(8, 8, 4)[..., :3], expect)
 
 
-def test_ngon_split_is_an_error(empty):
+def test_ngon_split_is_triangulated_and_restored(empty):
     S.light("POINT", 10.0)
-    ob = S.mesh_object("Quad", [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)], [(0, 1, 2, 3)])
+    mat_a, mat_b = S.material("QA"), S.material("QB")
+    ob = S.mesh_object("Quads", [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (2, 0, 0), (2, 1, 0)],
+                       [(0, 1, 2, 3), (1, 4, 5, 2)], mat_a)
+    ob.data.materials.append(mat_b)
+    ob.data.polygons[1].material_index = 1
+    user_uv = ob.data.uv_layers.new(name="UVMap")
+    user_uv.uv.foreach_set("vector", np.arange(len(ob.data.loops) * 2, dtype=np.float32) / 16)
     before = snapshot()
     prepared = extract.prepare(bpy.context)
     result = fake_result(prepared)
-    result.lightmaps[0].uv[1, 0] += 0.25  # the two triangles disagree on a shared corner (a diagonal cut)
-    with pytest.raises(assign.ApplyError, match="Object 'Quad': xatlas split 1 n-gon"):
-        assign.apply(bpy.context, prepared, result)
-    assert snapshot() == before
+    t = prepared.targets[0]
+    cut = int(np.nonzero(t.tri_poly == 1)[0][0])
+    result.lightmaps[0].uv[cut] += 0.125  # one triangle of polygon 1 in a chart of its own: a diagonal cut
+    warnings = assign.apply(bpy.context, prepared, result)
+    assert any("1 n-gon(s)" in w and "'Quads'" in w for w in warnings)
+    me = ob.data
+    assert me.name == "Quads" and len(me.polygons) == 3  # polygon 1 split in two triangles, polygon 0 kept
+    assert sorted(p.material_index for p in me.polygons) == [0, 1, 1]
+    # every baked corner now reads its own UV from the layer
+    loop_uv = np.empty(len(me.loops) * 2, np.float32)
+    me.uv_layers["PhotonBake"].uv.foreach_get("vector", loop_uv)
+    assert np.allclose(loop_uv.reshape(-1, 2)[t.tri_loops], result.lightmaps[0].uv)
+    # the user's UVs travelled with the corners
+    user = np.empty(len(me.loops) * 2, np.float32)
+    me.uv_layers["UVMap"].uv.foreach_get("vector", user)
+    assert set(np.round(user, 5)) <= set(np.round(np.arange(8 * 2, dtype=np.float32) / 16, 5))
+    # a re-bake on the split mesh keeps the backup; clear restores the original quads
+    fake_bake(bpy.context)
+    assign.clear()
+    assert snapshot() == before and len(bpy.data.objects["Quads"].data.polygons) == 2
+    got = np.empty(8 * 2, np.float32)
+    bpy.data.objects["Quads"].data.uv_layers["UVMap"].uv.foreach_get("vector", got)
+    assert np.allclose(got, np.arange(16, dtype=np.float32) / 16)
 
 
 # ------------------------------------------------------------------------------------------- CLI

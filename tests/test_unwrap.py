@@ -106,6 +106,14 @@ def test_tiny_objects_get_the_minimum_size():
     assert (layout.width, layout.height) == (MIN_SIZE, MIN_SIZE)
 
 
+def test_small_detailed_meshes_keep_every_face():
+    tiny = grid_plane("Screw", 0.002, 20, **MATERIAL)                          # faces of 2e-8 m²
+    layout = unwrap(tiny, 16000, 1024)
+    assert (uv_areas(layout.uv) > 0).all()
+    same = unwrap(grid_plane("Screw", 2.0, 20, **MATERIAL), 16, 1024)          # 1000 × larger, 1000 × coarser
+    assert (layout.width, layout.height) == (same.width, same.height)
+
+
 @pytest.mark.parametrize("mesh", [icosphere("sphere", 1.0, 2, **MATERIAL), box_mesh("box", 0.5, **MATERIAL),
                                   grid_plane("plane", 1.0, 6, **MATERIAL)], ids=["sphere", "box", "plane"])
 @pytest.mark.parametrize("texels_per_metre, max_resolution", [(16, 1024), (64, 96)])

@@ -5,9 +5,14 @@ the charts are computed once from the mesh (the slow part, ~1 min for 150 k tria
 fit a size, only the resulting UV charts are re-packed by xatlas at smaller or larger scales (fast), keeping
 ``padding_texels`` of gutter exact in the final texels.
 
-Triangles xatlas leaves out of every chart (zero area) get all three UVs at the UV centroid of a charted
-neighbour (a triangle sharing a vertex, else any charted one): they carry no area, and any lookup lands in a
-covered texel next to them.
+Each chart's texels grown by ``padding_texels`` rings never reach another chart, so ``dilate`` with that radius
+fills gutters without bleeding. xatlas ignores faces below an absolute area, so it is handed the mesh in units of
+its median triangle. Triangles it still leaves out of every chart (zero area) get all three UVs at the UV centroid
+of a charted neighbour (a triangle sharing a vertex, else any charted one): they carry no area, and any lookup
+lands in a covered texel next to them.
+
+xatlas 0.0.11 can crash the process (SIGSEGV while packing) on some meshes, e.g. an exact 81,920-face icosphere;
+run ``unwrap`` in a worker process (as ``bake`` does) so that a crash cannot take the caller down.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ def unwrap(mesh: MeshObject, texels_per_metre: float, max_resolution: int, paddi
 
     With ``mesh.lightmap_uv`` the user's UVs are used as they are, on a square map of ``mesh.resolution`` texels,
     or (resolution 0) of the size that gives ``texels_per_metre`` on average, clamped to [MIN_SIZE, max_resolution].
-    Otherwise xatlas unwraps the mesh with charts ``padding_texels`` apart (plus bilinear margins): at
+    Otherwise xatlas unwraps the mesh with ``padding_texels`` of gutter round each chart: at
     ``texels_per_metre`` (width ≠ height allowed), scaled down to fit ``max_resolution`` × ``max_resolution`` when
     larger, or exactly ``mesh.resolution`` × ``mesh.resolution`` when that is set (it overrides max_resolution).
 
@@ -109,14 +114,18 @@ def _existing_uv(mesh: MeshObject, texels_per_metre: float, max_resolution: int)
 
 def _xatlas_unwrap(mesh: MeshObject, texels_per_metre: float, max_resolution: int, padding: int) -> Atlas:
     """xatlas charts, packed at the texel density or fitted to a size (see ``unwrap``)."""
-    side_m = math.sqrt(mesh.triangle_areas().sum())
+    areas = mesh.triangle_areas()
+    side_m = math.sqrt(areas.sum())
     forced = mesh.resolution
     # Chart layout does not depend on the scale, so the first pack uses a scale near the final one: this keeps
     # xatlas from packing a huge atlas that is then scaled down anyway.
     scale = forced / side_m if forced else min(texels_per_metre, max_resolution / side_m)
+    # xatlas drops faces below an absolute area (~1e-7 units²), so it gets the mesh in units of a typical triangle.
+    unit_m = math.sqrt(np.median(areas[areas > 0]))
+    centred = (mesh.positions - mesh.positions.mean(axis=0, dtype=np.float64)) / unit_m
     atlas = xatlas.Atlas()
-    atlas.add_mesh(mesh.positions, mesh.triangles.astype(np.uint32))
-    atlas.generate(xatlas.ChartOptions(), _pack_options(scale, padding))
+    atlas.add_mesh(centred.astype(np.float32), mesh.triangles.astype(np.uint32))
+    atlas.generate(xatlas.ChartOptions(), _pack_options(scale * unit_m, padding))
     vertex_uv, faces, charted = _read(atlas, mesh.triangles, mesh.name)
     width, height = atlas.width, atlas.height
 
@@ -141,9 +150,12 @@ def _pack_options(texels_per_unit: float, padding: int) -> xatlas.PackOptions:
 
 def _read(atlas: xatlas.Atlas, faces_in: np.ndarray, name: str):
     """(vertex UVs (V', 2) float64 normalised, faces (T, 3) uint32 into them, charted (T,) bool) of mesh 0."""
+    if atlas.atlas_count != 1:
+        raise ValueError(f"Object '{name}': xatlas made {atlas.atlas_count} atlases of it instead of one; "
+                         "check the mesh for degenerate faces or give it a lightmap UV layer.")
     vmapping, faces, vertex_uv = atlas[0]
-    if atlas.atlas_count != 1 or not np.array_equal(vmapping[faces], faces_in):
-        raise RuntimeError(f"Object '{name}': xatlas returned {atlas.atlas_count} atlases or reordered the faces.")
+    if not np.array_equal(vmapping[faces], faces_in):
+        raise RuntimeError(f"Object '{name}': xatlas reordered the faces.")
     charted = (atlas.get_mesh_vertex_assignment(0)[1][faces] != _NO_CHART).all(axis=1)
     return vertex_uv.astype(np.float64), faces, charted
 

@@ -52,7 +52,8 @@ class RecordingEmbree:
 
 
 def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 3) -> dict:
-    """Segments/s of the tracer vs raw ``embree.run`` on the same rays, measured alternately; medians."""
+    """Segments/s of the tracer vs raw ``embree.run`` on the same rays, measured alternately in this process's
+    CPU time (both are single-threaded, so other load on the machine does not enter); medians."""
     tracer = PhotonTracer(plan)
     recorder = RecordingEmbree(tracer.embree, keep=40)
     tracer.embree = recorder
@@ -63,13 +64,14 @@ def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 3) -> dict:
     traced, raw = [], []
     for r in range(rounds):
         tally = FluxTally.empty(plan.texel_count)
-        start = time.perf_counter()
+        start = time.process_time()
         tracer.trace_batch(r + 1, photons, tally)
-        traced.append(tally.segments / (time.perf_counter() - start))
-        start = time.perf_counter()
-        for origin, direction in rays:
-            recorder.scene.run(origin, direction, output=1)
-        raw.append(ray_count / (time.perf_counter() - start))
+        traced.append(tally.segments / (time.process_time() - start))
+        start = time.process_time()
+        for _ in range(3):
+            for origin, direction in rays:
+                recorder.scene.run(origin, direction, output=1)
+        raw.append(3 * ray_count / (time.process_time() - start))
     seg, ray = float(np.median(traced)), float(np.median(raw))
     return {"tracer_segments_per_s": seg, "raw_embree_rays_per_s": ray, "tracer_efficiency": seg / ray,
             "segments_per_photon": tally.segments / photons, "batch_rays": tracer.wavefront}

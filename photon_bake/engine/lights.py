@@ -262,16 +262,16 @@ class EmissiveTriangleEmitter:
         self.cdf /= total_weight
         self.flux_w = np.pi * (area[:, None] * radiance).sum(axis=0)
         peak = np.max(radiance, axis=1, keepdims=True)
-        # one row per triangle: lifted first corner, edges, normal, flux estimate π·A·L/p (W), paper colour
+        # one column per triangle: lifted first corner, edges, normal, flux estimate π·A·L/p (W), paper colour
         self.table = np.concatenate([
             corners[:, 0] + normal * offset_m, e1, e2, normal,
             np.pi * total_weight * radiance / radiance.mean(axis=1, keepdims=True),
-            radiance / np.where(peak > 0, peak, 1.0)], axis=1).astype(np.float32)
+            radiance / np.where(peak > 0, peak, 1.0)], axis=1).T.astype(np.float32, order="C")
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         u = _random(rng, 5, n)
         tri = np.minimum(np.searchsorted(self.cdf, u[0], side="right"), len(self.cdf) - 1)
-        col = np.take(self.table, tri, axis=0).T  # gathering rows is faster than gathering columns
+        col = np.take(self.table, tri, axis=1)  # contiguous rows: arithmetic on strided views is 5-10x slower
         s = np.sqrt(u[1])
         b1, b2 = s * (1.0 - u[2]), s * u[2]  # uniform barycentrics
         origin = col[0:3] + b1 * col[3:6] + b2 * col[6:9]

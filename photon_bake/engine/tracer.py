@@ -271,7 +271,7 @@ class PhotonTracer:
                 bounces, prim, u, v, t = bounces.take(keep), prim.take(keep), u.take(keep), v.take(keep), t.take(keep)
             else:  # the few misses look up table row 0 (zero normal and albedo): they deposit nothing and die
                 t = np.where(missed, np.float32(0), t)
-            col = self._lookup(prim + 1)
+            col = self._lookup(np.add(prim, 1, dtype=np.intp))  # intp indices take twice as fast as int32
             position = direction * t
             position += origin
             normal = col[0:3]

@@ -28,8 +28,8 @@ from .lights import LightSources, uniform_sphere
 METHODS = ("PHYSICAL", "PAPER")
 SURVIVAL_RULES = ("AUTO", "MAX", "MEAN")  # AUTO: MAX for PHYSICAL, MEAN (the paper's (r+g+b)/3) for PAPER
 
-# Columns of TracePlan.tri_float
 _ROW_TABLE_LIMIT = 1 << 18  # triangles up to which the per-triangle table is gathered row by row
+# Columns of TracePlan.tri_float
 _NORMAL, _ALBEDO, _TEX0, _TEX_E1, _TEX_E2 = slice(0, 3), slice(3, 6), slice(6, 8), slice(8, 10), slice(10, 12)
 # Columns of TracePlan.tri_int
 _BASE, _WIDTH, _HEIGHT, _FALLBACK = 0, 1, 2, 3

@@ -6,8 +6,6 @@ numbers, so that point releases and later versions behave by what they actually 
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 
@@ -93,42 +91,36 @@ def has_layout_progress(bpy) -> bool:
 
 
 def blend_relative_path_options() -> dict:
-    """``options={'PATH_SUPPORTS_BLEND_RELATIVE'}`` for path properties where Blender knows that flag (4.5+
-    warns about a '//' value without it; 4.2 rejects the flag when the class registers). Probed once by
-    registering a throwaway PropertyGroup."""
-    global _BLEND_RELATIVE
-    if _BLEND_RELATIVE is None:
-        import bpy
+    """``options={'PATH_SUPPORTS_BLEND_RELATIVE'}`` for path properties where Blender knows that flag (4.5+ warns
+    about a '//' value without it; 4.2 rejects the unknown flag when the class registers). The flag came with the
+    RNA field ``Property.is_path_supports_blend_relative``, which is what is looked for."""
+    import bpy
 
-        probe = type("PHOTONBAKE_PG_probe", (bpy.types.PropertyGroup,), {
-            "__annotations__": {"p": bpy.props.StringProperty(options={'PATH_SUPPORTS_BLEND_RELATIVE'})}})
-        try:
-            bpy.utils.register_class(probe)
-        except (TypeError, ValueError):
-            _BLEND_RELATIVE = False
-        else:
-            bpy.utils.unregister_class(probe)
-            _BLEND_RELATIVE = True
-    return {"options": {'PATH_SUPPORTS_BLEND_RELATIVE'}} if _BLEND_RELATIVE else {}
+    if "is_path_supports_blend_relative" in bpy.types.Property.bl_rna.properties:
+        return {"options": {'PATH_SUPPORTS_BLEND_RELATIVE'}}
+    return {}
 
 
-_BLEND_RELATIVE = None
+def _use_nodes_is_vestigial(idblock) -> bool:
+    """Whether ``use_nodes`` of a material/world/light no longer switches anything: deprecated in Blender 5.0
+    (node trees are always used, reading it gives True, setting it does nothing, and touching it warns) or gone."""
+    prop = idblock.bl_rna.properties.get("use_nodes")
+    return prop is None or bool(getattr(prop, "is_deprecated", False))
 
 
 def uses_nodes(idblock) -> bool:
-    """Whether a material/world/light renders from its node tree. ``use_nodes`` is deprecated in Blender 5.x
-    (node trees are always used there) and is read with its DeprecationWarning silenced."""
+    """Whether a material/world/light renders from its node tree (``use_nodes`` where that still means
+    something; never touches the deprecated property)."""
     if getattr(idblock, "node_tree", None) is None:
         return False
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        return bool(getattr(idblock, "use_nodes", True))
+    return _use_nodes_is_vestigial(idblock) or bool(idblock.use_nodes)
 
 
 def ensure_nodes(idblock):
-    """Give a material/world a node tree that is used for rendering (``use_nodes = True`` where needed)."""
-    if not uses_nodes(idblock):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            idblock.use_nodes = True
+    """The node tree of a material/world, switched on for rendering where ``use_nodes`` still exists (4.x
+    creates the default nodes then); in 5.x every material and world has its node tree from the start."""
+    if not _use_nodes_is_vestigial(idblock) and not idblock.use_nodes:
+        idblock.use_nodes = True
+    if idblock.node_tree is None:
+        raise RuntimeError(f"'{idblock.name}' has no shader node tree")
     return idblock.node_tree

@@ -1,0 +1,132 @@
+"""Version differences (``photon_bake.blender.compat``) on whichever bpy runs the suite, and the worker processes'
+interpreter. ``make test-matrix`` runs this under bpy 4.2, 4.5 and 5.3 (numpy 1.26 and 2.x)."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import warnings
+
+import bpy
+import numpy as np
+import pytest
+
+import pb_scenes as S
+from photon_bake.blender import compat
+from photon_bake.engine import workers
+
+pytestmark = pytest.mark.blender
+
+
+@pytest.fixture
+def strict():
+    """Any DeprecationWarning (Blender's RNA deprecations included) is an error inside the block."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        yield
+
+
+def test_node_trees_without_deprecated_api(empty, strict):
+    mat = bpy.data.materials.new("M")
+    nt = compat.ensure_nodes(mat)
+    assert nt is mat.node_tree and compat.uses_nodes(mat)
+    assert {n.type for n in nt.nodes} >= {'BSDF_PRINCIPLED', 'OUTPUT_MATERIAL'}
+    world = bpy.data.worlds.new("W")
+    assert compat.ensure_nodes(world).nodes.get("Background") is not None and compat.uses_nodes(world)
+    for kind in ('POINT', 'SPOT', 'AREA', 'SUN'):
+        light = bpy.data.lights.new(kind, kind)
+        # 4.x: no node tree until use_nodes is set; 5.x: always one (Emission → Light Output)
+        assert compat.uses_nodes(light) == (light.node_tree is not None)
+
+
+def test_use_nodes_is_still_honoured_where_it_exists(empty, strict):
+    mat = bpy.data.materials.new("M")
+    compat.ensure_nodes(mat)
+    prop = mat.bl_rna.properties["use_nodes"]
+    if getattr(prop, "is_deprecated", False):
+        pytest.skip("use_nodes is deprecated here: node trees are always used")
+    mat.use_nodes = False
+    assert not compat.uses_nodes(mat)
+
+
+def test_light_fields_match_the_rna(empty, strict):
+    light = bpy.data.lights.new("A", 'AREA')
+    props = light.bl_rna.properties
+    assert compat.light_exposure(light) == 0.0
+    assert compat.light_normalize(light) is True
+    np.testing.assert_allclose(compat.light_color(light), light.color[:3])
+    if "exposure" in props:
+        light.exposure = 1.5
+        assert compat.light_exposure(light) == 1.5
+    if "normalize" in props:
+        light.normalize = False
+        assert compat.light_normalize(light) is False
+    if "use_temperature" in props:
+        light.use_temperature, light.temperature = True, 3000.0
+        colour = compat.light_color(light)
+        assert colour[0] > colour[2]  # warm: the blackbody colour is applied
+
+
+def test_path_property_options_register(strict):
+    class PHOTONBAKE_PG_compat_probe(bpy.types.PropertyGroup):
+        path: bpy.props.StringProperty(subtype='DIR_PATH', **compat.blend_relative_path_options())
+
+    bpy.utils.register_class(PHOTONBAKE_PG_compat_probe)
+    try:
+        prop = PHOTONBAKE_PG_compat_probe.bl_rna.properties["path"]
+        assert getattr(prop, "is_path_supports_blend_relative", True)
+    finally:
+        bpy.utils.unregister_class(PHOTONBAKE_PG_compat_probe)
+
+
+def test_principled_sockets_found_by_name(empty):
+    nt = compat.ensure_nodes(bpy.data.materials.new("M"))
+    bsdf = nt.nodes.get("Principled BSDF")
+    for names in (("Base Color",), ("Metallic",), ("Emission Color", "Emission"), ("Emission Strength",),
+                  ("Transmission Weight", "Transmission")):
+        assert compat.socket(bsdf, *names) is not None, names
+    node, fac, a, b, out = compat.mix_rgb_node(nt.nodes)
+    assert fac.default_value == 1.0 and a.type == b.type == out.type == 'RGBA'
+
+
+def test_workers_run_under_the_interpreter_and_numpy_of_blender(empty, tmp_path, monkeypatch):
+    """A bake's worker processes (layout and trace) report their interpreter, numpy and extension modules, and
+    treat any DeprecationWarning as an error (so deprecated numpy calls in the worker code fail the bake)."""
+    report = tmp_path / "workers"
+    report.mkdir()
+    probe = (
+        "import atexit, json, os, sys, warnings; warnings.simplefilter('error', DeprecationWarning)\n"
+        "def _report():\n"
+        "    mods = {n: getattr(sys.modules.get(n), '__file__', None) for n in ('numpy', 'embreex', 'xatlas')}\n"
+        "    np = sys.modules.get('numpy')\n"
+        "    env = dict(executable=sys.executable, version=sys.version, prefix=sys.prefix,\n"
+        "               numpy=getattr(np, '__version__', None), modules=mods, bpy='bpy' in sys.modules)\n"
+        f"    with open(os.path.join({str(report)!r}, '%d.json' % os.getpid()), 'w') as f:\n"
+        "        json.dump(env, f)\n"
+        "atexit.register(_report)\n")
+    monkeypatch.setattr(workers, "_BOOT", probe + workers._BOOT)
+
+    S.simple_scene()
+    for ob in bpy.data.objects:
+        if ob.type == 'MESH':
+            ob.photon_bake.resolution = 32
+    empty.photon_bake.output_dir = str(tmp_path / "maps")
+    empty.photon_bake.workers = 2
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+
+    reports = [json.loads(p.read_text()) for p in sorted(report.glob("*.json"))]
+    assert len(reports) >= 2, "expected a layout and a trace worker"
+    import embreex
+    import xatlas
+
+    here = {"numpy": np.__file__, "embreex": embreex.__file__, "xatlas": xatlas.__file__}
+    for env in reports:
+        assert os.path.realpath(env["executable"]) == os.path.realpath(sys.executable)
+        assert env["version"] == sys.version and env["prefix"] == sys.prefix
+        assert env["numpy"] == np.__version__
+        assert not env["bpy"]
+        for name, path in env["modules"].items():
+            if path is not None:
+                assert os.path.realpath(path) == os.path.realpath(here[name]), name
+    assert any(env["modules"]["embreex"] for env in reports) and any(env["modules"]["xatlas"] for env in reports)

@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parent.parent
 SUMMARY = re.compile(r"\d+ (passed|failed|errors?|skipped|deselected|xfailed|xpassed)|no tests ran")
 DESCRIBE = (
     "import sys, importlib.metadata as m; "
-    "print(m.version('bpy'), '%d.%d' % sys.version_info[:2])"
+    "print(m.version('bpy'), '%d.%d' % sys.version_info[:2], m.version('numpy'))"
 )
 
 
@@ -32,12 +32,13 @@ def python_of(env: str) -> Path:
     return python
 
 
-def describe(python: Path) -> str:
+def describe(python: Path) -> tuple[str, str, str]:
+    """(bpy version, Python major.minor, numpy version) of an environment."""
     result = subprocess.run([str(python), "-c", DESCRIBE], capture_output=True, text=True)
     if result.returncode != 0:
         raise SystemExit(f"error: {python} cannot report its bpy version:\n{result.stderr}")
-    bpy_version, python_version = result.stdout.split()
-    return f"bpy {bpy_version} (Python {python_version})"
+    bpy_version, python_version, numpy_version = result.stdout.split()
+    return bpy_version, python_version, numpy_version
 
 
 def run_suite(python: Path, install_python: Path, pytest_args: list[str]) -> tuple[int, str]:
@@ -70,7 +71,13 @@ def main(argv: list[str]) -> int:
         except ValueError:
             raise SystemExit(f"error: expected NAME:ENV:INSTALL_ENV, got {entry!r}") from None
         python, install_python = python_of(env), python_of(install_env)
-        matrix.append((name, python, install_python, describe(python)))
+        versions, install_versions = describe(python), describe(install_python)
+        if versions != install_versions:
+            raise SystemExit(f"error: {install_env} (bpy {install_versions[0]}, Python {install_versions[1]}, numpy "
+                             f"{install_versions[2]}) does not match {env} (bpy {versions[0]}, Python {versions[1]}, "
+                             f"numpy {versions[2]}): the install-from-zip test would test another Blender")
+        label = f"bpy {versions[0]} (Python {versions[1]}, numpy {versions[2]})"
+        matrix.append((name, python, install_python, label))
 
     results = []
     for name, python, install_python, label in matrix:

@@ -43,11 +43,12 @@ def test_node_trees_without_deprecated_api(empty, strict):
 def test_use_nodes_is_still_honoured_where_it_exists(empty, strict):
     mat = bpy.data.materials.new("M")
     compat.ensure_nodes(mat)
-    prop = mat.bl_rna.properties["use_nodes"]
-    if getattr(prop, "is_deprecated", False):
-        pytest.skip("use_nodes is deprecated here: node trees are always used")
-    mat.use_nodes = False
-    assert not compat.uses_nodes(mat)
+    prop = mat.bl_rna.properties.get("use_nodes")
+    if prop is None or getattr(prop, "is_deprecated", False):  # 5.x: always used (and never touched: strict)
+        assert compat.uses_nodes(mat)
+    else:
+        mat.use_nodes = False
+        assert not compat.uses_nodes(mat)
 
 
 def test_light_fields_match_the_rna(empty, strict):

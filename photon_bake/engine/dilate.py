@@ -17,38 +17,38 @@ def dilate(values: np.ndarray, covered: np.ndarray, radius_texels: int) -> np.nd
     values. Returns a new float32 array.
     """
     out = np.array(values, dtype=np.float32)
-    filled = np.asarray(covered, dtype=bool).copy()
+    h, w, channels = out.shape
+    # Work on copies with a one-texel border of empty texels, flattened so neighbours are fixed index offsets;
+    # ``known`` holds the values of filled texels and zero elsewhere, so neighbour sums need no mask.
+    filled = np.zeros((h + 2, w + 2), bool)
+    filled[1:-1, 1:-1] = covered
+    known = np.zeros((h + 2, w + 2, channels), np.float32)
+    known[1:-1, 1:-1] = out
+    known[~filled] = 0.0
+    flat_filled, flat_known = filled.ravel(), known.reshape(-1, channels)
+    sides = np.array([dy * (w + 2) + dx for dy, dx in _SIDES])
+    diagonals = np.array([dy * (w + 2) + dx for dy, dx in _DIAGONALS])
     for _ in range(max(int(radius_texels), 0)):
-        padded = _padded(out, filled)
-        side_sum, side_count = _neighbour_sums(*padded, _SIDES)
-        diag_sum, diag_count = _neighbour_sums(*padded, _DIAGONALS)
-        use_sides = side_count > 0
-        total = np.where(use_sides[..., None], side_sum, diag_sum)
-        count = np.where(use_sides, side_count, diag_count)
-        ring = ~filled & (count > 0)
-        if not ring.any():
+        ring = _ring(filled)
+        if len(ring) == 0:
             break
-        out[ring] = total[ring] / count[ring, None]
-        filled |= ring
+        side_count = flat_filled[ring[:, None] + sides].sum(axis=1)
+        use_sides = side_count > 0
+        offsets = np.where(use_sides[:, None], sides, diagonals)
+        neighbours = ring[:, None] + offsets
+        count = np.where(use_sides, side_count, flat_filled[neighbours].sum(axis=1))
+        flat_known[ring] = flat_known[neighbours].sum(axis=1) / count[:, None]
+        flat_filled[ring] = True
+    done = filled[1:-1, 1:-1] & ~np.asarray(covered, bool)
+    out[done] = known[1:-1, 1:-1][done]
     return out
 
 
-def _padded(values: np.ndarray, filled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``values`` (zero where not filled) and ``filled`` (as 0/1) with a one-texel border of zeros."""
-    h, w = filled.shape
-    padded_values = np.zeros((h + 2, w + 2, values.shape[2]), np.float32)
-    padded_values[1:-1, 1:-1] = np.where(filled[..., None], values, 0.0)
-    padded_filled = np.zeros((h + 2, w + 2), np.int32)
-    padded_filled[1:-1, 1:-1] = filled
-    return padded_values, padded_filled
-
-
-def _neighbour_sums(padded_values: np.ndarray, padded_filled: np.ndarray, offsets) -> tuple[np.ndarray, np.ndarray]:
-    """Per texel, the sum (H, W, C) and number (H, W) of the filled neighbours at ``offsets`` (dy, dx)."""
-    h, w = padded_filled.shape[0] - 2, padded_filled.shape[1] - 2
-    total = np.zeros((h, w, padded_values.shape[2]), np.float32)
-    count = np.zeros((h, w), np.int32)
-    for dy, dx in offsets:
-        total += padded_values[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx]
-        count += padded_filled[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx]
-    return total, count
+def _ring(filled: np.ndarray) -> np.ndarray:
+    """Flat indices (into the bordered array) of the empty inner texels with a filled 8-neighbour."""
+    h, w = filled.shape[0] - 2, filled.shape[1] - 2
+    near = np.zeros((h, w), bool)
+    for dy, dx in _SIDES + _DIAGONALS:
+        near |= filled[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx]
+    y, x = np.nonzero(near & ~filled[1:-1, 1:-1])
+    return (y + 1) * (w + 2) + x + 1

@@ -4,8 +4,9 @@
 Usage: test_matrix.py NAME:ENV:INSTALL_ENV [...] [-- PYTEST_ARGS]
 
 ENV is a virtual environment with bpy, numpy, embreex, xatlas and pytest;
-INSTALL_ENV one with bpy and pytest only, handed to the install-from-zip test
-as PHOTON_BAKE_INSTALL_TEST_PYTHON. A missing environment or interpreter is an
+INSTALL_ENV one with bpy and pytest only (same bpy, Python and numpy), handed
+to the install-from-zip test as PHOTON_BAKE_INSTALL_TEST_PYTHON. pytest runs
+with DeprecationWarnings as errors. A missing environment or interpreter is an
 error, never a skip. Exits non-zero if any run fails (including "no tests").
 """
 
@@ -19,6 +20,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 SUMMARY = re.compile(r"\d+ (passed|failed|errors?|skipped|deselected|xfailed|xpassed)|no tests ran")
+# Deprecated API (Blender's RNA deprecations, numpy's) fails the matrix: it is where the next version breaks.
+STRICT = ["-W", "error::DeprecationWarning"]
 DESCRIBE = (
     "import sys, importlib.metadata as m; "
     "print(m.version('bpy'), '%d.%d' % sys.version_info[:2], m.version('numpy'))"
@@ -44,7 +47,8 @@ def describe(python: Path) -> tuple[str, str, str]:
 def run_suite(python: Path, install_python: Path, pytest_args: list[str]) -> tuple[int, str]:
     """Run pytest, echoing its output; return (exit code, pytest's final summary)."""
     env = dict(os.environ, PHOTON_BAKE_INSTALL_TEST_PYTHON=str(install_python))
-    proc = subprocess.Popen([str(python), "-m", "pytest", "-q", "tests", *pytest_args], cwd=REPO, env=env,
+    command = [str(python), "-m", "pytest", "-q", *STRICT, "tests", *pytest_args]
+    proc = subprocess.Popen(command, cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
     summary = ""
     for line in proc.stdout:

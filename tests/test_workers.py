@@ -14,7 +14,7 @@ import pytest
 from analytic_scenes import box_mesh
 from photon_bake.engine import workers
 from photon_bake.engine.bake import BakeJob, BakeSettings, bake
-from photon_bake.engine.errors import BakeCancelled, WorkerError
+from photon_bake.engine.errors import BakeCancelled, BakeError, WorkerError
 from photon_bake.engine.scene import PointLight, Scene
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -77,3 +77,13 @@ def test_engine_imports_no_bpy():
     offenders = [p.name for p in (REPO / "photon_bake" / "engine").glob("*.py")
                  if any(line.strip().startswith(("import bpy", "from bpy")) for line in p.read_text().splitlines())]
     assert offenders == []
+
+
+def test_a_crash_while_unwrapping_names_the_object(monkeypatch):
+    """xatlas can segfault on some meshes; the error must say which object and what to do."""
+    boot = ("import sys, json, os, signal; args = sys.argv[2:]; "
+            "print(json.dumps({'start': int(args[3].split(',')[0])}), flush=True) if args[0] == 'layout' else None; "
+            "os.kill(os.getpid(), signal.SIGSEGV)")
+    monkeypatch.setattr(workers, "_BOOT", boot)
+    with pytest.raises(BakeError, match=r"Unwrapping object 'box' crashed xatlas .*Unwrap = Existing"):
+        bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_metre=4))

@@ -6,7 +6,12 @@ class BakeError(ValueError):
 
 
 class WorkerError(BakeError):
-    """A worker process died or raised; the message carries its exit code and the end of its error output."""
+    """A worker process died or raised; the message carries its exit code and the end of its error output.
+    ``worker`` is the index of the worker that failed, ``exit_code`` its exit code (negative: killed by that
+    signal)."""
+
+    worker: int = -1
+    exit_code: int | None = None
 
 
 class BakeCancelled(Exception):

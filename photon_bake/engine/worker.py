@@ -29,6 +29,7 @@ def layout_task(meshes_path: str, out_dir: str, objects: str) -> None:
 
     meshes, options = load_meshes(meshes_path)
     for i in _indices(objects):
+        print(json.dumps({"start": i}), flush=True)
         try:
             atlas = unwrap(meshes[i], options["texels_per_metre"], options["max_resolution"],
                            options["padding_texels"])

@@ -80,7 +80,9 @@ class _Worker:
 
     def failure(self) -> WorkerError:
         tail = "\n".join(self.stderr_tail) or "(no error output)"
-        return WorkerError(f"photon worker {self.index} failed with exit code {self.process.returncode}:\n{tail}")
+        error = WorkerError(f"photon worker {self.index} failed with exit code {self.process.returncode}:\n{tail}")
+        error.worker, error.exit_code = self.index, self.process.returncode
+        return error
 
 
 def _run_pool(worker_args: list[list[str]], job_dir: str, on_event: Callable[[int, dict], None],
@@ -134,17 +136,28 @@ def layout_in_workers(objects: list, options: dict, workers: int, job_dir: str,
     meshes_path = os.path.join(job_dir, "meshes.npz")
     save_meshes(meshes_path, objects, options)
     workers = max(1, min(workers, len(objects)))
-    done = []
+    done, working_on = [], {}
 
-    def on_event(_worker: int, event: dict) -> None:
+    def on_event(worker: int, event: dict) -> None:
         if "error" in event:
             raise BakeError(event["error"])
+        if "start" in event:
+            working_on[worker] = event["start"]
+            return
         done.append(event["object"])
         if progress is not None:
             progress(len(done), len(objects))
 
-    _run_pool([["layout", meshes_path, job_dir, share] for share in _deal(len(objects), workers)], job_dir,
-              on_event, cancel)
+    try:
+        _run_pool([["layout", meshes_path, job_dir, share] for share in _deal(len(objects), workers)], job_dir,
+                  on_event, cancel)
+    except WorkerError as error:  # xatlas can crash the process (segfault) on some meshes
+        name = objects[working_on[error.worker]].name if error.worker in working_on else None
+        if name is None:
+            raise
+        raise BakeError(f"Unwrapping object '{name}' crashed xatlas (worker exit code {error.exit_code}). Give it "
+                        "a lightmap UV map of your own and bake with Unwrap = Existing, or change its mesh "
+                        "slightly.") from error
     return [load_layout(os.path.join(job_dir, f"layout_{i}.npz")) for i in range(len(objects))]
 
 

@@ -86,8 +86,9 @@ def has_cli_commands(bpy) -> bool:
 
 
 def has_layout_progress(bpy) -> bool:
-    """Whether ``UILayout.progress`` exists (progress bars drawn by Python panels)."""
-    return hasattr(bpy.types.UILayout, "progress")
+    """Whether ``UILayout.progress`` exists (progress bars drawn by Python panels). An RNA function, so it is
+    looked up in ``bl_rna.functions``: ``hasattr(bpy.types.UILayout, "progress")`` is False even where it exists."""
+    return "progress" in bpy.types.UILayout.bl_rna.functions
 
 
 def blend_relative_path_options() -> dict:

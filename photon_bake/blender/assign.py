@@ -165,11 +165,13 @@ def save_exr_exact(img, path: str):
 
 
 def make_image(name: str, pixels_rgb: np.ndarray):
-    """A new float image (Linear Rec.709) holding ``pixels_rgb`` (H, W, 3), row 0 = bottom."""
+    """A new float image in the scene-linear space (Linear Rec.709; 5.x: the file's working space) holding
+    ``pixels_rgb`` (H, W, 3), row 0 = bottom."""
     h, w = pixels_rgb.shape[:2]
     img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
-    if img.colorspace_settings.name != 'Linear Rec.709':
-        img.colorspace_settings.name = 'Linear Rec.709'  # before writing pixels: changing it wipes them
+    space = compat.scene_linear_colorspace()
+    if img.colorspace_settings.name != space:
+        img.colorspace_settings.name = space  # before writing pixels: changing it wipes them
     rgba = np.ones((h, w, 4), np.float32)
     rgba[..., :3] = pixels_rgb
     img.pixels.foreach_set(rgba.ravel())

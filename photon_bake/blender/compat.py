@@ -80,6 +80,15 @@ def mix_rgb_node(nodes):
     return node, fac, a, b, out
 
 
+def scene_linear_colorspace() -> str:
+    """The colour space that scene-linear values (material and light colours, renders, lightmaps) are in: the
+    blend file's working space where Blender has one (5.x ``bpy.data.colorspace.working_space``: Linear Rec.709,
+    Linear Rec.2020 or ACEScg), else Linear Rec.709. A lightmap tagged with it is read back unconverted."""
+    import bpy
+
+    return getattr(getattr(bpy.data, "colorspace", None), "working_space", None) or 'Linear Rec.709'
+
+
 def has_cli_commands(bpy) -> bool:
     """Whether ``bpy.utils.register_cli_command`` exists (``blender --command``)."""
     return hasattr(bpy.utils, "register_cli_command")

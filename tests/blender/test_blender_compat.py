@@ -131,3 +131,29 @@ def test_workers_run_under_the_interpreter_and_numpy_of_blender(empty, tmp_path,
             if path is not None:
                 assert os.path.realpath(path) == os.path.realpath(here[name]), name
     assert any(env["modules"]["embreex"] for env in reports) and any(env["modules"]["xatlas"] for env in reports)
+
+
+def test_lightmaps_are_tagged_with_the_working_space(empty, tmp_path):
+    """5.x files can work in Linear Rec.2020 or ACEScg: a lightmap tagged with that space is saved and read back
+    unchanged (tagged Linear Rec.709 there, saving would convert it). 4.x: always Linear Rec.709."""
+    from photon_bake.blender import assign
+
+    has_spaces = hasattr(bpy.ops.wm, "set_working_color_space") and hasattr(bpy.data, "colorspace")
+    spaces = ['Linear Rec.709', 'Linear Rec.2020', 'ACEScg'] if has_spaces else ['Linear Rec.709']
+    rgb = np.random.default_rng(0).uniform(0.0, 5.0, (4, 6, 3)).astype(np.float32)
+    try:
+        for space in spaces:
+            if has_spaces and bpy.data.colorspace.working_space != space:
+                assert bpy.ops.wm.set_working_color_space(working_space=space, convert_colors=False) == {'FINISHED'}
+            assert compat.scene_linear_colorspace() == space
+            img = assign.make_image(f"LM {space}", rgb)
+            assert img.colorspace_settings.name == space
+            path = str(tmp_path / f"{space}.exr")
+            assign.save_exr_exact(img, path)
+            for im in (img, bpy.data.images.load(path, check_existing=False)):
+                px = np.empty(4 * 6 * 4, np.float32)
+                im.pixels.foreach_get(px)
+                assert np.array_equal(px.reshape(4, 6, 4)[..., :3], rgb), (space, im.name)
+    finally:
+        if has_spaces and bpy.data.colorspace.working_space != 'Linear Rec.709':
+            bpy.ops.wm.set_working_color_space(working_space='Linear Rec.709', convert_colors=False)

@@ -29,7 +29,7 @@ from photon_bake.engine.cornell_box import cornell_box_scene  # noqa: E402
 from photon_bake.engine.rasterize import rasterize  # noqa: E402
 from photon_bake.engine.tracer import FluxTally, PhotonTracer, TracePlan, TraceRules  # noqa: E402
 from photon_bake.engine.unwrap import unwrap  # noqa: E402
-from photon_bake.engine.workers import default_worker_count, trace_in_workers  # noqa: E402
+from photon_bake.engine.workers import default_worker_count, job_folder_parent, trace_in_workers  # noqa: E402
 
 
 def peak_rss_mb() -> tuple[float, float]:
@@ -78,7 +78,7 @@ def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 3) -> dict:
 
 
 def photons_per_second(plan: TracePlan, photons: int, workers: int) -> float:
-    with tempfile.TemporaryDirectory(prefix="photon_bake_bench_") as job:
+    with tempfile.TemporaryDirectory(prefix="photon_bake_bench_", dir=job_folder_parent()) as job:
         start = time.perf_counter()
         trace_in_workers(plan, photons, workers, job)
         return photons / (time.perf_counter() - start)

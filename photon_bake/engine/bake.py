@@ -21,7 +21,7 @@ from .lights import LightSources
 from .normalize import paper_lightmaps, physical_lightmaps
 from .scene import Scene
 from .tracer import METHODS, SURVIVAL_RULES, TracePlan, TraceRules
-from .workers import default_worker_count, layout_in_workers, trace_in_workers
+from .workers import default_worker_count, job_folder_parent, layout_in_workers, trace_in_workers
 
 # float64 flux per worker and for the merge, areas, coverage, output and dilation copies: bytes per texel
 _BYTES_PER_TEXEL = 24 * 3 + 8 + 1 + 12 * 3
@@ -151,7 +151,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     seconds = {}
 
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
-    with tempfile.TemporaryDirectory(prefix="photon_bake_job_") as job_dir:
+    with tempfile.TemporaryDirectory(prefix="photon_bake_job_", dir=job_folder_parent()) as job_dir:
         # -- unwrap: one xatlas atlas per baked object and the exact world area of every texel (workers) ------
         start = time.perf_counter()
         bar.report(0.0, "Unwrapping")

@@ -196,12 +196,16 @@ class FluxTally:
         self.deposited = self.deposited + other.deposited
 
     def save(self, path: str) -> None:
-        np.savez(path, flux=self.flux, photons=self.photons, segments=self.segments, deposited=self.deposited)
+        """Write the tally for the parent process; the texel sums travel as float32 (half the bytes; 6e-8
+        relative rounding, far below the Monte Carlo noise) and are merged in float64."""
+        np.savez(path, flux=self.flux.astype(np.float32), photons=self.photons, segments=self.segments,
+                 deposited=self.deposited)
 
     @classmethod
     def load(cls, path: str) -> "FluxTally":
         with np.load(path) as data:
-            return cls(data["flux"], int(data["photons"]), int(data["segments"]), data["deposited"])
+            return cls(data["flux"].astype(np.float64), int(data["photons"]), int(data["segments"]),
+                       data["deposited"])
 
 
 class PhotonTracer:

@@ -28,6 +28,13 @@ _BOOT = ("import sys, json; sys.path[:0] = json.loads(sys.argv[1]); "
 _PACKAGE_PARENT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+def job_folder_parent() -> str | None:
+    """Where job folders go: /dev/shm (memory) where it exists, since tallies of millions of texels cross
+    between processes through these files; else the system's temporary folder."""
+    shm = "/dev/shm"
+    return shm if os.path.isdir(shm) and os.access(shm, os.W_OK | os.X_OK) else None
+
+
 def default_worker_count() -> int:
     """All cores this process may use."""
     try:

@@ -13,6 +13,24 @@ def _stat(layout, label, value):
     row.label(text=value)
 
 
+def draw_controls(layout, context):
+    """Bake / Cancel / Clear, the progress bar and the status line."""
+    wm = context.window_manager
+    row = layout.row(align=True)
+    row.scale_y = 1.4
+    if wm.photon_bake_running:
+        row.operator("photon_bake.cancel", icon='CANCEL')
+    else:
+        row.operator("photon_bake.bake", icon='RENDER_STILL')
+        row.operator("photon_bake.clear", icon='TRASH', text="Clear")
+    if wm.photon_bake_running or wm.photon_bake_status:
+        if compat.has_layout_progress(bpy) and wm.photon_bake_running:
+            layout.progress(factor=wm.photon_bake_progress, type='BAR',
+                            text=f"{wm.photon_bake_progress * 100:.0f}%  {wm.photon_bake_status}")
+        else:
+            layout.label(text=wm.photon_bake_status)
+
+
 class PHOTONBAKE_PT_panel(bpy.types.Panel):
     bl_label = "Photon Bake"
     bl_space_type = 'PROPERTIES'
@@ -25,20 +43,7 @@ class PHOTONBAKE_PT_panel(bpy.types.Panel):
         layout.use_property_decorate = False
         s = context.scene.photon_bake
         wm = context.window_manager
-
-        row = layout.row(align=True)
-        row.scale_y = 1.4
-        if wm.photon_bake_running:
-            row.operator("photon_bake.cancel", icon='CANCEL')
-        else:
-            row.operator("photon_bake.bake", icon='RENDER_STILL')
-            row.operator("photon_bake.clear", icon='TRASH', text="Clear")
-        if wm.photon_bake_running or wm.photon_bake_status:
-            if compat.has_layout_progress(bpy) and wm.photon_bake_running:
-                layout.progress(factor=wm.photon_bake_progress, type='BAR',
-                                text=f"{wm.photon_bake_progress * 100:.0f}%  {wm.photon_bake_status}")
-            else:
-                layout.label(text=wm.photon_bake_status)
+        draw_controls(layout, context)
 
         col = layout.column()
         col.enabled = not wm.photon_bake_running
@@ -123,4 +128,35 @@ class PHOTONBAKE_PT_object(bpy.types.Panel):
         col.prop(pb, "image")
 
 
-classes = (PHOTONBAKE_PT_panel, PHOTONBAKE_PT_lightmaps, PHOTONBAKE_PT_stats, PHOTONBAKE_PT_object)
+class PHOTONBAKE_PT_view3d(bpy.types.Panel):
+    """The same controls in the 3D View sidebar (N ▸ Photon Bake), for baking while looking at the scene."""
+
+    bl_label = "Photon Bake"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Photon Bake"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        s = context.scene.photon_bake
+        draw_controls(layout, context)
+        col = layout.column()
+        col.enabled = not context.window_manager.photon_bake_running
+        col.prop(s, "photons")
+        col.prop(s, "method")
+        col.prop(s, "texels_per_unit")
+        col.prop(s, "output_dir")
+        if s.has_stats and s.last_message:
+            layout.label(text=s.last_message)
+        ob = context.object
+        if ob is not None and ob.type == 'MESH':
+            box = layout.box()
+            box.label(text=ob.name, icon='OBJECT_DATA')
+            box.prop(ob.photon_bake, "include")
+            box.prop(ob.photon_bake, "resolution")
+
+
+classes = (PHOTONBAKE_PT_panel, PHOTONBAKE_PT_lightmaps, PHOTONBAKE_PT_stats, PHOTONBAKE_PT_object,
+           PHOTONBAKE_PT_view3d)

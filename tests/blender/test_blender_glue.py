@@ -411,3 +411,10 @@ def test_cli_help_and_errors(empty, capsys):
     assert cli.main(["/nonexistent/file.blend"]) == 1
     assert "no such .blend file" in capsys.readouterr().err
     assert cli.main(["x.blend", "--method", "BOGUS"]) == 2
+
+
+def test_ui_features_detected(empty):
+    from photon_bake.blender import compat
+
+    assert compat.has_layout_progress(bpy)  # 4.0+: the panel draws a real progress bar
+    assert compat.has_cli_commands(bpy)

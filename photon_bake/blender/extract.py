@@ -324,12 +324,21 @@ def renders(ob) -> bool:
     return not cols or any(not getattr(c, "hide_render", False) for c in cols)
 
 
-def target_objects(context, settings):
-    """(baked, occluders, lights) lists of original objects, in view-layer order."""
+def target_objects(context, settings, depsgraph=None, warnings=None):
+    """(baked, occluders, lights) lists of original objects, in view-layer order. Objects the depsgraph did not
+    evaluate (disabled in viewports) are left out with a warning: their transform and modifiers are unknown."""
     baked, occluders, lights = [], [], []
     for ob in context.view_layer.objects:
         if not renders(ob):
             continue
+        if ob.type in ('MESH', 'LIGHT') and depsgraph is not None and not ob.evaluated_get(depsgraph).is_evaluated:
+            if warnings is not None:
+                warnings.append(f"Object '{ob.name}' is disabled in viewports (monitor icon) and is ignored by "
+                                "the bake; enable it to include it")
+            continue
+        if ob.instance_type == 'COLLECTION' and ob.instance_collection is not None and warnings is not None:
+            warnings.append(f"Object '{ob.name}' instances collection '{ob.instance_collection.name}'; "
+                            "collection instances are ignored by the bake (Make Instances Real to include them)")
         if ob.type == 'MESH':
             wanted = ob.photon_bake.include and (settings.selection == 'ALL' or ob.select_get())
             (baked if wanted else occluders).append(ob)
@@ -468,7 +477,7 @@ def prepare(context) -> Prepared:
         warnings.append(info)
 
     depsgraph = context.evaluated_depsgraph_get()  # also brings view_layer.objects up to date
-    baked, occluders, light_obs = target_objects(context, s)
+    baked, occluders, light_obs = target_objects(context, s, depsgraph, warnings)
     if not baked:
         what = "selected " if s.selection == 'SELECTED' else ""
         raise PrepareError(f"No {what}mesh objects to bake: add a mesh (visible in renders, with Object ▸ "

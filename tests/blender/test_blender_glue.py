@@ -177,6 +177,22 @@ def test_hidden_and_selection(empty):
     b.photon_bake.include = False
     p = extract.prepare(bpy.context)
     assert [(o.name, o.bake) for o in p.engine_scene.objects] == [("A", True), ("B", False)]
+    off = S.box("Disabled", location=(9, 0, 0))
+    off.hide_viewport = True  # not evaluated: its transform and modifiers are unknown, so it is left out
+    coll = bpy.data.collections.new("Props")
+    inst = bpy.data.objects.new("Instancer", None)
+    inst.instance_type = 'COLLECTION'
+    inst.instance_collection = coll
+    empty.collection.objects.link(inst)
+    eye = S.box("EyeHidden", location=(0, 6, 0))
+    eye.hide_set(True)  # hidden in the viewport only: still renders, still baked
+    p = extract.prepare(bpy.context)
+    assert [o.name for o in p.engine_scene.objects] == ["A", "EyeHidden", "B"]  # baked ones first
+    assert np.allclose(p.engine_scene.objects[1].positions.mean(axis=0), (0, 6, 0))
+    assert any("'Disabled' is disabled in viewports" in w for w in p.warnings)
+    assert any("'Instancer' instances collection 'Props'" in w for w in p.warnings)
+    for ob in (off, inst, eye):
+        bpy.data.objects.remove(ob)
     empty.photon_bake.selection = 'SELECTED'
     b.photon_bake.include = True
     a.select_set(False)

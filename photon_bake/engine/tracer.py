@@ -279,16 +279,21 @@ class PhotonTracer:
             position = direction * t
             position += origin
             normal = col[0:3]
-            d_dot_n = direction[0] * normal[0] + direction[1] * normal[1] + direction[2] * normal[2]
+            d_dot_n = _dot(direction, normal)
             front = d_dot_n < 0.0
 
             # deposit into the texel the hit falls in (x, y ≥ 0 up to rounding, so truncation is floor)
             ints = col[12:16].view(np.int32)
-            x = (col[6] + u * col[8] + v * col[10]).astype(np.int32)
-            y = (col[7] + u * col[9] + v * col[11]).astype(np.int32)
-            np.minimum(x, ints[1] - 1, out=x)
-            np.minimum(y, ints[2] - 1, out=y)
-            texel = ints[0] + y * ints[1] + x
+            x = _affine(col[6], u, col[8], v, col[10]).astype(np.int32)
+            y = _affine(col[7], u, col[9], v, col[11]).astype(np.int32)
+            ints[1] -= 1  # now the largest x and y
+            ints[2] -= 1
+            np.minimum(x, ints[1], out=x)
+            np.minimum(y, ints[2], out=y)
+            y *= ints[1] + 1
+            texel = x
+            texel += y
+            texel += ints[0]
             empty = np.flatnonzero(~covered.take(texel))
             texel[empty] = ints[3].take(empty)
             reflected = power * col[3:6]
@@ -331,6 +336,25 @@ class PhotonTracer:
         if power is not None:  # a photon of zero power (outside a spot's cone) gets p = 0
             p /= np.maximum(reduce(power), np.float32(1e-30))
         return np.minimum(p, np.float32(1), out=p)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of two (3, n) arrays, with one temporary (numpy temporaries are costly here)."""
+    out = a[0] * b[0]
+    tmp = a[1] * b[1]
+    out += tmp
+    np.multiply(a[2], b[2], out=tmp)
+    out += tmp
+    return out
+
+
+def _affine(c: np.ndarray, u: np.ndarray, a: np.ndarray, v: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """c + u·a + v·b with one temporary."""
+    out = u * a
+    out += c
+    tmp = v * b
+    out += tmp
+    return out
 
 
 def _rows_of(points: np.ndarray) -> np.ndarray:

@@ -406,44 +406,61 @@ def apply(context, prepared, result, file_names=None):
     split_meshes: dict = {}
     multiply = True  # the map holds incident light (E/π, or normalized for PAPER): shown = albedo × map
     warnings = []
-    for ob, target, lm, loop_uv in items:
-        pb = ob.photon_bake
-        me = ob.data
-        if ob.name in backups and backups[ob.name] is not None:
-            pb.mesh_backup = backups[ob.name]
-        if loop_uv is not None and loop_uv.ndim == 1:  # polygons to split (xatlas cut them along a diagonal)
-            if me.name not in split_meshes:
-                backup = pb.mesh_backup or me.copy()
-                if backup is not pb.mesh_backup:
-                    backup.name = f"{me.name} [PhotonBake original]"
-                    backup.use_fake_user = True
-                    backup[SOURCE_KEY] = me.name
-                target.tri_loops = split_polygons(me, target.tri_loops, target.tri_poly, loop_uv)
-                split_meshes[me.name] = (backup, target.tri_loops)
-                warnings.append(f"Object '{ob.name}': {len(loop_uv)} n-gon(s) that xatlas cut along a diagonal "
-                                "were split into triangles so every corner keeps its lightmap UV (Clear restores "
-                                "them)")
-            backup, target.tri_loops = split_meshes[me.name]
-            pb.mesh_backup = backup
-            loop_uv, _bad = loop_uvs(target, lm, len(me.loops))
-        if loop_uv is not None:
-            if me.name not in written_meshes:
-                created = write_uv_layer(me, target.uv_layer, loop_uv)
-                written_meshes[me.name] = created
-                if created:
-                    pb.uv_layer = target.uv_layer
-        img = make_image(f"{ob.name}_PhotonBake", np.asarray(lm.pixels, dtype=np.float32))
-        img[SOURCE_KEY] = ob.name
-        if prepared.output_dir is not None:
-            path = _unique_file(prepared.output_dir, f"{ob.name}_PhotonBake", used_files)
-            save_exr_exact(img, path)
-        else:
-            img.pack()
-        pb.image = img
-        if s.apply_materials:
-            wire_materials(ob, img, target.uv_layer, multiply, reader)
-        pb.baked = True
+    done = []
+    try:
+        for ob, target, lm, loop_uv in items:
+            done.append(ob)
+            _apply_one(ob, target, lm, loop_uv, prepared, s.apply_materials, multiply, reader, backups,
+                       split_meshes, written_meshes, used_files, warnings)
+    except Exception as exc:  # e.g. a full disk: undo what this bake wrote, so the scene is consistent
+        for ob in done:
+            try:
+                clear_object(ob)
+            except Exception:
+                pass
+        raise ApplyError(f"Writing the lightmaps failed and was undone ({type(exc).__name__}: {exc}); "
+                         "earlier lightmaps of these objects were removed") from exc
     return warnings
+
+
+def _apply_one(ob, target, lm, loop_uv, prepared, apply_materials, multiply, reader, backups, split_meshes,
+               written_meshes, used_files, warnings):
+    pb = ob.photon_bake
+    me = ob.data
+    pb.baked = True  # from here on clear_object can undo whatever part was written
+    if ob.name in backups and backups[ob.name] is not None:
+        pb.mesh_backup = backups[ob.name]
+    if loop_uv is not None and loop_uv.ndim == 1:  # polygons to split (xatlas cut them along a diagonal)
+        if me.name not in split_meshes:
+            backup = pb.mesh_backup or me.copy()
+            if backup is not pb.mesh_backup:
+                backup.name = f"{me.name} [PhotonBake original]"
+                backup.use_fake_user = True
+                backup[SOURCE_KEY] = me.name
+            pb.mesh_backup = backup
+            target.tri_loops = split_polygons(me, target.tri_loops, target.tri_poly, loop_uv)
+            split_meshes[me.name] = (backup, target.tri_loops)
+            warnings.append(f"Object '{ob.name}': {len(loop_uv)} n-gon(s) that xatlas cut along a diagonal "
+                            "were split into triangles so every corner keeps its lightmap UV (Clear restores "
+                            "them)")
+        backup, target.tri_loops = split_meshes[me.name]
+        pb.mesh_backup = backup
+        loop_uv, _bad = loop_uvs(target, lm, len(me.loops))
+    if loop_uv is not None:
+        if me.name not in written_meshes:
+            written_meshes[me.name] = write_uv_layer(me, target.uv_layer, loop_uv)
+        if written_meshes[me.name]:  # every object on this mesh shares the layer the bake added
+            pb.uv_layer = target.uv_layer
+    img = make_image(f"{ob.name}_PhotonBake", np.asarray(lm.pixels, dtype=np.float32))
+    img[SOURCE_KEY] = ob.name
+    pb.image = img
+    if prepared.output_dir is not None:
+        path = _unique_file(prepared.output_dir, f"{ob.name}_PhotonBake", used_files)
+        save_exr_exact(img, path)
+    else:
+        img.pack()
+    if apply_materials:
+        wire_materials(ob, img, target.uv_layer, multiply, reader)
 
 
 def wire_materials(ob, img, uv_name: str, multiply: bool, reader):

@@ -434,3 +434,40 @@ def test_ui_features_detected(empty):
 
     assert compat.has_layout_progress(bpy)  # 4.0+: the panel draws a real progress bar
     assert compat.has_cli_commands(bpy)
+
+
+def test_failed_write_is_undone(empty, tmp_path, monkeypatch):
+    S.light("POINT", 10.0)
+    S.box("A", mat=S.material("MA"))
+    S.box("B", mat=S.material("MB"), location=(3, 0, 0))
+    empty.photon_bake.output_dir = str(tmp_path / "maps")
+    before = snapshot()
+    prepared = extract.prepare(bpy.context)
+    result = fake_result(prepared)
+    calls = []
+    real = assign.save_exr_exact
+
+    def flaky(img, path):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        real(img, path)
+
+    monkeypatch.setattr(assign, "save_exr_exact", flaky)
+    with pytest.raises(assign.ApplyError, match="No space left on device"):
+        assign.apply(bpy.context, prepared, result)
+    assert snapshot() == before
+
+
+def test_partial_clear_keeps_shared_uv_layer(empty):
+    S.light("POINT", 10.0)
+    a = S.box("A")
+    b = bpy.data.objects.new("B", a.data)
+    b.location = (3, 0, 0)
+    empty.collection.objects.link(b)
+    before = snapshot()
+    fake_bake(bpy.context)
+    assign.clear([a])
+    assert "PhotonBake" in a.data.uv_layers and b.photon_bake.baked and b.photon_bake.image is not None
+    assign.clear([b])
+    assert snapshot() == before

@@ -297,8 +297,7 @@ class PhotonTracer:
             empty = np.flatnonzero(~covered.take(texel))
             texel[empty] = ints[3].take(empty)
             reflected = power * col[3:6]
-            at = np.flatnonzero(front)
-            tally.add(texel.take(at), (reflected if paper else power).take(at, 1))
+            tally.add(texel, (reflected if paper else power) * front)  # back faces add 0
 
             # Russian roulette (and the bounce limit)
             if paper:

@@ -86,7 +86,7 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
 
     bl_idname = "photon_bake.bake"
     bl_label = "Bake Lightmaps"
-    bl_options = {'REGISTER'}
+    bl_options = {'REGISTER', 'UNDO'}  # one undo step for the whole bake (the .exr files stay on disk)
 
     _job = None
     _timer = None

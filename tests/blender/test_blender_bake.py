@@ -228,3 +228,17 @@ def test_suzanne_ngons_split_and_restored(empty):
     assert len(ob.data.polygons) > polys
     assert bpy.ops.photon_bake.clear() == {'FINISHED'}
     assert snapshot() == before and len(ob.data.polygons) == polys
+
+
+def test_paper_method(empty):
+    small_scene()
+    bpy.context.scene.photon_bake.method = 'PAPER'
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    peak = []
+    for ob in bpy.data.objects:
+        if ob.type == 'MESH':
+            img = ob.photon_bake.image
+            px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
+            img.pixels.foreach_get(px)
+            peak.append(px.reshape(-1, 4)[:, :3].max(axis=0))
+    assert np.allclose(np.max(peak, axis=0), 1.0, atol=1e-5)  # brightest texel = 1 per channel, over all maps

@@ -86,6 +86,8 @@ class _Worker:
             thread.join(timeout=5)
 
     def failure(self) -> WorkerError:
+        """The error for a worker that exited non-zero, with the end of its stderr (read to the end first)."""
+        self._threads[1].join(timeout=5)
         tail = "\n".join(self.stderr_tail) or "(no error output)"
         error = WorkerError(f"photon worker {self.index} failed with exit code {self.process.returncode}:\n{tail}")
         error.worker, error.exit_code = self.index, self.process.returncode

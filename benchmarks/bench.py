@@ -84,7 +84,7 @@ def photons_per_second(plan: TracePlan, photons: int, workers: int) -> float:
         return photons / (time.perf_counter() - start)
 
 
-def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int) -> dict:
+def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int, scaling_photons: int) -> dict:
     print(f"\n== {name}: {len(scene.objects)} objects, {sum(len(o.triangles) for o in scene.objects):,} triangles")
     result = bake(scene, settings)
     stats = result.stats
@@ -107,10 +107,10 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int)
           f"{eff['batch_rays']}")
     print(f"  ratio      {eff['tracer_efficiency']:.3f}")
     workers = default_worker_count()
-    one = photons_per_second(plan, settings.photons, 1)
-    all_ = photons_per_second(plan, settings.photons, workers)
+    one = photons_per_second(plan, scaling_photons, 1)
+    all_ = photons_per_second(plan, scaling_photons, workers)
     print(f"  photons/s  {one / 1e6:.2f} M with 1 worker, {all_ / 1e6:.2f} M with {workers} workers "
-          f"(×{all_ / one:.2f})")
+          f"(×{all_ / one:.2f}; {scaling_photons:,} photons, wall time incl. worker start-up)")
     own, child = peak_rss_mb()
     peak = own + workers * child
     print(f"  peak RSS   {own:.0f} MiB main process, {child:.0f} MiB largest worker, "
@@ -123,6 +123,8 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int)
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--photons", type=int, default=4_000_000, help="photons per bake (default 4 M)")
+    parser.add_argument("--scaling-photons", type=int, default=8_000_000,
+                        help="photons for the 1-worker vs all-workers comparison (default 8 M)")
     parser.add_argument("--scenes", default=str(REPO.parent / "shared" / "scenes"),
                         help="folder of the shared test scenes")
     args = parser.parse_args(argv)
@@ -130,7 +132,8 @@ def main(argv=None) -> int:
     figures = {}
     figures["cornell_box"] = run_scene(
         "Cornell box", cornell_box_scene(),
-        BakeSettings(photons=args.photons, texels_per_metre=200, max_resolution=256), 1_000_000)
+        BakeSettings(photons=args.photons, texels_per_metre=200, max_resolution=256), 1_000_000,
+        args.scaling_photons)
     classroom = pathlib.Path(args.scenes) / "japanese-classroom" / "japanese_classroom.glb"
     if not classroom.exists():
         print(f"error: {classroom} not found (pass --scenes)", file=sys.stderr)
@@ -141,7 +144,8 @@ def main(argv=None) -> int:
     scene.world_radiance = np.array([0.3, 0.35, 0.45])  # stands in for the sunsky's sky
     figures["japanese_classroom"] = run_scene(
         "Japanese classroom", scene,
-        BakeSettings(photons=args.photons, texels_per_metre=40, max_resolution=1024), 1_000_000)
+        BakeSettings(photons=args.photons, texels_per_metre=40, max_resolution=1024), 1_000_000,
+        args.scaling_photons)
     big = figures["japanese_classroom"]
     print(json.dumps({"tracer_efficiency": big["tracer_efficiency"], "worker_scaling": big["worker_scaling"],
                       "peak_rss_mb": big["peak_rss_mb"], "texels": big["texels"], "scenes": figures}))

@@ -143,3 +143,11 @@ def test_emissive_emitter_picks_triangles_by_area_times_radiance():
     share_top = np.mean(photons.origin[2] > 0.5)
     expected = (2.0 * 0.5) / (0.5 * 1.0 + 2.0 * 0.5)  # A·L: 0.5·1 and 2·0.5
     assert abs(share_top - expected) < 5 * np.sqrt(expected * (1 - expected) / N)
+
+
+def test_two_sided_emission_leaves_both_faces():
+    lamp = disk_mesh("lamp", 0.3, 1.0, 16, albedo=0.0, emission=(1.0, 1.0, 1.0), emission_two_sided=True)
+    photons, _ = emitted(Scene([floor, lamp]))
+    assert_mean(photons.power.astype(np.float64), 2 * np.pi * lamp.triangle_areas().sum() * np.ones(3))
+    up = np.mean(photons.direction[2] > 0)
+    assert abs(up - 0.5) < 5 * np.sqrt(0.25 / N)

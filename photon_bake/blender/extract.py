@@ -101,6 +101,7 @@ class MaterialReader:
     def __init__(self, warnings: list):
         self.warnings = warnings
         self.cache: dict = {}
+        self.two_sided: dict = {}  # material key -> whether its emission leaves both faces (Cycles' default)
         self.one_sided = False
 
     def warn(self, msg: str):
@@ -177,7 +178,7 @@ class MaterialReader:
         """(albedo, emission) of a material (None = Blender's default grey surface)."""
         if mat is None:
             return np.array(DEFAULT_ALBEDO), np.zeros(3)
-        key = mat.name_full
+        key = self.key(mat)
         if key in self.cache:
             return self.cache[key]
         what = f"Material '{mat.name}'"
@@ -193,11 +194,18 @@ class MaterialReader:
         else:
             res = (np.array(mat.diffuse_color[:3], dtype=np.float64), np.zeros(3))
         res = (np.clip(res[0], 0.0, 1.0), np.maximum(res[1], 0.0))
-        if np.any(res[1] > 0) and not self.one_sided:
-            self.warn(f"{what}: emission is baked from the front face only (Cycles also emits from the back; "
-                      "mix with Geometry ▸ Backfacing to make it one-sided in renders too)")
+        self.two_sided[key] = bool(np.any(res[1] > 0)) and not self.one_sided
         self.cache[key] = res
         return res
+
+    @staticmethod
+    def key(mat):
+        return None if mat is None else mat.name_full
+
+    def emits_both_sides(self, mat) -> bool:
+        """Whether ``mat`` (already ``read``) emits from the back face too, as Cycles' Emission does unless the
+        material uses the Geometry ▸ Backfacing one-sided idiom."""
+        return self.two_sided.get(self.key(mat), False)
 
 
 def original_material(ob, slot_index: int, mat):
@@ -559,9 +567,11 @@ def prepare(context) -> Prepared:
             em_table = np.array([v[1] for v in values], dtype=np.float32)
             idx = np.clip(tri_mat, 0, len(mats) - 1)
             albedo, emission = alb_table[idx], em_table[idx]
+            two_sided = np.array([reader.emits_both_sides(mm) for mm in mats], dtype=bool)[idx]
         else:
             albedo = np.broadcast_to(np.array(DEFAULT_ALBEDO, np.float32), (len(tri_verts), 3))
             emission = np.zeros((len(tri_verts), 3), np.float32)
+            two_sided = False
 
         lightmap_uv = None
         if uv_data is not None:
@@ -575,7 +585,8 @@ def prepare(context) -> Prepared:
 
         res = int(ob.photon_bake.resolution) if wants_map else 0
         mo = MeshObject(name=ob.name, positions=pos.astype(np.float32), triangles=tri_verts, albedo=albedo,
-                        emission=emission, bake=wants_map, resolution=res, lightmap_uv=lightmap_uv)
+                        emission=emission, bake=wants_map, resolution=res, lightmap_uv=lightmap_uv,
+                        emission_two_sided=two_sided)
         if wants_map:
             targets.append(Target(object_name=ob.name, mesh_name=ob.data.name, index=len(objects),
                                   tri_loops=tri_loops, tri_poly=tri_poly, topology=topology_of(ob.data),

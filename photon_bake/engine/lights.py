@@ -338,6 +338,9 @@ class LightSources:
             emissive = np.flatnonzero(obj.emission.max(axis=1) > 0)
             corners.append(obj.corners[emissive])
             radiance.append(obj.emission[emissive].astype(np.float64))
+            back = emissive[obj.emission_two_sided[emissive]]  # their back faces: the same triangles, flipped
+            corners.append(obj.corners[back][:, ::-1])
+            radiance.append(obj.emission[back].astype(np.float64))
         centre, radius = scene_bounds(scene.objects)
         return cls(list(scene.lights), np.concatenate(corners), np.concatenate(radiance),
                    np.asarray(scene.world_radiance, dtype=np.float64), centre, radius)

@@ -25,6 +25,8 @@ class MeshObject:
     ``triangles``: (T, 3) int32 vertex indices.
     ``albedo``: (T, 3) float32 diffuse reflectance in [0, 1].
     ``emission``: (T, 3) float32 emitted radiance of the front face, W/(m²·sr).
+    ``emission_two_sided``: (T,) bool, whether a triangle also emits ``emission`` from its back face (Cycles'
+    Emission shader does, unless the material makes it one-sided).
     ``bake``: whether the object gets a lightmap; an object with ``bake=False`` still occludes, reflects and emits.
     ``resolution``: 0 derives the lightmap size from ``texels_per_metre``; otherwise the map is exactly
     ``resolution`` × ``resolution`` texels.
@@ -40,6 +42,7 @@ class MeshObject:
     bake: bool = True
     resolution: int = 0
     lightmap_uv: np.ndarray | None = None
+    emission_two_sided: np.ndarray | bool = False
 
     def __post_init__(self):
         self.positions = np.ascontiguousarray(self.positions, dtype=np.float32).reshape(-1, 3)
@@ -47,6 +50,7 @@ class MeshObject:
         n = len(self.triangles)
         self.albedo = np.ascontiguousarray(np.broadcast_to(self.albedo, (n, 3)), dtype=np.float32)
         self.emission = np.ascontiguousarray(np.broadcast_to(self.emission, (n, 3)), dtype=np.float32)
+        self.emission_two_sided = np.ascontiguousarray(np.broadcast_to(self.emission_two_sided, (n,)), dtype=bool)
         if self.lightmap_uv is not None:
             self.lightmap_uv = np.ascontiguousarray(self.lightmap_uv, dtype=np.float32).reshape(n, 3, 2)
 

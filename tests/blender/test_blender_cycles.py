@@ -165,6 +165,20 @@ def test_sun(empty):
     compare(objects)
 
 
+def test_two_sided_emissive_mesh(empty):
+    """A plain Emission material lights both sides in Cycles; the bake must too (the lamp faces down, the wall
+    behind it is lit by its back face)."""
+    objects = room()
+    lamp = S.plane("Lamp", 0.4, z=1.0, flip=True, mat=S.material("LampMat", emission=(1.0, 0.9, 0.7),
+                                                                  strength=25.0, shader="EMISSION"))
+    lamp.rotation_euler = (math.radians(60), 0, 0)
+    lamp.location = (0.0, 0.4, 0.0)
+    lamp.photon_bake.include = False
+    prepared = extract.prepare(bpy.context)
+    assert prepared.engine_scene.objects[-1].emission_two_sided.all()
+    compare(objects)
+
+
 def test_emissive_mesh(empty):
     objects = room()
     lamp = S.plane("Lamp", 0.4, z=1.4, flip=True, mat=S.one_sided_emitter("LampMat", (1.0, 0.9, 0.7), 25.0))

@@ -439,34 +439,20 @@ def _cpu_count() -> int:
         return os.cpu_count() or 1
 
 
-def share_unwraps(objects, targets, s):
-    """Objects sharing one mesh share its lightmap UV map, so they must share one unwrap: unwrap the first
-    object of each such group here (with the engine's unwrapper) and hand the UVs to all of them, as if they
-    were existing UVs. Instances may be rotated or scaled; xatlas would chart each differently."""
+def share_unwraps(objects, targets):
+    """Objects sharing one mesh share its lightmap UV map, so they must share one unwrap: the first object of
+    each such group unwraps (in the bake's workers) and the others reuse its layout (``unwrap_like``), each with
+    its own map. Instances may be rotated or scaled; xatlas would chart each differently."""
     groups: dict = {}
     for t in targets:
         groups.setdefault(t.mesh_name, []).append(t)
     for ts in groups.values():
-        if len(ts) < 2:
-            continue
-        from ..engine.unwrap import unwrap
-
-        first = objects[ts[0].index]
         for t in ts[1:]:
             if not np.array_equal(t.tri_loops, ts[0].tri_loops):
                 raise PrepareError(f"Objects '{ts[0].object_name}' and '{t.object_name}' share mesh "
                                    f"'{t.mesh_name}' but their modifiers triangulate it differently; make them "
                                    "single user (Object ▸ Relations ▸ Make Single User)")
-        try:
-            atlas = unwrap(first, float(s.texels_per_unit), int(s.max_resolution), int(s.padding))
-        except ValueError as exc:
-            raise PrepareError(str(exc)) from None
-        for t in ts:
-            mo = objects[t.index]
-            mo.lightmap_uv = np.ascontiguousarray(atlas.uv, dtype=np.float32)
-            if mo.resolution == 0:
-                mo.resolution = max(atlas.width, atlas.height)
-                t.resolution = mo.resolution
+            objects[t.index].unwrap_like = ts[0].index
 
 
 def prepare(context) -> Prepared:
@@ -595,7 +581,7 @@ def prepare(context) -> Prepared:
         objects.append(mo)
 
     if s.unwrap == 'XATLAS':
-        share_unwraps(objects, targets, s)
+        share_unwraps(objects, targets)
 
     lights = []
     for ob in light_obs:

@@ -10,7 +10,7 @@ import os
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -106,12 +106,29 @@ def validate(scene: Scene, settings: BakeSettings) -> None:
         if obj.bake and obj.resolution > MAX_RESOLUTION_LIMIT:
             raise BakeError(f"Object '{obj.name}': resolution {obj.resolution} exceeds {MAX_RESOLUTION_LIMIT}; "
                             "choose a smaller lightmap resolution.")
+        if obj.unwrap_like is not None:
+            other = scene.objects[obj.unwrap_like] if 0 <= obj.unwrap_like < len(scene.objects) else None
+            if (other is None or other is obj or not other.bake or other.unwrap_like is not None
+                    or len(other.triangles) != len(obj.triangles)):
+                raise BakeError(f"Object '{obj.name}' is to reuse the unwrap of object {obj.unwrap_like}, which is "
+                                "not a baked object with the same triangles that unwraps on its own.")
         if obj.bake and obj.triangle_areas().sum() <= 0:
             raise BakeError(f"Object '{obj.name}' has zero surface area: every face is degenerate.")
     try:
         LightSources.from_scene(scene).emitters(1e-6)
     except ValueError:
         raise BakeError("The scene emits no light: add a light, an emissive material or a world colour.") from None
+
+
+def _layout_objects(scene: Scene, baked: list[int]) -> list:
+    """The baked objects for the layout pass, ``unwrap_like`` renumbered to positions in that list."""
+    position = {i: k for k, i in enumerate(baked)}
+    out = []
+    for i in baked:
+        obj = scene.objects[i]
+        like = obj.unwrap_like if obj.lightmap_uv is None else None
+        out.append(replace(obj, unwrap_like=None if like is None else position[like]))
+    return out
 
 
 def _check_memory(texels: int, workers: int) -> None:
@@ -161,7 +178,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
 
         options = {"texels_per_metre": settings.texels_per_metre, "max_resolution": settings.max_resolution,
                    "padding_texels": settings.padding_texels}
-        layouts = layout_in_workers([scene.objects[i] for i in baked], options, workers, job_dir, laid_out,
+        layouts = layout_in_workers(_layout_objects(scene, baked), options, workers, job_dir, laid_out,
                                     bar.cancel)
         atlases = {i: atlas for i, (atlas, _) in zip(baked, layouts)}
         grids = {i: grid for i, (_, grid) in zip(baked, layouts)}

@@ -14,7 +14,8 @@ from .unwrap import Atlas
 
 
 def save_meshes(path: str, objects: list[MeshObject], options: dict) -> None:
-    """Write the geometry the layout pass needs (positions, triangles, existing UVs, resolution) to ``path``."""
+    """Write the geometry the layout pass needs (positions, triangles, existing UVs, resolution, and
+    ``unwrap_like`` as an index into ``objects``) to ``path``."""
     arrays = {}
     meta = {"options": options, "objects": []}
     for i, obj in enumerate(objects):
@@ -22,7 +23,7 @@ def save_meshes(path: str, objects: list[MeshObject], options: dict) -> None:
         arrays[f"triangles_{i}"] = obj.triangles
         if obj.lightmap_uv is not None:
             arrays[f"uv_{i}"] = obj.lightmap_uv
-        meta["objects"].append({"name": obj.name, "resolution": obj.resolution})
+        meta["objects"].append({"name": obj.name, "resolution": obj.resolution, "unwrap_like": obj.unwrap_like})
     np.savez(path, meta=np.array(json.dumps(meta)), **arrays)
 
 
@@ -34,7 +35,7 @@ def load_meshes(path: str) -> tuple[list[MeshObject], dict]:
         for i, item in enumerate(meta["objects"]):
             triangles = data[f"triangles_{i}"]
             meshes.append(MeshObject(item["name"], data[f"positions_{i}"], triangles, albedo=0.0, emission=0.0,
-                                     resolution=item["resolution"],
+                                     resolution=item["resolution"], unwrap_like=item["unwrap_like"],
                                      lightmap_uv=data[f"uv_{i}"] if f"uv_{i}" in data else None))
     return meshes, meta["options"]
 

@@ -25,6 +25,9 @@ class MeshObject:
     ``triangles``: (T, 3) int32 vertex indices.
     ``albedo``: (T, 3) float32 diffuse reflectance in [0, 1].
     ``emission``: (T, 3) float32 emitted radiance of the front face, W/(m²·sr).
+    ``unwrap_like``: index (in ``Scene.objects``) of another baked object with the same triangles (an instance of
+    the same mesh) whose unwrap this one reuses, so both share one UV layout; it still gets its own map and
+    texel areas. ``None``: unwrap on its own.
     ``emission_two_sided``: (T,) bool, whether a triangle also emits ``emission`` from its back face (Cycles'
     Emission shader does, unless the material makes it one-sided).
     ``bake``: whether the object gets a lightmap; an object with ``bake=False`` still occludes, reflects and emits.
@@ -43,6 +46,7 @@ class MeshObject:
     resolution: int = 0
     lightmap_uv: np.ndarray | None = None
     emission_two_sided: np.ndarray | bool = False
+    unwrap_like: int | None = None
 
     def __post_init__(self):
         self.positions = np.ascontiguousarray(self.positions, dtype=np.float32).reshape(-1, 3)

@@ -24,8 +24,9 @@ def _indices(text: str) -> list[int]:
 
 
 def layout_task(meshes_path: str, out_dir: str, objects: str) -> None:
+    """Unwrap objects i, j, ... and lay out the objects that reuse their unwraps (``unwrap_like``) too."""
     from .rasterize import rasterize
-    from .unwrap import unwrap
+    from .unwrap import Atlas, unwrap
 
     meshes, options = load_meshes(meshes_path)
     for i in _indices(objects):
@@ -38,6 +39,12 @@ def layout_task(meshes_path: str, out_dir: str, objects: str) -> None:
             return
         save_layout(f"{out_dir}/layout_{i}.npz", atlas, rasterize(meshes[i], atlas))
         print(json.dumps({"object": i}), flush=True)
+        for j, mesh in enumerate(meshes):
+            if mesh.unwrap_like == i:
+                size = (mesh.resolution, mesh.resolution) if mesh.resolution else (atlas.width, atlas.height)
+                shared = Atlas(*size, atlas.uv)
+                save_layout(f"{out_dir}/layout_{j}.npz", shared, rasterize(mesh, shared))
+                print(json.dumps({"object": j}), flush=True)
 
 
 def trace_task(plan_path: str, tally_path: str, photons: str, batches: str) -> None:

@@ -137,14 +137,16 @@ def layout_in_workers(objects: list, options: dict, workers: int, job_dir: str,
                       cancel: Callable[[], bool] | None = None) -> list:
     """Unwrap and rasterize every ``MeshObject`` of ``objects`` in up to ``workers`` processes.
 
-    ``options``: ``texels_per_metre``, ``max_resolution``, ``padding_texels``. Returns ``(Atlas, TexelGrid)`` per
-    object. An object the unwrap rejects raises ``BakeError`` with its message."""
+    ``options``: ``texels_per_metre``, ``max_resolution``, ``padding_texels``; an object's ``unwrap_like`` is an
+    index into ``objects``. Returns ``(Atlas, TexelGrid)`` per object. An object the unwrap rejects raises
+    ``BakeError`` with its message."""
     from .errors import BakeError
     from .layout import load_layout, save_meshes
 
     meshes_path = os.path.join(job_dir, "meshes.npz")
     save_meshes(meshes_path, objects, options)
-    workers = max(1, min(workers, len(objects)))
+    owners = [i for i, o in enumerate(objects) if o.unwrap_like is None]  # the others come with their owner
+    workers = max(1, min(workers, len(owners)))
     done, working_on = [], {}
 
     def on_event(worker: int, event: dict) -> None:
@@ -158,8 +160,8 @@ def layout_in_workers(objects: list, options: dict, workers: int, job_dir: str,
             progress(len(done), len(objects))
 
     try:
-        _run_pool([["layout", meshes_path, job_dir, share] for share in _deal(len(objects), workers)], job_dir,
-                  on_event, cancel)
+        shares = [",".join(str(owners[k]) for k in range(w, len(owners), workers)) for w in range(workers)]
+        _run_pool([["layout", meshes_path, job_dir, share] for share in shares], job_dir, on_event, cancel)
     except WorkerError as error:  # xatlas can crash the process (segfault) on some meshes
         name = objects[working_on[error.worker]].name if error.worker in working_on else None
         if name is None:

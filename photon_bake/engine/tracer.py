@@ -190,7 +190,7 @@ class FluxTally:
 
     def merge(self, other: "FluxTally") -> None:
         """Add another tally (same layout) into this one."""
-        self.flux[:] += other.flux
+        self.flux[:] += other.flux  # in float64, whatever precision the other tally travelled in
         self.photons += other.photons
         self.segments += other.segments
         self.deposited = self.deposited + other.deposited
@@ -203,9 +203,8 @@ class FluxTally:
 
     @classmethod
     def load(cls, path: str) -> "FluxTally":
-        with np.load(path) as data:
-            return cls(data["flux"].astype(np.float64), int(data["photons"]), int(data["segments"]),
-                       data["deposited"])
+        with np.load(path) as data:  # float32 texel sums; merge() adds them into float64
+            return cls(data["flux"], int(data["photons"]), int(data["segments"]), data["deposited"])
 
 
 class PhotonTracer:

@@ -123,8 +123,8 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--photons", type=int, default=4_000_000, help="photons per bake (default 4 M)")
-    parser.add_argument("--scaling-photons", type=int, default=8_000_000,
-                        help="photons for the 1-worker vs all-workers comparison (default 8 M)")
+    parser.add_argument("--scaling-photons", type=int, default=16_000_000,
+                        help="photons for the 1-worker vs all-workers comparison (default 16 M)")
     parser.add_argument("--scenes", default=str(REPO.parent / "shared" / "scenes"),
                         help="folder of the shared test scenes")
     args = parser.parse_args(argv)
@@ -139,8 +139,9 @@ def main(argv=None) -> int:
         print(f"error: {classroom} not found (pass --scenes)", file=sys.stderr)
         return 1
     scene = load_glb(str(classroom))
-    for obj in scene.objects:
-        obj.bake = obj.name != "Floor_035"  # the 221 m outdoor ground quad only occludes
+    # the 221 m outdoor ground quad would make the sun's photon disk (the scene's bounding sphere) 150 m wide,
+    # so almost every photon would land outside the 47 m building
+    scene.objects = [o for o in scene.objects if o.name != "Floor_035"]
     scene.world_radiance = np.array([0.3, 0.35, 0.45])  # stands in for the sunsky's sky
     figures["japanese_classroom"] = run_scene(
         "Japanese classroom", scene,

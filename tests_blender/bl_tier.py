@@ -1,0 +1,216 @@
+"""Blender-side helpers of the real-Blender tier (tests_blender/run.sh): build the test scenes and inspect a baked
+.blend. Runs inside Debian's Blender 4.3.2 and, for the reference values, in the bpy module of .venv.
+
+  blender -b --python tests_blender/bl_tier.py -- scenes OUT_DIR PHOTONS TEXELS_PER_METRE
+      writes OUT_DIR/cornell.blend (the demo's Cornell box, tools/demo.py) and OUT_DIR/nolight.blend
+  blender -b FILE --python tests_blender/bl_tier.py -- inspect JSON
+      writes what a bake left in FILE (images and their pixels, UV maps, materials, statistics) as JSON
+  python tests_blender/bl_tier.py reference FILE JSON        (the bpy module, .venv)
+      bakes FILE with the repository's add-on (imported directly) and writes the same JSON
+
+The scene builder needs the extension enabled (it sets ``Object.photon_bake``); it borrows ``build_cornell_box``
+from tools/demo.py, which only needs the bpy-free ``photon_bake.engine.cornell_box`` data.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(HERE)
+BAKED = ("floor", "ceiling", "back_wall", "left_wall", "right_wall", "short_block", "tall_block")
+
+
+def _demo():
+    if REPO not in sys.path:
+        sys.path.append(REPO)  # for photon_bake.engine.cornell_box (plain data, no bpy)
+    spec = importlib.util.spec_from_file_location("photon_bake_demo", os.path.join(REPO, "tools", "demo.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def make_scenes(out_dir: str, photons: int, texels: float):
+    import bpy
+
+    os.makedirs(out_dir, exist_ok=True)
+    bpy.ops.wm.read_homefile(use_empty=True)  # keeps the UI (Layout workspace) of the startup file
+    _demo().build_cornell_box()
+    scene = bpy.context.scene
+    s = scene.photon_bake
+    s.photons = photons
+    s.texels_per_unit = texels
+    s.max_resolution = 256
+    s.seed = 7
+    s.workers = 0
+    s.output_dir = "//lightmaps/"
+    scene.render.resolution_x = scene.render.resolution_y = 512  # a square camera frame for the viewport shot
+    bpy.ops.wm.save_as_mainfile(filepath=os.path.join(out_dir, "cornell.blend"))
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    me = bpy.data.meshes.new("Plane")
+    me.from_pydata([(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [], [(0, 1, 2, 3)])
+    ob = bpy.data.objects.new("Plane", me)
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.scene.photon_bake.photons = 10_000
+    bpy.ops.wm.save_as_mainfile(filepath=os.path.join(out_dir, "nolight.blend"))
+    print(f"TIER scenes written to {out_dir}", flush=True)
+
+
+def _pixels(img):
+    import numpy as np
+
+    w, h = img.size
+    px = np.empty(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    return px.reshape(h, w, 4)
+
+
+def surface_mean(ob, img, uv_name: str):
+    """Area-weighted mean over the object's surface of the map's RGB, sampled through its lightmap UVs
+    (nearest texel at 2080 barycentric points per triangle, world areas). Independent of the chart layout, so
+    that two bakes of the same scene compare even when their unwraps differ."""
+    import numpy as np
+
+    me = ob.data
+    me.calc_loop_triangles()
+    n = len(me.loop_triangles)
+    loops = np.empty(n * 3, np.int32)
+    me.loop_triangles.foreach_get("loops", loops)
+    verts = np.empty(n * 3, np.int32)
+    me.loop_triangles.foreach_get("vertices", verts)
+    uv = np.empty(len(me.loops) * 2, np.float32)
+    me.uv_layers[uv_name].uv.foreach_get("vector", uv)
+    uv = uv.reshape(-1, 2)[loops].reshape(n, 3, 2)
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    m = np.array(ob.matrix_world)
+    co = co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+    p = co[verts].reshape(n, 3, 3)
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    k = 63  # barycentric grid points (i, j) with i + j <= k, strictly inside the triangle
+    bary = np.array([((i + 1 / 3) / (k + 1), (j + 1 / 3) / (k + 1)) for i in range(k + 1) for j in range(k + 1 - i)])
+    bary = np.column_stack([bary, 1.0 - bary.sum(axis=1)])
+    px = _pixels(img)[..., :3]
+    h, w = px.shape[:2]
+    uvs = np.einsum("sk,tkc->tsc", bary, uv)  # (T, S, 2)
+    xi = np.clip((uvs[..., 0] * w).astype(int), 0, w - 1)
+    yi = np.clip((uvs[..., 1] * h).astype(int), 0, h - 1)
+    values = px[yi, xi]  # (T, S, 3)
+    weights = np.repeat(area[:, None] / len(bary), len(bary), axis=1)
+    return (values * weights[..., None]).sum(axis=(0, 1)) / weights.sum()
+
+
+def snapshot():
+    """Everything a bake may change, as plain data (for the cancel check)."""
+    import bpy
+
+    obs = {}
+    for ob in bpy.data.objects:
+        if ob.type != 'MESH':
+            continue
+        obs[ob.name] = {
+            "slots": [[sl.link, sl.material.name if sl.material else None] for sl in ob.material_slots],
+            "uv": [l.name for l in ob.data.uv_layers],
+            "image": ob.photon_bake.image.name if ob.photon_bake.image else None,
+        }
+    return {"objects": obs, "materials": sorted(m.name for m in bpy.data.materials),
+            "images": sorted(i.name for i in bpy.data.images), "has_stats": bpy.context.scene.photon_bake.has_stats}
+
+
+def inspect():
+    """What the bake left in the open file, as plain data."""
+    import bpy
+    import numpy as np
+
+    scene = bpy.context.scene
+    s = scene.photon_bake
+    uv_name = s.uv_layer
+    out = {"file": bpy.data.filepath, "blender": bpy.app.version_string, "has_stats": bool(s.has_stats),
+           "last_message": s.last_message, "snapshot": snapshot(), "objects": {}}
+    for k in ("photons", "ray_segments", "photons_per_second", "texels", "workers", "objects", "seconds_total",
+              "seconds_unwrap", "seconds_trace", "seconds_assign"):
+        out["stat_" + k] = float(getattr(s, "stat_" + k))
+    for name in BAKED:
+        ob = bpy.data.objects.get(name)
+        if ob is None:
+            out["objects"][name] = None
+            continue
+        img = ob.photon_bake.image
+        entry = {"uv_layers": [l.name for l in ob.data.uv_layers], "image": None}
+        if img is not None:
+            path = bpy.path.abspath(img.filepath) if img.filepath else ""
+            px = _pixels(img)
+            rgb = px[..., :3]
+            entry["image"] = {
+                "name": img.name, "size": list(img.size), "source": img.source, "is_float": img.is_float,
+                "colorspace": img.colorspace_settings.name, "filepath": img.filepath,
+                "file_exists": bool(path) and os.path.isfile(path), "packed": img.packed_file is not None,
+                "finite": bool(np.isfinite(px).all()), "min": float(rgb.min()), "max": float(rgb.max()),
+                "mean_rgb": [float(v) for v in rgb.reshape(-1, 3).mean(axis=0)],
+                "sum": float(rgb.astype(np.float64).sum()),
+            }
+            if uv_name in ob.data.uv_layers:
+                entry["surface_mean_rgb"] = [float(v) for v in surface_mean(ob, img, uv_name)]
+        slots = []
+        for sl in ob.material_slots:
+            mat = sl.material
+            info = {"link": sl.link, "material": mat.name if mat else None, "tex_image": None, "uv_map": None}
+            if mat is not None and mat.node_tree is not None:
+                for node in mat.node_tree.nodes:
+                    if node.type == 'TEX_IMAGE' and node.image is not None:
+                        info["tex_image"] = node.image.name
+                    if node.type == 'UVMAP':
+                        info["uv_map"] = node.uv_map
+                out_node = mat.node_tree.get_output_node('ALL') or mat.node_tree.get_output_node('EEVEE')
+                surf = out_node.inputs["Surface"].links if out_node else []
+                info["surface_from"] = surf[0].from_node.type if surf else None
+            slots.append(info)
+        entry["slots"] = slots
+        out["objects"][name] = entry
+    return out
+
+
+def _write_json(path, data):
+    with open(path, "w") as f:
+        json.dump(data, f, indent=1, sort_keys=True)
+
+
+def reference(blend: str, json_path: str):
+    """The bpy module: bake ``blend`` with the repository's add-on and write ``inspect()``."""
+    import tempfile
+
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="photon_bake_tier_ref_"))
+    import bpy  # first: addon_utils comes with it
+    import addon_utils
+
+    sys.path.insert(0, REPO)
+    addon_utils.enable("photon_bake", default_set=True, handle_error=None)
+    bpy.ops.wm.open_mainfile(filepath=blend)
+    bpy.ops.photon_bake.bake()
+    bpy.ops.wm.save_mainfile()
+    data = inspect()
+    _write_json(json_path, data)
+    print(f"TIER reference: {data['last_message']}", flush=True)
+
+
+def main(argv):
+    cmd = argv[0] if argv else ""
+    if cmd == "scenes":
+        make_scenes(argv[1], int(argv[2]), float(argv[3]))
+    elif cmd == "inspect":
+        _write_json(argv[1], inspect())
+    elif cmd == "reference":
+        reference(os.path.abspath(argv[1]), argv[2])
+    else:
+        raise SystemExit(f"usage: see {__file__}")
+
+
+if __name__ == "__main__":
+    if "--" in sys.argv:
+        main(sys.argv[sys.argv.index("--") + 1:])
+    else:
+        main(sys.argv[1:])

@@ -1,0 +1,665 @@
+#!/usr/bin/env python3
+"""The real-Blender tier's checks, run inside the trixie chroot under Xvfb by tests_blender/run.sh.
+
+  python3 tests_blender/tier.py run ZIP OUT_DIR       (inside the chroot: install, headless, CLI, UI)
+  python3 tests_blender/tier.py compare OUT_DIR        (on the host, after the bpy-module reference bake)
+
+Each check prints one line, ``PASS <name>: <figures>`` or ``FAIL <name>: <why>``, and is recorded in
+OUT_DIR/results_<part>.json; the exit code is 1 when any check failed. Work files live in a fresh folder under /tmp
+(the chroot's per-run tmpfs), including Blender's user folder (``BLENDER_USER_RESOURCES``). Standard library only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+BL_TIER = os.path.join(HERE, "bl_tier.py")
+BL_UI = os.path.join(HERE, "bl_ui.py")
+BAKED = ("floor", "ceiling", "back_wall", "left_wall", "right_wall", "short_block", "tall_block")
+
+PHOTONS = int(os.environ.get("PHOTON_BAKE_TIER_PHOTONS", "500000"))  # headless and CLI bakes
+UI_PHOTONS = int(os.environ.get("PHOTON_BAKE_TIER_UI_PHOTONS", "5000000"))  # long enough to watch and cancel
+TEXELS = 128.0  # texels per metre: about 72 x 72 texels per wall
+TOLERANCE = 0.03  # relative, per object and channel, real Blender vs the bpy module (different RNG streams)
+
+RESULTS: list[dict] = []
+WORK = "/tmp/photon_bake_tier"
+
+
+def check(name: str, ok: bool, figures: str) -> bool:
+    RESULTS.append({"name": name, "ok": bool(ok), "figures": figures})
+    print(f"{'PASS' if ok else 'FAIL'} {name}: {figures}", flush=True)
+    return ok
+
+
+def run(cmd, timeout=300, **kw):
+    """Run ``cmd``; returns (rc, stdout, stderr, seconds)."""
+    t0 = time.monotonic()
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL, **kw)
+        rc, out, err = p.returncode, p.stdout, p.stderr
+    except subprocess.TimeoutExpired as exc:
+        rc, out, err = 124, exc.stdout or "", (exc.stderr or "") + f"\n(timed out after {timeout} s)"
+        out = out.decode() if isinstance(out, bytes) else out
+        err = err.decode() if isinstance(err, bytes) else err
+    return rc, out, err, time.monotonic() - t0
+
+
+def save_log(out_dir, name, cmd, rc, out, err):
+    with open(os.path.join(out_dir, f"{name}.log"), "w") as f:
+        f.write(f"$ {' '.join(cmd)}\nexit code {rc}\n--- stdout\n{out}\n--- stderr\n{err}\n")
+
+
+def tail(text, n=3):
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    return " | ".join(lines[-n:])
+
+
+def baked_line(out):
+    m = re.search(r"Baked (\d+) lightmap\(s\), ([\d,]+) photons in ([\d.]+) s", out)
+    return (int(m.group(1)), int(m.group(2).replace(",", "")), float(m.group(3))) if m else None
+
+
+def blender_env(user_dir):
+    env = dict(os.environ)
+    env["BLENDER_USER_RESOURCES"] = user_dir
+    return env
+
+
+# ------------------------------------------------------------------------------------------------ checks of a bake
+
+def check_baked(name: str, data: dict, photons: int, lightmaps_dir: str) -> bool:
+    """What a saved (or live) bake must hold: stats, 7 float EXR lightmaps with finite positive values, the
+    lightmap UV map, per-object material copies whose emission reads the map through that UV map."""
+    problems = []
+    if not data.get("has_stats") or data.get("stat_photons", 0) < photons or data.get("stat_objects") != 7:
+        problems.append(f"stats: has_stats={data.get('has_stats')} photons={data.get('stat_photons')} "
+                        f"objects={data.get('stat_objects')}")
+    floor = None
+    for ob in BAKED:
+        e = (data.get("objects") or {}).get(ob)
+        img = e and e.get("image")
+        if not img:
+            problems.append(f"{ob}: no lightmap image")
+            continue
+        if e["uv_layers"] != ["PhotonBake"]:
+            problems.append(f"{ob}: UV maps {e['uv_layers']}")
+        if not (img["is_float"] and img["source"] == 'FILE' and img["file_exists"]
+                and img["filepath"].endswith(".exr") and img["colorspace"] == "Linear Rec.709"):
+            problems.append(f"{ob}: image {img}")
+        if lightmaps_dir and not os.path.isfile(os.path.join(lightmaps_dir, f"{ob}_PhotonBake.exr")):
+            problems.append(f"{ob}: no {ob}_PhotonBake.exr in {lightmaps_dir}")
+        sm = e.get("surface_mean_rgb") or [0, 0, 0]
+        if not (img["finite"] and img["min"] >= 0 and min(sm) > 0 and max(sm) < 10):
+            problems.append(f"{ob}: values min={img['min']} max={img['max']} surface mean={sm}")
+        for sl in e["slots"]:
+            if not (sl["link"] == 'OBJECT' and (sl["material"] or "").endswith(f"[PhotonBake {ob}]")
+                    and sl["tex_image"] == img["name"] and sl["uv_map"] == "PhotonBake"
+                    and sl["surface_from"] in ("EMISSION", "ADD_SHADER")):
+                problems.append(f"{ob}: material slot {sl}")
+        if ob == "floor":
+            floor = sm
+    lm = data.get("objects", {}).get("light")
+    figures = (f"{data.get('stat_photons', 0):,.0f} photons, {data.get('stat_photons_per_second', 0):,.0f} "
+               f"photons/s, {data.get('stat_texels', 0):,.0f} texels, {data.get('stat_workers', 0):.0f} workers, "
+               f"bake {data.get('stat_seconds_total', 0):.2f} s; 7 EXR maps, UV 'PhotonBake', materials wired")
+    if floor:
+        figures += f"; floor surface mean E/pi = ({floor[0]:.4f}, {floor[1]:.4f}, {floor[2]:.4f})"
+    if lm is not None:
+        problems.append("the light quad got a lightmap")
+    return check(name, not problems, figures if not problems else "; ".join(problems[:6]))
+
+
+def inspect_file(blender_cmd, blend, json_path, env):
+    rc, out, err, secs = run([*blender_cmd, "-b", blend, "--python-exit-code", "1", "--python", BL_TIER, "--",
+                              "inspect", json_path], env=env)
+    if rc != 0 or not os.path.isfile(json_path):
+        return None, f"inspect exited {rc}: {tail(err or out)}"
+    with open(json_path) as f:
+        return json.load(f), ""
+
+
+# ------------------------------------------------------------------------------------------------ headless steps
+
+def step_install(zip_path, out_dir, env, user):
+    local_zip = os.path.join(WORK, os.path.basename(zip_path))
+    shutil.copy2(zip_path, local_zip)
+    cmd = ["blender", "--command", "extension", "install-file", "-r", "user_default", "-e", local_zip]
+    rc, out, err, secs = run(cmd, env=env)
+    save_log(out_dir, "install", cmd, rc, out, err)
+    check("install", rc == 0 and 'Installed "photon_bake"' in out,
+          f"`blender --command extension install-file -r user_default -e {os.path.basename(zip_path)}` "
+          f"exit {rc} in {secs:.1f} s: {tail(out, 1)}")
+
+    probe = r"""
+import bpy, sys, os, json, importlib, subprocess
+import numpy
+mod = sys.modules.get("bl_ext.user_default.photon_bake")
+info = {"enabled": "bl_ext.user_default.photon_bake" in bpy.context.preferences.addons,
+        "module": getattr(mod, "__file__", None), "python": sys.version.split()[0],
+        "executable": sys.executable, "numpy": numpy.__version__, "blender": bpy.app.version_string,
+        "operator": bpy.ops.photon_bake.bake.get_rna_type().name}
+for name in ("embreex", "xatlas"):
+    m = importlib.import_module(name)
+    info[name] = m.__file__
+# the same interpreter without the extension's folder on sys.path: the system Python has neither package
+code = "import importlib.util as u; print(u.find_spec('embreex') is None and u.find_spec('xatlas') is None)"
+info["system_python_lacks_them"] = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True,
+                                                  text=True).stdout.strip() == "True"
+print("TIERJSON" + json.dumps(info))
+"""
+    cmd = ["blender", "-b", "--python-exit-code", "1", "--python-expr", probe]
+    rc, out, err, secs = run(cmd, env=env)
+    save_log(out_dir, "install_probe", cmd, rc, out, err)
+    m = re.search(r"^TIERJSON(.*)$", out, re.M)
+    info = json.loads(m.group(1)) if m else {}
+    site = os.path.join(user, "extensions", ".local", "lib", "python3.13", "site-packages") + os.sep
+    tags = {}
+    for name in ("embreex", "xatlas"):
+        wheel = [d for d in os.listdir(site) if d.startswith(name + "-") and d.endswith(".dist-info")] \
+            if os.path.isdir(site) else []
+        if wheel:
+            with open(os.path.join(site, wheel[0], "WHEEL")) as f:
+                tags[name] = [line.split(":", 1)[1].strip() for line in f if line.startswith("Tag:")]
+    ok = (rc == 0 and info.get("enabled") and (info.get("module") or "").startswith(
+        os.path.join(user, "extensions", "user_default", "photon_bake")) and
+        all((info.get(n) or "").startswith(site) for n in ("embreex", "xatlas")) and
+        info.get("system_python_lacks_them") and all(any(t.startswith("cp313-") for t in tags.get(n, []))
+                                                      for n in ("embreex", "xatlas")))
+    check("bundled wheels", ok,
+          f"Blender {info.get('blender')}, Python {info.get('python')} ({info.get('executable')}), numpy "
+          f"{info.get('numpy')}; add-on enabled as bl_ext.user_default.photon_bake; embreex from "
+          f"{(info.get('embreex') or '?').replace(user, '$BLENDER_USER_RESOURCES')}, xatlas from "
+          f"{(info.get('xatlas') or '?').replace(user, '$BLENDER_USER_RESOURCES')}, wheel tags "
+          f"{[t for v in tags.values() for t in v]}; system Python has neither: "
+          f"{info.get('system_python_lacks_them')}" if ok else f"exit {rc}: {info or tail(err or out)}")
+
+
+def step_scenes(out_dir, env):
+    scenes = os.path.join(WORK, "scenes")
+    cmd = ["blender", "-b", "--python-exit-code", "1", "--python", BL_TIER, "--", "scenes", scenes, str(PHOTONS),
+           str(TEXELS)]
+    rc, out, err, secs = run(cmd, env=env)
+    save_log(out_dir, "scenes", cmd, rc, out, err)
+    ok = rc == 0 and all(os.path.isfile(os.path.join(scenes, f)) for f in ("cornell.blend", "nolight.blend"))
+    if ok:
+        shutil.copy2(os.path.join(scenes, "cornell.blend"), os.path.join(out_dir, "cornell_unbaked.blend"))
+    check("scenes", ok, f"Cornell box (tools/demo.py build_cornell_box, {PHOTONS:,} photons, {TEXELS:g} texels/m, "
+          f"seed 7) and a scene without lights, built in real Blender in {secs:.1f} s" if ok
+          else f"exit {rc}: {tail(err or out)}")
+    return scenes
+
+
+def fresh_copy(scenes, name, sub):
+    d = os.path.join(WORK, sub)
+    os.makedirs(d, exist_ok=True)
+    dst = os.path.join(d, name)
+    shutil.copy2(os.path.join(scenes, name), dst)
+    return dst
+
+
+def headless_bake(scenes, out_dir, env, name, label, cmd_of, shown, need):
+    """Bake a fresh copy of the Cornell box with ``cmd_of(blend)``, then reopen the saved file in another
+    Blender process and check what it holds."""
+    blend = fresh_copy(scenes, "cornell.blend", name)
+    cmd = cmd_of(blend)
+    rc, out, err, secs = run(cmd, env=env, cwd=os.path.dirname(blend))
+    save_log(out_dir, name, cmd, rc, out, err)
+    b = baked_line(out)
+    check(label, rc == 0 and b is not None and b[0] == 7 and need in out,
+          f"`{shown}` exit {rc}, {b[1]:,} photons baked in {b[2]:.1f} s ({b[1] / max(b[2], 1e-9):,.0f} photons/s "
+          f"end to end), Blender process {secs:.1f} s" if b else f"exit {rc}: {tail(err or out)}")
+    data, why = inspect_file(["blender"], blend, os.path.join(out_dir, f"{name}.json"), env)
+    if data is None:
+        return check(f"{label}: .blend reopened", False, why)
+    check_baked(f"{label}: .blend reopened", data, PHOTONS, os.path.join(os.path.dirname(blend), "lightmaps"))
+    return data
+
+
+def step_operator(scenes, out_dir, env):
+    expr = "import bpy; bpy.ops.photon_bake.bake(); bpy.ops.wm.save_mainfile()"
+    return headless_bake(scenes, out_dir, env, "operator", "headless operator",
+                         lambda blend: ["blender", "-b", blend, "--python-exit-code", "1", "--python-expr", expr],
+                         f'blender -b cornell.blend --python-exit-code 1 --python-expr "{expr}"', "Saved")
+
+
+def step_cli(scenes, out_dir, env):
+    return headless_bake(scenes, out_dir, env, "cli", "CLI",
+                         lambda blend: ["blender", "--command", "photon_bake", blend, "--save"],
+                         "blender --command photon_bake cornell.blend --save", "Photon Bake: saved")
+
+
+def expect_failure(name, cmd, out_dir, log, env, rc_wanted, pattern):
+    """Run ``cmd``; it must exit ``rc_wanted`` with a line matching ``pattern`` on stderr."""
+    rc, out, err, _secs = run(cmd, env=env)
+    save_log(out_dir, log, cmd, rc, out, err)
+    m = re.search(pattern, err, re.M | re.I)
+    check(name, rc == rc_wanted and m is not None,
+          f"exit {rc}, stderr: {m.group(0).strip()!r}" if m else f"exit {rc}, stderr: {tail(err)!r}")
+
+
+def step_failures(scenes, out_dir, env):
+    blend = fresh_copy(scenes, "nolight.blend", "fail")
+    expect_failure("no-light scene, operator", ["blender", "-b", blend, "--python-exit-code", "1", "--python-expr",
+                                                "import bpy; bpy.ops.photon_bake.bake()"],
+                   out_dir, "fail_operator", env, 1, r"^.*no light.*$")
+    expect_failure("no-light scene, CLI", ["blender", "--command", "photon_bake", blend],
+                   out_dir, "fail_cli", env, 1, r"^photon_bake: error: .*no light.*$")
+    expect_failure("CLI bad argument", ["blender", "--command", "photon_bake", blend, "--method", "BOGUS"],
+                   out_dir, "fail_cli_args", env, 2, r"^.*--method: invalid choice.*$")
+
+
+# ------------------------------------------------------------------------------------------------ the UI
+
+class UI:
+    """Blender's UI under Xvfb, driven by xdotool; bl_ui.py reports its state in DIR/state.json."""
+
+    def __init__(self, blend, out_dir, env):
+        self.dir = os.path.dirname(blend)
+        self.out_dir = out_dir
+        self.shots = os.path.join(out_dir, "ui")
+        os.makedirs(self.shots, exist_ok=True)
+        self.log = open(os.path.join(out_dir, "ui_blender.log"), "w")
+        self.proc = subprocess.Popen(["blender", blend, "--python", BL_UI, "--", self.dir], stdout=self.log,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        self.n_commands = 0
+        self.screen_h = 900
+
+    def state(self):
+        try:
+            with open(os.path.join(self.dir, "state.json")) as f:
+                return json.load(f)
+        except (OSError, ValueError):
+            return {}
+
+    def wait(self, pred, timeout, step=0.1):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            s = self.state()
+            if s and pred(s):
+                return s
+            if self.proc.poll() is not None:
+                return None
+            time.sleep(step)
+        return None
+
+    def command(self, cmd):
+        with open(os.path.join(self.dir, "commands.txt"), "a") as f:
+            f.write(cmd + "\n")
+        self.n_commands += 1
+        n = self.n_commands
+        return self.wait(lambda s: len(s.get("commands_done", [])) >= n, 30)
+
+    def xdo(self, *args):
+        subprocess.run(["xdotool", *map(str, args)], check=True, timeout=20)
+
+    def shot(self, name, crop=None):
+        """Screenshot of the real screen (ImageMagick), optionally cropped to (x, y, w, h) in X coordinates."""
+        path = os.path.join(self.shots, name)
+        subprocess.run(["import", "-window", "root", path], check=True, timeout=30)
+        if crop:
+            x, y, w, h = crop
+            subprocess.run(["convert", path, "-crop", f"{w}x{h}+{x}+{y}", "+repage", path], check=True, timeout=30)
+        return path
+
+    def x_rect(self, area):
+        """An area's rectangle in X coordinates (origin top-left)."""
+        return area["x"], self.screen_h - (area["y"] + area["height"]), area["width"], area["height"]
+
+    def probe(self, x, y):
+        """Hover (x, y) and press Ctrl+C: over an operator button Blender copies its Python command."""
+        n = len(self.state().get("probes", []))
+        self.xdo("mousemove", x, y, "key", "ctrl+c")
+        s = self.wait(lambda s: len(s.get("probes", [])) > n, 3, 0.03)
+        return s["probes"][-1]["clipboard"] if s else None
+
+    def find_button(self, region, command):
+        """Screen position of the button whose Python command starts with ``command``, by probing upwards
+        from the bottom of ``region`` (Blender coordinates x, y, w, h) every 10 px, then narrowing it down."""
+        rx, ry, rw, rh = region
+        x = rx + rw // 4
+        probes = 0
+        for yb in range(ry + 6, ry + rh - 6, 10):
+            probes += 1
+            clip = self.probe(x, self.screen_h - yb)
+            if clip and clip.startswith(command):
+                lo = hi = yb
+                while self.probe(x, self.screen_h - (lo - 2)).startswith(command) and lo - 2 > ry:
+                    lo -= 2
+                    probes += 1
+                while self.probe(x, self.screen_h - (hi + 2)).startswith(command) and hi + 2 < ry + rh:
+                    hi += 2
+                    probes += 1
+                return x, self.screen_h - (lo + hi) // 2, probes
+        return None, None, probes
+
+    def children(self):
+        """(pid, exe, cmdline) of Blender's child processes (the bake workers)."""
+        out = []
+        for p in os.listdir("/proc"):
+            if not p.isdigit():
+                continue
+            try:
+                with open(f"/proc/{p}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+                if ppid != self.proc.pid:
+                    continue
+                exe = os.readlink(f"/proc/{p}/exe")
+                with open(f"/proc/{p}/cmdline", "rb") as f:
+                    cmd = f.read().split(b"\0")
+                out.append((int(p), exe, [c.decode(errors="replace") for c in cmd[:3]]))
+            except (OSError, ValueError, IndexError):
+                continue
+        return out
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+
+
+def watch_bake(ui, prefix, panel_crop, until_progress=None, max_shots=6):
+    """Screenshots of the panel while the bake runs (or until ``until_progress``); returns (shots, workers)."""
+    shots, workers = [], []
+    t_next = 0.0
+    while True:
+        s = ui.state()
+        if not s.get("running") or (until_progress is not None and s.get("progress", 0) >= until_progress):
+            return shots, workers, s
+        if not workers:
+            workers = ui.children()
+        if time.monotonic() >= t_next and len(shots) < max_shots and s.get("progress", 0) > 0.05:
+            before = s.get("progress", 0)
+            path = ui.shot(f"{prefix}_{len(shots)}.png", panel_crop)
+            after = ui.state().get("progress", before)
+            shots.append((path, before, after, s.get("status", "")))
+            t_next = time.monotonic() + 0.5
+        if ui.proc.poll() is not None:
+            return shots, workers, s
+        time.sleep(0.1)
+
+
+def same_image(a, b):
+    r = subprocess.run(["compare", "-metric", "AE", a, b, "null:"], capture_output=True, text=True, timeout=30)
+    return r.stderr.strip().split()[0:1] == ["0"]
+
+
+def wall_colours(path, width, height):
+    """Mean RGB of the whole picture and of two strips at mid-height where the camera view shows the red (left)
+    and the green (right) wall."""
+    w, h = int(width * 0.14), int(height * 0.3)
+    return (image_means(path), image_means(path, f"{w}x{h}+{int(width * 0.04)}+{h}"),
+            image_means(path, f"{w}x{h}+{int(width * 0.82)}+{h}"))
+
+
+def shows_lightmaps(colours):
+    full, left, right = colours
+    return sum(full) / 3 > 0.05 and left[0] > 2 * left[1] and right[1] > 1.2 * right[0]  # warm light: G/R < 2
+
+
+def settle_viewport(ui, crop, timeout=300):
+    """Screenshot the viewport every 2 s until it shows the lightmapped box (a red wall on the left, a green one
+    on the right: Solid mode is grey) in two identical shots in a row. EEVEE compiles its shaders first, which
+    blocks Blender's UI for a minute on llvmpipe with a cold shader cache. Returns (path, seconds, settled)."""
+    t0 = time.monotonic()
+    prev = None
+    i = 0
+    while True:
+        path = ui.shot(f"viewport_{i % 2}.png", crop)
+        if prev is not None and shows_lightmaps(wall_colours(path, crop[2], crop[3])) and same_image(path, prev):
+            return path, time.monotonic() - t0, True
+        if time.monotonic() - t0 > timeout or ui.proc.poll() is not None:
+            return path, time.monotonic() - t0, False
+        prev = path
+        i += 1
+        time.sleep(2)
+
+
+def image_means(path, crop_spec=None):
+    args = ["convert", path] + (["-crop", crop_spec, "+repage"] if crop_spec else []) + \
+        ["-format", "%[fx:mean.r] %[fx:mean.g] %[fx:mean.b]", "info:"]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=30)
+    return [float(v) for v in r.stdout.split()]
+
+
+def step_ui(scenes, out_dir, env):
+    blend = fresh_copy(scenes, "cornell.blend", "ui")
+    set_photons = (f"import bpy; bpy.context.scene.photon_bake.photons = {UI_PHOTONS}; "
+                   "bpy.ops.wm.save_mainfile()")
+    run(["blender", "-b", blend, "--python-expr", set_photons], env=env)
+    t0 = time.monotonic()
+    ui = UI(blend, out_dir, env)
+    try:
+        _ui_checks(ui, out_dir, t0)
+    finally:
+        ui.close()
+
+
+def _ui_checks(ui, out_dir, t0):
+    s = ui.wait(lambda s: s.get("ready"), 120)
+    if not check("UI start", s is not None, f"Blender UI under Xvfb ready after {time.monotonic() - t0:.1f} s "
+                 f"({s.get('gpu')})" if s else "the UI did not come up (see ui_blender.log)"):
+        return
+    time.sleep(1.0)
+    ui.screen_h = s["window"][1]
+    props, view3d = s["areas"][s["panel_area"]], s["areas"][s["view_area"]]
+    if not check("UI layout", props["type"] == 'PROPERTIES' and view3d["type"] == 'VIEW_3D',
+                 f"Properties editor at {ui.x_rect(props)}, 3D viewport at {ui.x_rect(view3d)} (x, y, w, h)"
+                 if props["type"] == 'PROPERTIES' else f"areas: {s['areas']}"):
+        return
+    rx, ry, rw, rh = props["window_region"]
+    # the splash (if any) eats the first event; then scroll the Properties editor to its end (wheel events)
+    ui.xdo("mousemove", rx + rw // 2, ui.screen_h - (ry + rh // 2), "key", "Escape")
+    time.sleep(0.5)
+    ui.xdo("click", "--repeat", 40, "--delay", 15, 5)
+    time.sleep(1.0)
+    x, y, probes = ui.find_button(props["window_region"], "bpy.ops.photon_bake.bake")
+    ui.shot("before_bake.png")
+    if not check("find Bake button", x is not None,
+                 f"Properties > Render > Photon Bake: 'Bake Lightmaps' at screen ({x}, {y}), found by {probes} "
+                 f"hover probes (Ctrl+C over a button copies its Python command)" if x is not None
+                 else f"no button copied bpy.ops.photon_bake.bake() after {probes} probes"):
+        return
+
+    # ---- first bake: a real click
+    n_events = len(ui.state().get("events", []))
+    ui.xdo("mousemove", x, y, "click", 1)
+    s = ui.wait(lambda s: s.get("running") or s.get("has_stats"), 20, 0.05)
+    events = (s or {}).get("events", [])[n_events:]
+    click = next((e for e in events if e["type"] == 'LEFTMOUSE'), None)
+    if not check("click starts the modal bake", s is not None and s.get("running") and click is not None,
+                 f"xdotool click at ({x}, {y}) arrived as LEFTMOUSE at window ({click['x']}, {click['y']}); "
+                 f"photon_bake_running = True, status '{s.get('status')}'" if s and click and s.get("running")
+                 else f"state after click: running={s and s.get('running')} events={events}"):
+        return
+    t_click = time.monotonic()
+    panel_top = max(0, y - 50)
+    panel_crop = (props["x"], panel_top, props["width"],
+                  min(ui.screen_h - (props["y"]) - panel_top, 360))
+    shots, workers, s = watch_bake(ui, "progress", panel_crop)
+    s = ui.wait(lambda s: not s.get("running"), 300)
+    bake_s = time.monotonic() - t_click
+    progresses = [round(b, 3) for _p, b, _a, _st in shots]
+    moving = len(shots) >= 2 and progresses == sorted(progresses) and progresses[-1] > progresses[0]
+    worker_exes = sorted({exe for _pid, exe, _c in workers})
+    check("progress bar moves", moving and bool(workers),
+          f"{len(shots)} panel screenshots during the bake at progress {progresses}; "
+          f"{len(workers)} worker process(es) {worker_exes} with {workers[0][2][1] if workers else '?'}")
+    ok = s is not None and s.get("has_stats") and (s.get("status") or "").startswith("Baked 7 lightmap(s)")
+    check("UI bake finished", ok,
+          f"{bake_s:.1f} s from click to done; status '{s.get('status')}'; {s.get('stat_photons', 0):,.0f} "
+          f"photons, {s.get('stat_photons_per_second', 0):,.0f} photons/s, {s.get('stat_workers')} workers"
+          if s else "the bake did not finish in time")
+    if not ok:
+        return
+    time.sleep(0.5)
+    ui.shot("panel_after.png", panel_crop)
+    if ui.command("inspect") is None:
+        return check("UI result inspected in Blender", False, "the inspect command did not run")
+    with open(os.path.join(ui.dir, "inspect.json")) as f:
+        data = json.load(f)
+    shutil.copy2(os.path.join(ui.dir, "inspect.json"), os.path.join(out_dir, "ui.json"))
+    check_baked("UI result inspected in Blender", data, UI_PHOTONS, os.path.join(ui.dir, "lightmaps"))
+
+    # ---- the baked viewport in Material Preview
+    vx, vy, vw, vh = ui.x_rect(view3d)
+    view_crop = (vx, vy + 27, vw, vh - 27)  # without the header
+    ui.command("material_preview")
+    path, secs, settled = settle_viewport(ui, view_crop)
+    shutil.copy2(path, os.path.join(ui.shots, "viewport.png"))
+    blocked = sum(b for _t, b in ui.state().get("blocked", []))
+    full, left, right = wall_colours(path, view_crop[2], view_crop[3])
+    check("viewport in Material Preview", settled and not ui.state().get("errors"),
+          f"{'settled' if settled else 'not settled'} after {secs:.1f} s (Blender's UI blocked {blocked:.0f} s in "
+          f"all, EEVEE compiling shaders on llvmpipe); mean RGB {[round(v, 3) for v in full]}, left strip "
+          f"{[round(v, 3) for v in left]} (red wall), right strip {[round(v, 3) for v in right]} (green wall)"
+          f"{'; errors ' + str(ui.state().get('errors')) if ui.state().get('errors') else ''}")
+
+    # ---- second bake, cancelled with a real Esc key press
+    before = ui.state()
+    clip = ui.probe(x, y)
+    if not (clip or "").startswith("bpy.ops.photon_bake.bake"):
+        x, y, _n = ui.find_button(props["window_region"], "bpy.ops.photon_bake.bake")
+    n_events = len(before.get("events", []))
+    ui.xdo("mousemove", x, y, "click", 1)
+    s = ui.wait(lambda s: s.get("running"), 20, 0.05)
+    if not check("second bake started", s is not None, f"click at ({x}, {y})" if s else "not running"):
+        return
+    shots2, workers2, s = watch_bake(ui, "cancel", panel_crop, until_progress=0.15, max_shots=2)
+    at = s.get("progress", 0)
+    ui.xdo("key", "Escape")
+    t_esc = time.monotonic()
+    s = ui.wait(lambda s: not s.get("running"), 30)
+    esc_s = time.monotonic() - t_esc
+    time.sleep(0.5)
+    s = ui.state()
+    ui.shot("panel_cancelled.png", panel_crop)
+    esc = [e for e in s.get("events", [])[n_events:] if e["type"] == 'ESC' and e["running"]]
+    left_over = ui.children()
+    same = s.get("snapshot") == before.get("snapshot") and \
+        s.get("stat_seconds_total") == before.get("stat_seconds_total")
+    check("Esc cancels, scene unchanged", bool(esc) and "Cancelled" in (s.get("status") or "") and same
+          and not left_over,
+          f"Esc at progress {at:.2f} ({len(workers2)} workers running), bake stopped {esc_s:.1f} s later; "
+          f"status '{s.get('status')}'; images, UV maps, material slots and stats identical to before: {same}; "
+          f"worker processes left: {len(left_over)}")
+
+    ui.command("quit")
+    try:
+        rc = ui.proc.wait(30)
+    except subprocess.TimeoutExpired:
+        rc = None
+    check("UI quit", rc == 0, f"Blender exited {rc}; UI part took {time.monotonic() - t0:.1f} s")
+    pick_doc_shots(ui, shots)
+
+
+def pick_doc_shots(ui, shots):
+    """The README's two pictures: the panel mid-bake (progress closest to 50 %) and the baked viewport."""
+    if shots:
+        best = min(shots, key=lambda sh: abs(sh[1] - 0.5))
+        subprocess.run(["convert", best[0], "-strip", os.path.join(ui.out_dir, "panel.png")], check=True)
+    viewport = os.path.join(ui.shots, "viewport.png")
+    if os.path.exists(viewport):  # the square camera frame in the middle of the (taller) viewport, at 75 %
+        r = subprocess.run(["identify", "-format", "%w %h", viewport], capture_output=True, text=True, check=True)
+        w, h = map(int, r.stdout.split())
+        side = min(w, h)
+        subprocess.run(["convert", viewport, "-crop", f"{side}x{side}+{(w - side) // 2}+{(h - side) // 2}", "+repage",
+                        "-resize", "75%", "-strip", os.path.join(ui.out_dir, "viewport.png")], check=True)
+
+
+# ------------------------------------------------------------------------------------------------ entry points
+
+def cmd_run(zip_path, out_dir):
+    t0 = time.monotonic()
+    shutil.rmtree(WORK, ignore_errors=True)
+    os.makedirs(WORK)
+    os.makedirs(out_dir, exist_ok=True)
+    user = os.path.join(WORK, "user")
+    env = blender_env(user)
+    step_install(zip_path, out_dir, env, user)
+    scenes = step_scenes(out_dir, env)
+    if os.path.isfile(os.path.join(scenes, "cornell.blend")):
+        step_operator(scenes, out_dir, env)
+        step_cli(scenes, out_dir, env)
+        step_failures(scenes, out_dir, env)
+        if os.environ.get("DISPLAY"):
+            step_ui(scenes, out_dir, env)
+        else:
+            check("UI", False, "no DISPLAY (run under chroot.sh run --xvfb)")
+    return finish(out_dir, "chroot", time.monotonic() - t0)
+
+
+def finish(out_dir, part, seconds):
+    path = os.path.join(out_dir, f"results_{part}.json")
+    with open(path, "w") as f:
+        json.dump({"part": part, "seconds": seconds, "checks": RESULTS}, f, indent=1)
+    failed = [r["name"] for r in RESULTS if not r["ok"]]
+    print(f"tier.py {part}: {len(RESULTS) - len(failed)} passed, {len(failed)} failed in {seconds:.1f} s"
+          + (f" (failed: {', '.join(failed)})" if failed else ""), flush=True)
+    return 1 if failed else 0
+
+
+def cmd_compare(out_dir, ref_json):
+    """Real Blender (operator, CLI, UI bakes) against the bpy-module bake of the same file."""
+    with open(ref_json) as f:
+        ref = json.load(f)
+    for name, photons in (("operator", PHOTONS), ("cli", PHOTONS)):
+        path = os.path.join(out_dir, f"{name}.json")
+        if not os.path.isfile(path):
+            check(f"{name} vs bpy module", False, f"{path} missing")
+            continue
+        with open(path) as f:
+            got = json.load(f)
+        worst, worst_at = 0.0, ""
+        for ob in BAKED:
+            a = got["objects"][ob].get("surface_mean_rgb")
+            b = ref["objects"][ob].get("surface_mean_rgb")
+            if not a or not b:
+                worst, worst_at = float("inf"), f"{ob}: missing"
+                break
+            for c, (u, v) in enumerate(zip(a, b)):
+                rel = abs(u / v - 1) if v > 0 else float("inf")
+                if rel > worst:
+                    worst, worst_at = rel, f"{ob} {'RGB'[c]}"
+        fa, fb = got["objects"]["floor"]["surface_mean_rgb"], ref["objects"]["floor"]["surface_mean_rgb"]
+        check(f"{name} vs bpy module", worst <= TOLERANCE,
+              f"surface means of E/pi of all 7 maps "
+              + (f"within {worst * 100:.2f} % ({worst_at}) of" if worst > 0 else "identical to")
+              + f" the bpy {ref['blender']} bake of the same .blend (tolerance {TOLERANCE * 100:.0f} %); floor "
+              f"({fa[0]:.4f}, {fa[1]:.4f}, "
+              f"{fa[2]:.4f}) vs ({fb[0]:.4f}, {fb[1]:.4f}, {fb[2]:.4f})")
+    op, cli = (os.path.join(out_dir, f"{n}.json") for n in ("operator", "cli"))
+    if os.path.isfile(op) and os.path.isfile(cli):
+        with open(op) as f:
+            a = json.load(f)
+        with open(cli) as f:
+            b = json.load(f)
+        same = all(a["objects"][ob]["image"]["sum"] == b["objects"][ob]["image"]["sum"] for ob in BAKED)
+        print("INFO operator and CLI bakes (same file, same seed): "
+              + ("identical maps" if same else "maps differ slightly"), flush=True)
+    return finish(out_dir, "compare", 0.0)
+
+
+def main(argv):
+    if len(argv) == 3 and argv[0] == "run":
+        return cmd_run(argv[1], argv[2])
+    if len(argv) == 3 and argv[0] == "compare":
+        return cmd_compare(argv[1], argv[2])
+    print(__doc__, file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

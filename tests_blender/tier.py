@@ -571,12 +571,13 @@ def pick_doc_shots(ui, shots):
         best = min(shots, key=lambda sh: abs(sh[1] - 0.5))
         subprocess.run(["convert", best[0], "-strip", os.path.join(ui.out_dir, "panel.png")], check=True)
     viewport = os.path.join(ui.shots, "viewport.png")
-    if os.path.exists(viewport):  # the square camera frame in the middle of the (taller) viewport, at 75 %
+    if os.path.exists(viewport):  # the square camera frame in the middle of the (taller) viewport, 400 px, PNG8
         r = subprocess.run(["identify", "-format", "%w %h", viewport], capture_output=True, text=True, check=True)
         w, h = map(int, r.stdout.split())
         side = min(w, h)
         subprocess.run(["convert", viewport, "-crop", f"{side}x{side}+{(w - side) // 2}+{(h - side) // 2}", "+repage",
-                        "-resize", "75%", "-strip", os.path.join(ui.out_dir, "viewport.png")], check=True)
+                        "-resize", "400x400", "-colors", "256", "-strip", os.path.join(ui.out_dir, "viewport.png")],
+                       check=True)
 
 
 # ------------------------------------------------------------------------------------------------ entry points

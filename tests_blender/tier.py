@@ -331,10 +331,10 @@ class UI:
             clip = self.probe(x, self.screen_h - yb)
             if clip and clip.startswith(command):
                 lo = hi = yb
-                while self.probe(x, self.screen_h - (lo - 2)).startswith(command) and lo - 2 > ry:
+                while (self.probe(x, self.screen_h - (lo - 2)) or "").startswith(command) and lo - 2 > ry:
                     lo -= 2
                     probes += 1
-                while self.probe(x, self.screen_h - (hi + 2)).startswith(command) and hi + 2 < ry + rh:
+                while (self.probe(x, self.screen_h - (hi + 2)) or "").startswith(command) and hi + 2 < ry + rh:
                     hi += 2
                     probes += 1
                 return x, self.screen_h - (lo + hi) // 2, probes
@@ -589,17 +589,29 @@ def cmd_run(zip_path, out_dir):
     os.makedirs(out_dir, exist_ok=True)
     user = os.path.join(WORK, "user")
     env = blender_env(user)
-    step_install(zip_path, out_dir, env, user)
-    scenes = step_scenes(out_dir, env)
+    guarded("install", step_install, zip_path, out_dir, env, user)
+    scenes = guarded("scenes", step_scenes, out_dir, env) or ""
     if os.path.isfile(os.path.join(scenes, "cornell.blend")):
-        step_operator(scenes, out_dir, env)
-        step_cli(scenes, out_dir, env)
-        step_failures(scenes, out_dir, env)
+        guarded("headless operator", step_operator, scenes, out_dir, env)
+        guarded("CLI", step_cli, scenes, out_dir, env)
+        guarded("failing cases", step_failures, scenes, out_dir, env)
         if os.environ.get("DISPLAY"):
-            step_ui(scenes, out_dir, env)
+            guarded("UI", step_ui, scenes, out_dir, env)
         else:
             check("UI", False, "no DISPLAY (run under chroot.sh run --xvfb)")
     return finish(out_dir, "chroot", time.monotonic() - t0)
+
+
+def guarded(name, step, *args):
+    """Run a step; an exception in the driver itself is a failed check (with the traceback), not the end."""
+    try:
+        return step(*args)
+    except Exception as exc:
+        import traceback
+
+        traceback.print_exc()
+        check(name, False, f"the driver raised {type(exc).__name__}: {exc}")
+        return None
 
 
 def finish(out_dir, part, seconds):

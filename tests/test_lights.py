@@ -49,13 +49,36 @@ floor = quad_mesh("floor", (0, 0, 0), 1.0, 1.0, albedo=0.5, emission=0.0)
 @pytest.mark.parametrize("light, flux", [
     (PointLight((0, 0, 1), 100.0, (1.0, 0.5, 0.25), radius_m=0.1), 100.0 * np.array([1.0, 0.5, 0.25])),
     (AreaLight((0, 0, 1), (1, 0, 0), (0, 1, 0), 40.0, "ELLIPSE", 0.5, 0.2), np.full(3, 40.0)),
-    (SunLight((0, 0, -1), 3.0, (1.0, 1.0, 0.5), np.radians(5)), None),
+    (SunLight((0, 0, -1), 3.0, (1.0, 1.0, 0.5)), None),
 ])
 def test_photon_powers_average_to_the_lights_flux(light, flux):
     photons, sources = emitted(Scene([floor], [light]))
-    if flux is None:  # the sun's photons cross a disk of the scene's bounding radius
-        flux = 3.0 * np.array([1.0, 1.0, 0.5]) * np.pi * sources.radius_m**2
+    if flux is None:  # straight down, the sun's photons cross the bounding box's xy rectangle
+        flux = 3.0 * np.array([1.0, 1.0, 0.5]) * 4 * sources.half_extent[0] * sources.half_extent[1]
     assert_mean(photons.power.astype(np.float64), flux)
+
+
+def test_soft_sun_photons_cover_the_scene_from_every_direction_of_its_disc():
+    """Tilted sun with a 10° disc over a unit cube: every photon's line must cross the rectangle that covers
+    the cube seen along that photon's direction, and the directions must fill the disc."""
+    cube_half = 0.5
+    box = MeshObject("box", np.array([[x, y, z] for x in (-cube_half, cube_half) for y in (-cube_half, cube_half)
+                                      for z in (-cube_half, cube_half)]), [[0, 1, 2]], albedo=0.0, emission=0.0)
+    axis = np.array([0.3, -0.2, -0.9]) / np.linalg.norm([0.3, -0.2, -0.9])
+    photons, sources = emitted(Scene([box], [SunLight(axis, 2.0, angle_rad=np.radians(10))]))
+    d = photons.direction.astype(np.float64)
+    cos = axis @ d
+    assert cos.min() >= np.cos(np.radians(5)) - 1e-6 and cos.max() > 0.99999
+    # photons start upstream of the box and cover its shadow: the share hitting the cube's bounding sphere's
+    # central cross-section must be the ratio of areas (πr² / A_rect on average)
+    o = photons.origin.astype(np.float64)
+    t = -(o * d).sum(axis=0)  # closest approach to the box centre (the origin)
+    assert np.all(t > np.linalg.norm(sources.half_extent))
+    miss = np.linalg.norm(o + t * d, axis=0)
+    area = photons.power[0].astype(np.float64) / 2.0
+    inside = miss < cube_half
+    expected = np.mean(np.pi * cube_half**2 / area)
+    assert abs(inside.mean() - expected) < 5 * np.sqrt(expected * (1 - expected) / inside.size)
 
 
 def test_spot_flux_is_the_point_intensity_integrated_over_its_blended_cone():
@@ -127,9 +150,10 @@ def test_uniform_world_gives_pi_radiance_on_an_open_plane():
     photons = 2_000_000
     result = bake(Scene([plane], world_radiance=radiance), BakeSettings(photons=photons, seed=22, workers=1))
     lm = result.lightmaps[0]
-    # every texel sees the full upper hemisphere: E = πL, stored E/π = L; texel counts: N·(πL·A)/(4π²R²L)
-    radius = 1.01 * np.sqrt(2.0)
-    counts = photons * (np.pi * lm.texel_area_m2) / (4 * np.pi**2 * radius**2)
+    # every texel sees the full upper hemisphere: E = πL, stored E/π = L; a photon carries about Φ/N of the
+    # world's flux Φ (the emitter's estimate), so a texel collects N·πL·A_texel/Φ photons
+    world = LightSources.from_scene(Scene([plane], world_radiance=radiance)).emitters(1e-6).emitters[0]
+    counts = photons * (np.pi * radiance[0] * lm.texel_area_m2) / world.flux_w[0]
     for c in range(3):
         z = (lm.pixels[..., c] / radiance[c] - 1) * np.sqrt(counts)
         assert abs(z.mean()) < 5 / np.sqrt(z.size) and np.abs(z).max() < 6, (c, z.mean(), np.abs(z).max())

@@ -15,6 +15,7 @@ import pytest
 
 from analytic_scenes import box_mesh, icosphere, quad_mesh
 from photon_bake.engine.bake import BakeSettings, bake
+from photon_bake.engine.lights import scene_bounds
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import PointLight, Scene, SpotLight, SunLight
 from photon_bake.engine.tracer import FluxTally, PhotonTracer, TracePlan, TraceRules, batch_sizes
@@ -100,9 +101,11 @@ def test_sun_casts_a_sharp_shadow_behind_a_blocker():
     overlap_y = np.clip(np.minimum(y + texel / 2, edge) - np.maximum(y - texel / 2, -edge), 0, None) / texel
     lit = 1.0 - overlap_x * overlap_y
     assert np.all(e[lit == 0.0] == 0.0), "light leaked into the umbra"
-    # every photon carries E·πR² / N watts (R: the scene's bounding radius), so counts follow from the flux
-    radius = 1.01 * np.sqrt(2 * half**2 + 0.5**2)  # bounding sphere about the box centre (0, 0, 0.5)
-    counts = photons * lit * texel**2 / (np.pi * radius**2)
+    # sun photons cross a rectangle covering the scene's bounding box seen from the sun (here its xy extent,
+    # slightly enlarged): each carries E·A_rect / N watts, so a texel's photon count is N·lit·A_texel / A_rect
+    (_, half_extent) = scene_bounds(scene.objects)
+    rect = 4 * half_extent[0] * half_extent[1]
+    counts = photons * lit * texel**2 / rect
     some = lit > 0
     assert_poisson(e[some], irradiance * lit[some], counts[some])
     half_lit = np.isclose(lit, 0.5)

@@ -101,6 +101,17 @@ def _peak(rgb: np.ndarray) -> float:
     return float(np.max(rgb)) if np.max(rgb) > 0 else 1.0
 
 
+def _basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (3, n) completing each unit ``direction`` (3, n) to an orthonormal basis."""
+    dx, dy, dz = direction
+    # e1 = direction × helper, helper = x axis unless the direction is close to it (then y axis)
+    use_y = np.abs(dx) >= 0.9
+    e1 = np.stack([np.where(use_y, -dz, 0.0), np.where(use_y, 0.0, dz), np.where(use_y, dx, -dy)])
+    e1 /= np.sqrt((e1 * e1).sum(axis=0))
+    e2 = np.stack([dy * e1[2] - dz * e1[1], dz * e1[0] - dx * e1[2], dx * e1[1] - dy * e1[0]])
+    return e1, e2
+
+
 def _sphere_surface_origins(centre, radius, direction, u1, u2):
     """Origins (3, n) on a sphere of ``radius`` seen from each unit ``direction`` (3, n): a uniformly lit disk
     pushed onto the sphere. Together with its direction this samples a uniformly emitting sphere exactly."""
@@ -108,19 +119,29 @@ def _sphere_surface_origins(centre, radius, direction, u1, u2):
     if radius <= 0.0:
         return np.repeat(centre, direction.shape[1], axis=1)
     x, y = uniform_disk(u1, u2)
-    dx, dy, dz = direction
-    # e1 = direction × helper, helper = x axis unless the direction is close to it (then y axis)
-    use_y = np.abs(dx) >= 0.9
-    e1 = np.stack([np.where(use_y, -dz, 0.0), np.where(use_y, 0.0, dz), np.where(use_y, dx, -dy)])
-    e1 /= np.sqrt((e1 * e1).sum(axis=0))
-    e2 = np.stack([dy * e1[2] - dz * e1[1], dz * e1[0] - dx * e1[2], dx * e1[1] - dy * e1[0]])
+    e1, e2 = _basis(direction)
     height = np.sqrt(np.maximum(0.0, 1.0 - x * x - y * y))
     return (centre + np.float32(radius) * (x * e1 + y * e2 + height * direction)).astype(np.float32)
 
 
-def _disk_facing(direction, centre, radius_m, u1, u2):
-    """Origins on disks of ``radius_m`` perpendicular to each unit ``direction``, upstream of the scene."""
-    return _sphere_surface_origins(centre, radius_m, -direction, u1, u2) - direction * np.float32(2.0 * radius_m)
+def _box_shadow(direction, centre, half_extent, u1, u2):
+    """Origins (3, n) uniform on the rectangle perpendicular to each unit ``direction`` that just covers the
+    shadow of the box ``centre`` ± ``half_extent`` (every line along the direction through the box crosses it),
+    placed upstream of the box, and each rectangle's area (n,) in m²."""
+    e1, e2 = _basis(direction)
+    h = np.asarray(half_extent, np.float32)[:, None]
+    w1 = (np.abs(e1) * h).sum(axis=0)  # the box's half width along e1
+    w2 = (np.abs(e2) * h).sum(axis=0)
+    back = np.float32(1.01 * np.linalg.norm(half_extent))
+    origin = (np.asarray(centre, np.float32)[:, None] + ((2 * u1 - 1) * w1) * e1 + ((2 * u2 - 1) * w2) * e2
+              - direction * back)
+    return origin.astype(np.float32), (4.0 * w1 * w2).astype(np.float32)
+
+
+def _mean_shadow_area(centre, half_extent, directions: np.ndarray) -> float:
+    """Average ``_box_shadow`` rectangle area over the given unit directions (3, n), m²."""
+    half = np.full(directions.shape[1], 0.5, np.float32)
+    return float(_box_shadow(directions.astype(np.float32), centre, half_extent, half, half)[1].mean())
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -206,16 +227,16 @@ class AreaEmitter:
 
 
 class SunEmitter:
-    """Sun: parallel photons (within the sun's angular radius) through a disk that covers the whole scene.
+    """Sun: parallel photons (within the sun's angular radius) through a rectangle perpendicular to each photon's
+    direction that covers the scene's bounding box: flux E·colour·A W through a rectangle of area A."""
 
-    Flux Φ = E·colour·πR² W through a disk of radius R (the scene's bounding sphere) perpendicular to the light."""
-
-    def __init__(self, light: SunLight, centre: np.ndarray, radius_m: float):
+    def __init__(self, light: SunLight, centre: np.ndarray, half_extent: np.ndarray):
         self.light = light
         self.centre = centre
-        self.radius_m = radius_m
+        self.half_extent = half_extent
         self.cos_half = float(np.cos(light.angle_rad / 2.0))
-        self.flux_w = light.irradiance_w_m2 * light.color * np.pi * radius_m**2
+        self.irradiance = light.irradiance_w_m2 * light.color
+        self.flux_w = self.irradiance * _mean_shadow_area(centre, half_extent, light.direction[:, None])
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         u = _random(rng, 4, n)
@@ -223,25 +244,29 @@ class SunEmitter:
             direction = uniform_cone(self.light.direction, self.cos_half, u[0], u[1])
         else:
             direction = np.repeat(self.light.direction.astype(np.float32)[:, None], n, axis=1)
-        origin = _disk_facing(direction, self.centre, self.radius_m, u[2], u[3])
-        return EmittedPhotons(origin, direction, _constant(self.flux_w, n), _constant(self.flux_w / _peak(self.flux_w), n))
+        origin, area = _box_shadow(direction, self.centre, self.half_extent, u[2], u[3])
+        power = self.irradiance.astype(np.float32)[:, None] * area
+        return EmittedPhotons(origin, direction, power, _constant(self.light.color / _peak(self.light.color), n))
 
 
 class WorldEmitter:
-    """Uniform background of radiance L W/(m²·sr): photons from every direction through a disk covering the
-    scene; flux Φ = L·πR²·4π W."""
+    """Uniform background of radiance L W/(m²·sr): photons from uniformly random directions ω through a
+    rectangle perpendicular to ω that covers the scene's bounding box; flux estimate L·4π·A(ω) W."""
 
-    def __init__(self, radiance: np.ndarray, centre: np.ndarray, radius_m: float):
+    def __init__(self, radiance: np.ndarray, centre: np.ndarray, half_extent: np.ndarray):
         self.radiance = radiance
         self.centre = centre
-        self.radius_m = radius_m
-        self.flux_w = radiance * np.pi * radius_m**2 * 4.0 * np.pi
+        self.half_extent = half_extent
+        # mean rectangle area over a fixed set of directions: only used to share photons between the lights
+        u = np.random.default_rng(0).random((2, 4096), dtype=np.float32)
+        self.flux_w = radiance * 4.0 * np.pi * _mean_shadow_area(centre, half_extent, uniform_sphere(u[0], u[1]))
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         u = _random(rng, 4, n)
         direction = uniform_sphere(u[0], u[1])
-        origin = _disk_facing(direction, self.centre, self.radius_m, u[2], u[3])
-        return EmittedPhotons(origin, direction, _constant(self.flux_w, n), _constant(self.flux_w / _peak(self.flux_w), n))
+        origin, area = _box_shadow(direction, self.centre, self.half_extent, u[2], u[3])
+        power = (self.radiance * 4.0 * np.pi).astype(np.float32)[:, None] * area
+        return EmittedPhotons(origin, direction, power, _constant(self.radiance / _peak(self.radiance), n))
 
 
 class EmissiveTriangleEmitter:
@@ -309,27 +334,33 @@ class EmitterSet:
         )
 
 
-def scene_bounds(objects) -> tuple[np.ndarray, float]:
-    """Centre (3,) and radius (m) of a sphere enclosing the objects' geometry, slightly enlarged."""
+def scene_bounds(objects) -> tuple[np.ndarray, np.ndarray]:
+    """Centre (3,) and half extents (3,) of the objects' axis-aligned bounding box, in metres, slightly enlarged
+    (and at least 1 mm thick, so flat scenes still cast a shadow)."""
     points = np.concatenate([o.positions for o in objects]).astype(np.float64)
     lo, hi = points.min(axis=0), points.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    radius = float(np.max(np.linalg.norm(points - centre, axis=1)))
-    return centre, max(radius * 1.01, 1e-3)
+    half = 0.5 * (hi - lo)
+    return 0.5 * (lo + hi), half * 1.01 + max(1e-3, 1e-4 * float(half.max()))
 
 
 @dataclass
 class LightSources:
     """What emits light in a scene, in a form that travels to worker processes: the lights, the emissive front
     faces ``emissive_corners`` (E, 3, 3) m with radiance ``emissive_radiance`` (E, 3) W/(m²·sr), the world
-    radiance (3,), and the scene's bounding sphere (which sun and world photons must cover)."""
+    radiance (3,), and the scene's bounding box (which sun and world photons must cover) as ``centre`` and
+    ``half_extent`` in metres."""
 
     lights: list
     emissive_corners: np.ndarray
     emissive_radiance: np.ndarray
     world_radiance: np.ndarray
     centre: np.ndarray
-    radius_m: float
+    half_extent: np.ndarray
+
+    @property
+    def radius_m(self) -> float:
+        """Radius of a sphere around the bounding box, m."""
+        return float(np.linalg.norm(self.half_extent))
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "LightSources":
@@ -341,9 +372,9 @@ class LightSources:
             back = emissive[obj.emission_two_sided[emissive]]  # their back faces: the same triangles, flipped
             corners.append(obj.corners[back][:, ::-1])
             radiance.append(obj.emission[back].astype(np.float64))
-        centre, radius = scene_bounds(scene.objects)
+        centre, half_extent = scene_bounds(scene.objects)
         return cls(list(scene.lights), np.concatenate(corners), np.concatenate(radiance),
-                   np.asarray(scene.world_radiance, dtype=np.float64), centre, radius)
+                   np.asarray(scene.world_radiance, dtype=np.float64), centre, half_extent)
 
     def emitters(self, surface_offset_m: float) -> EmitterSet:
         """An ``EmitterSet`` over all sources; emissive-triangle photons start ``surface_offset_m`` off the face."""
@@ -351,7 +382,7 @@ class LightSources:
         emitters = []
         for light in self.lights:
             if isinstance(light, SunLight):
-                emitters.append(SunEmitter(light, self.centre, self.radius_m))
+                emitters.append(SunEmitter(light, self.centre, self.half_extent))
             elif type(light) in kinds:
                 emitters.append(kinds[type(light)](light))
             else:
@@ -360,5 +391,5 @@ class LightSources:
             emitters.append(EmissiveTriangleEmitter(self.emissive_corners, self.emissive_radiance,
                                                     surface_offset_m))
         if np.max(self.world_radiance) > 0:
-            emitters.append(WorldEmitter(self.world_radiance, self.centre, self.radius_m))
+            emitters.append(WorldEmitter(self.world_radiance, self.centre, self.half_extent))
         return EmitterSet(emitters)

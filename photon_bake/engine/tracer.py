@@ -120,11 +120,11 @@ class TracePlan:
         """Write the plan to ``path`` (.npz) so a worker process can load it without pickling classes."""
         lights = [{"kind": type(light).__name__, **{k: np.asarray(v).tolist() for k, v in asdict(light).items()}}
                   for light in self.sources.lights]
-        meta = {"rules": asdict(self.rules), "lights": lights, "surface_offset_m": self.surface_offset_m,
-                "radius_m": self.sources.radius_m}
+        meta = {"rules": asdict(self.rules), "lights": lights, "surface_offset_m": self.surface_offset_m}
         np.savez(path, corners=self.corners, tri_float=self.tri_float, tri_int=self.tri_int, covered=self.covered,
                  emissive_corners=self.sources.emissive_corners, emissive_radiance=self.sources.emissive_radiance,
                  world_radiance=self.sources.world_radiance, centre=self.sources.centre,
+                 half_extent=self.sources.half_extent,
                  meta=np.array(json.dumps(meta)))
 
     @classmethod
@@ -138,7 +138,7 @@ class TracePlan:
                 names = {f.name for f in fields(kind)}
                 lights.append(kind(**{k: v for k, v in item.items() if k in names}))
             sources = LightSources(lights, data["emissive_corners"], data["emissive_radiance"],
-                                   data["world_radiance"], data["centre"], meta["radius_m"])
+                                   data["world_radiance"], data["centre"], data["half_extent"])
             return cls(data["corners"], data["tri_float"], data["tri_int"], data["covered"], sources,
                        TraceRules(**meta["rules"]), meta["surface_offset_m"])
 

@@ -317,7 +317,6 @@ class EmitterSet:
             raise ValueError("the scene emits no light: add a light, an emissive material or a world colour")
         flux = np.array([float(np.mean(e.flux_w)) for e in self.emitters])
         self.pmf = flux / flux.sum()
-        self.total_flux_w = np.sum([e.flux_w for e in self.emitters], axis=0)
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         """``n`` photons; ``power`` is each photon's flux estimate divided by its emitter's probability (W)."""

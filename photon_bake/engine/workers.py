@@ -199,14 +199,3 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
         except OSError as error:
             raise WorkerError(f"photon worker {k} ended without writing its result: {error}") from error
     return tally
-
-
-def trace_in_process(plan: TracePlan, photons: int) -> FluxTally:
-    """Trace all batches in this process (tests and benchmarks); same result as ``trace_in_workers``."""
-    from .tracer import PhotonTracer
-
-    tracer = PhotonTracer(plan)
-    tally = FluxTally.empty(plan.texel_count)
-    for batch, size in enumerate(batch_sizes(photons, plan.rules.batch_photons)):
-        tracer.trace_batch(batch, size, tally)
-    return tally

@@ -16,6 +16,7 @@ import numpy as np
 
 from . import compat
 from .extract import SOURCE_KEY, MaterialReader, PrepareError
+from .properties import STAGES
 
 NODE_PREFIX = "PhotonBake"
 UV_TOLERANCE = 1e-6
@@ -499,7 +500,7 @@ def store_stats(scene, result, assign_seconds: float, n_objects: int):
     s.stat_texels = float(getattr(st, "texels", 0))
     s.stat_workers = int(getattr(st, "workers", 0))
     s.stat_objects = n_objects
-    for stage in ("unwrap", "rasterize", "trace", "normalize", "dilate"):
+    for stage in STAGES:
         setattr(s, f"stat_seconds_{stage}", float(secs.get(stage, 0.0)))
     s.stat_seconds_assign = assign_seconds
     s.stat_seconds_total = float(sum(secs.values())) + assign_seconds

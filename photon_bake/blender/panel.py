@@ -5,6 +5,7 @@ from __future__ import annotations
 import bpy
 
 from . import compat
+from .properties import STAGES
 
 
 def _stat(layout, label, value):
@@ -101,7 +102,7 @@ class PHOTONBAKE_PT_stats(bpy.types.Panel):
         _stat(col, "Photons / s", f"{s.stat_photons_per_second:,.0f}")
         _stat(col, "Texels", f"{s.stat_texels:,.0f}")
         _stat(col, "Workers", f"{s.stat_workers}")
-        for stage in ("unwrap", "rasterize", "trace", "normalize", "dilate", "assign"):
+        for stage in (*STAGES, "assign"):
             _stat(col, f"{stage.capitalize()} s", f"{getattr(s, f'stat_seconds_{stage}'):.2f}")
         _stat(col, "Total s", f"{s.stat_seconds_total:.2f}")
 

@@ -123,8 +123,7 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     stat_workers: IntProperty(name="Workers")
     stat_objects: IntProperty(name="Objects")
     stat_seconds_total: FloatProperty(name="Total s")
-    stat_seconds_unwrap: FloatProperty(name="Unwrap s")
-    stat_seconds_rasterize: FloatProperty(name="Rasterize s")
+    stat_seconds_unwrap: FloatProperty(name="Unwrap s", description="xatlas charts and exact texel areas")
     stat_seconds_trace: FloatProperty(name="Trace s")
     stat_seconds_normalize: FloatProperty(name="Normalize s")
     stat_seconds_dilate: FloatProperty(name="Dilate s")
@@ -132,7 +131,7 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     last_message: StringProperty(name="Last Bake")
 
 
-STAGES = ("unwrap", "rasterize", "trace", "normalize", "dilate")
+STAGES = ("unwrap", "trace", "normalize", "dilate")  # the engine's passes, as in BakeStats.seconds
 
 classes = (PhotonBakeSlotRecord, PhotonBakeObjectSettings, PhotonBakeSceneSettings)
 

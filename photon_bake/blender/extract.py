@@ -395,17 +395,10 @@ def resolve_output_dir(raw: str):
 
 
 def available_memory() -> int | None:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
+    """Bytes of memory the bake may still use (the engine's measure), or None where unknown."""
+    from ..engine.bake import available_memory_bytes
+
+    return available_memory_bytes()
 
 
 def _estimate_side(target: Target, settings) -> int:

@@ -131,13 +131,26 @@ def _layout_objects(scene: Scene, baked: list[int]) -> list:
     return out
 
 
+def available_memory_bytes() -> int | None:
+    """Memory the bake can still use: Linux's MemAvailable (free memory plus reclaimable caches), else the free
+    physical pages; None where neither is known."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 def _check_memory(texels: int, workers: int) -> None:
     need = texels * (_BYTES_PER_TEXEL + 24 * workers)
-    try:
-        available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return
-    if need > 0.8 * available:
+    available = available_memory_bytes()
+    if available is not None and need > 0.8 * available:
         raise BakeError(f"The lightmaps need {texels:,} texels (about {need / 2**30:.1f} GiB), more memory than is "
                         f"free ({available / 2**30:.1f} GiB): lower texels per metre or the maximum resolution.")
 

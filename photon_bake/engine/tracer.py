@@ -222,10 +222,14 @@ class PhotonTracer:
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
         self.emitters = plan.sources.emitters(plan.surface_offset_m)
-        # 16 float32 values per triangle (index 0: padding for misses), the integer ones stored bit for bit
+        # 16 float32 values per triangle (index 0: padding for misses), the integer ones stored bit for bit:
+        # normal, albedo, texel mapping, then the map's first flat texel, width, largest x and largest y
         table = np.zeros((len(plan.tri_float), 16), np.float32)
         table[:, :12] = plan.tri_float
-        table[:, 12:].view(np.int32)[:] = plan.tri_int
+        ints = plan.tri_int
+        table[:, 12:].view(np.int32)[:] = np.stack(
+            [ints[:, _BASE], ints[:, _WIDTH], ints[:, _WIDTH] - 1, ints[:, _HEIGHT] - 1], axis=1)
+        self.fallback = ints[:, _FALLBACK].astype(np.intp)
         # Gathering from 16 contiguous rows is fastest while they stay in cache; for big scenes one 64-byte row per
         # triangle (one cache line per hit), transposed after the gather, wins.
         self.rows_table = np.ascontiguousarray(table.T) if len(table) <= _ROW_TABLE_LIMIT else None
@@ -274,7 +278,8 @@ class PhotonTracer:
                 bounces, prim, u, v, t = bounces.take(keep), prim.take(keep), u.take(keep), v.take(keep), t.take(keep)
             else:  # the few misses look up table row 0 (zero normal and albedo): they deposit nothing and die
                 t = np.where(missed, np.float32(0), t)
-            col = self._lookup(np.add(prim, 1, dtype=np.intp))  # intp indices take twice as fast as int32
+            tri = np.add(prim, 1, dtype=np.intp)  # table index; intp indices take twice as fast as int32
+            col = self._lookup(tri)
             position = direction * t
             position += origin
             normal = col[0:3]
@@ -282,19 +287,17 @@ class PhotonTracer:
             front = d_dot_n < 0.0
 
             # deposit into the texel the hit falls in (x, y ≥ 0 up to rounding, so truncation is floor)
-            ints = col[12:16].view(np.int32)
+            first, width, x_max, y_max = col[12:16].view(np.int32)
             x = _affine(col[6], u, col[8], v, col[10]).astype(np.int32)
             y = _affine(col[7], u, col[9], v, col[11]).astype(np.int32)
-            ints[1] -= 1  # now the largest x and y
-            ints[2] -= 1
-            np.minimum(x, ints[1], out=x)
-            np.minimum(y, ints[2], out=y)
-            y *= ints[1] + 1
+            np.minimum(x, x_max, out=x)
+            np.minimum(y, y_max, out=y)
+            y *= width
             texel = x
             texel += y
-            texel += ints[0]
+            texel += first
             empty = np.flatnonzero(~covered.take(texel))
-            texel[empty] = ints[3].take(empty)
+            texel[empty] = self.fallback.take(tri.take(empty))
             reflected = power * col[3:6]
             tally.add(texel, (reflected if paper else power) * front)  # back faces add 0
 

@@ -165,14 +165,17 @@ def test_roulette_rule_does_not_change_physical_means():
 
 
 def test_flux_is_conserved_from_deposit_to_tally():
-    box = box_mesh("box", 1.0, albedo=0.6, emission=0.0)
-    outside = quad_mesh("unbaked", (0, 0, -0.5), 0.3, 0.3, albedo=0.5, emission=0.0, bake=False)
-    scene = Scene([box, outside], [PointLight((0, 0, 0.2), 10.0)])
+    """Black surfaces inside a closed box: every photon deposits its power (exactly Φ, a float32-exact 10 W)
+    once, on a front face, so the tally must hold exactly photons · Φ; nothing may be lost at chart edges."""
+    box = box_mesh("box", 1.0, albedo=0.0, emission=0.0)
+    inside = quad_mesh("unbaked", (0, 0, -0.5), 0.3, 0.3, albedo=0.0, emission=0.0, bake=False)
+    power, photons = 10.0, 100_000
+    scene = Scene([box, inside], [PointLight((0, 0, 0.2), power)])
     atlas = unwrap(box, 16, 256)
     plan = TracePlan.build(scene, [(atlas, rasterize(box, atlas)), None], TraceRules(seed=6))
     tally = FluxTally.empty(plan.texel_count)
-    PhotonTracer(plan).trace_batch(0, 100_000, tally)
-    np.testing.assert_allclose(tally.flux.sum(axis=0), tally.deposited, rtol=1e-9)
+    PhotonTracer(plan).trace_batch(0, photons, tally)
+    np.testing.assert_allclose(tally.flux.sum(axis=0), photons * power, rtol=1e-9)
     assert tally.flux[-1].sum() > 0  # the unbaked quad received flux too, in the dummy texel
     assert np.all(tally.flux[:-1][~plan.covered[:-1]] == 0), "flux landed in texels without surface"
 

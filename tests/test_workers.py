@@ -37,8 +37,10 @@ def test_different_seeds_give_different_noise():
     a = bake(small_scene(), BakeSettings(seed=1, **settings)).lightmaps[0]
     b = bake(small_scene(), BakeSettings(seed=2, **settings)).lightmaps[0]
     assert np.abs(a.pixels - b.pixels)[a.covered].max() > 0
-    # ... but the same estimate: the means agree to a few percent at this photon count
-    assert abs(a.pixels[a.covered].mean() / b.pixels[b.covered].mean() - 1) < 0.05
+    # ... but the same estimate: the mean difference of two independent bakes over n texels has a standard
+    # error of about sqrt(Σ (a − b)²) / n at this photon count; the means must agree within 5 of them
+    diff = (a.pixels - b.pixels)[a.covered].astype(np.float64)
+    assert np.all(np.abs(diff.mean(axis=0)) < 5 * np.sqrt((diff**2).sum(axis=0)) / len(diff))
 
 
 def test_a_failing_worker_becomes_a_clear_error(monkeypatch):

@@ -14,6 +14,16 @@ def _stat(layout, label, value):
     row.label(text=value)
 
 
+def _draw_settings(layout, context, owner, names):
+    """Properties ``names`` of ``owner`` in Blender's split layout, greyed out while a bake runs."""
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    col = layout.column()
+    col.enabled = not context.window_manager.photon_bake_running
+    for name in names:
+        col.prop(owner, name)
+
+
 def draw_controls(layout, context):
     """Bake / Cancel / Clear, the progress bar and the status line."""
     wm = context.window_manager
@@ -39,21 +49,9 @@ class PHOTONBAKE_PT_panel(bpy.types.Panel):
     bl_context = "render"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        s = context.scene.photon_bake
-        wm = context.window_manager
-        draw_controls(layout, context)
-
-        col = layout.column()
-        col.enabled = not wm.photon_bake_running
-        col.prop(s, "photons")
-        col.prop(s, "method")
-        col.prop(s, "max_bounces")
-        col.prop(s, "survival")
-        col.prop(s, "seed")
-        col.prop(s, "workers")
+        draw_controls(self.layout, context)
+        _draw_settings(self.layout, context, context.scene.photon_bake,
+                       ("photons", "method", "max_bounces", "survival", "seed", "workers"))
 
 
 class PHOTONBAKE_PT_lightmaps(bpy.types.Panel):
@@ -64,19 +62,9 @@ class PHOTONBAKE_PT_lightmaps(bpy.types.Panel):
     bl_parent_id = "PHOTONBAKE_PT_panel"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        s = context.scene.photon_bake
-        layout.enabled = not context.window_manager.photon_bake_running
-        layout.prop(s, "selection")
-        layout.prop(s, "unwrap")
-        layout.prop(s, "uv_layer")
-        layout.prop(s, "texels_per_unit")
-        layout.prop(s, "max_resolution")
-        layout.prop(s, "padding")
-        layout.prop(s, "output_dir")
-        layout.prop(s, "apply_materials")
+        _draw_settings(self.layout, context, context.scene.photon_bake,
+                       ("selection", "unwrap", "uv_layer", "texels_per_unit", "max_resolution", "padding",
+                        "output_dir", "apply_materials"))
 
 
 class PHOTONBAKE_PT_stats(bpy.types.Panel):
@@ -139,16 +127,9 @@ class PHOTONBAKE_PT_view3d(bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
         s = context.scene.photon_bake
         draw_controls(layout, context)
-        col = layout.column()
-        col.enabled = not context.window_manager.photon_bake_running
-        col.prop(s, "photons")
-        col.prop(s, "method")
-        col.prop(s, "texels_per_unit")
-        col.prop(s, "output_dir")
+        _draw_settings(layout, context, s, ("photons", "method", "texels_per_unit", "output_dir"))
         if s.has_stats and s.last_message:
             layout.label(text=s.last_message)
         ob = context.object

@@ -366,11 +366,10 @@ class LightSources:
         corners, radiance = [np.zeros((0, 3, 3))], [np.zeros((0, 3))]
         for obj in scene.objects:
             emissive = np.flatnonzero(obj.emission.max(axis=1) > 0)
-            corners.append(obj.corners[emissive])
-            radiance.append(obj.emission[emissive].astype(np.float64))
             back = emissive[obj.emission_two_sided[emissive]]  # their back faces: the same triangles, flipped
-            corners.append(obj.corners[back][:, ::-1])
-            radiance.append(obj.emission[back].astype(np.float64))
+            for faces, order in ((emissive, slice(None)), (back, slice(None, None, -1))):
+                corners.append(obj.positions[obj.triangles[faces][:, order]].astype(np.float64))
+                radiance.append(obj.emission[faces].astype(np.float64))
         centre, half_extent = scene_bounds(scene.objects)
         return cls(list(scene.lights), np.concatenate(corners), np.concatenate(radiance),
                    np.asarray(scene.world_radiance, dtype=np.float64), centre, half_extent)

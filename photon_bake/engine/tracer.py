@@ -149,16 +149,14 @@ class FluxTally:
     ``flux``: (texel_count + 1, 3) the sum of deposited photon powers (W·photons: divide by ``photons``); the
     last row is the dummy texel of objects without a lightmap. Deposits are buffered and added with one
     ``bincount`` per channel when the buffer fills, so a deposit costs the same however many texels there are.
-    ``deposited``: (3,) the plain sum of all deposits, for conservation checks.
     """
 
     _BUFFER_DEPOSITS = 1 << 22
 
-    def __init__(self, flux: np.ndarray, photons: int = 0, segments: int = 0, deposited=None):
+    def __init__(self, flux: np.ndarray, photons: int = 0, segments: int = 0):
         self._flux = flux
         self.photons = photons
         self.segments = segments
-        self.deposited = np.zeros(3) if deposited is None else np.asarray(deposited, dtype=np.float64)
         self._pending: list[tuple[np.ndarray, np.ndarray]] = []
         self._pending_count = 0
 
@@ -178,7 +176,6 @@ class FluxTally:
             return
         texel = np.concatenate([t for t, _ in self._pending])
         rgb = np.concatenate([c for _, c in self._pending], axis=1)
-        self.deposited += rgb.sum(axis=1, dtype=np.float64)
         for c in range(3):
             self._flux[:, c] += np.bincount(texel, weights=rgb[c], minlength=len(self._flux))
         self._pending, self._pending_count = [], 0
@@ -193,18 +190,16 @@ class FluxTally:
         self.flux[:] += other.flux  # in float64, whatever precision the other tally travelled in
         self.photons += other.photons
         self.segments += other.segments
-        self.deposited = self.deposited + other.deposited
 
     def save(self, path: str) -> None:
         """Write the tally for the parent process; the texel sums travel as float32 (half the bytes; 6e-8
         relative rounding, far below the Monte Carlo noise) and are merged in float64."""
-        np.savez(path, flux=self.flux.astype(np.float32), photons=self.photons, segments=self.segments,
-                 deposited=self.deposited)
+        np.savez(path, flux=self.flux.astype(np.float32), photons=self.photons, segments=self.segments)
 
     @classmethod
     def load(cls, path: str) -> "FluxTally":
         with np.load(path) as data:  # float32 texel sums; merge() adds them into float64
-            return cls(data["flux"], int(data["photons"]), int(data["segments"]), data["deposited"])
+            return cls(data["flux"], int(data["photons"]), int(data["segments"]))
 
 
 class PhotonTracer:

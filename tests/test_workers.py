@@ -57,6 +57,21 @@ def test_a_worker_killed_mid_bake_becomes_an_error_not_a_hang(monkeypatch):
     assert time.monotonic() - started < 30
 
 
+def test_a_worker_that_finished_but_does_not_exit_is_stopped(monkeypatch, tmp_path):
+    """A worker that printed its last line but hangs (e.g. in library teardown) must not hang the bake; one whose
+    output ends without that line is a failure."""
+    monkeypatch.setattr(workers._Worker, "EXIT_GRACE_S", 0.5)
+    done = "import json, os, time; print(json.dumps({'done': True}), flush=True); os.close(1); time.sleep(60)"
+    silent = "import os, time; os.close(1); time.sleep(60)"
+    started = time.monotonic()
+    monkeypatch.setattr(workers, "_BOOT", done)
+    workers._run_pool([["x"], ["y"]], str(tmp_path), lambda worker, event: None, None)
+    monkeypatch.setattr(workers, "_BOOT", silent)
+    with pytest.raises(WorkerError, match="photon worker 0 failed"):
+        workers._run_pool([["x"]], str(tmp_path), lambda worker, event: None, None)
+    assert time.monotonic() - started < 20
+
+
 def test_cancel_stops_the_workers_promptly():
     job = BakeJob(small_scene(), BakeSettings(photons=50_000_000, workers=2, texels_per_metre=4,
                                              batch_photons=16384))

@@ -12,8 +12,11 @@ traceback on stderr.
 
 from __future__ import annotations
 
+import faulthandler
 import json
+import os
 import sys
+import traceback
 
 from .layout import load_meshes, save_layout
 from .tracer import FluxTally, PhotonTracer, TracePlan, batch_sizes
@@ -64,7 +67,25 @@ TASKS = {"layout": layout_task, "trace": trace_task}
 
 
 def main(argv: list[str]) -> int:
+    """Run one task; the last line on stdout says it finished (and whether bpy was ever imported)."""
     task, *args = argv
     TASKS[task](*args)
     print(json.dumps({"done": True, "bpy_loaded": "bpy" in sys.modules}), flush=True)
     return 0
+
+
+def run_and_exit(argv: list[str]) -> None:
+    """Run ``main`` and end the process at once with its exit code (1 and a traceback on stderr if it raised).
+
+    ``os._exit`` skips the interpreter's teardown: everything the parent needs is already written and flushed,
+    and tearing down Embree's task threads (oneTBB) at exit is where a short-lived process can hang. A crash in
+    native code (xatlas, Embree) prints the Python stack to stderr, which the parent shows in its error."""
+    faulthandler.enable()
+    try:
+        code = main(argv)
+    except BaseException:  # noqa: BLE001 - every failure must become an exit code, never a hang
+        traceback.print_exc()
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -22,7 +22,7 @@ from .errors import BakeCancelled, WorkerError
 from .tracer import FluxTally, TracePlan, batch_sizes
 
 _BOOT = ("import sys, json; sys.path[:0] = json.loads(sys.argv[1]); "
-         "from photon_bake.engine.worker import main; sys.exit(main(sys.argv[2:]))")
+         "from photon_bake.engine.worker import run_and_exit; run_and_exit(sys.argv[2:])")
 
 # Folder holding the ``photon_bake`` package (the repository, or Blender's extension repository folder).
 _PACKAGE_PARENT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -52,8 +52,11 @@ def worker_command(args: list[str], python: str | None = None) -> list[str]:
 class _Worker:
     """One worker process, with threads that read its stdout (progress) and stderr (errors)."""
 
+    EXIT_GRACE_S = 30.0
+
     def __init__(self, index: int, args: list[str], job_dir: str, events: queue.Queue):
         self.index = index
+        self.said_done = False
         self.stderr_tail: deque[str] = deque(maxlen=40)
         self.process = subprocess.Popen(worker_command(args), cwd=job_dir, stdin=subprocess.DEVNULL,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
@@ -65,10 +68,23 @@ class _Worker:
     def _read_stdout(self, events: queue.Queue) -> None:
         for line in self.process.stdout:
             try:
-                events.put((self.index, json.loads(line)))
+                event = json.loads(line)
             except json.JSONDecodeError:
                 self.stderr_tail.append(line.rstrip())
+                continue
+            self.said_done = self.said_done or bool(event.get("done"))
+            events.put((self.index, event))
         events.put((self.index, None))  # end of output
+
+    def finished(self) -> bool:
+        """Once its output has ended: whether the worker completed its task. A worker that said it was done but
+        has not exited after ``EXIT_GRACE_S`` is stopped and counts as finished; its files are complete."""
+        try:
+            self.process.wait(timeout=self.EXIT_GRACE_S)
+        except subprocess.TimeoutExpired:
+            self.stop()
+            return self.said_done
+        return self.process.returncode == 0
 
     def _read_stderr(self) -> None:
         for line in self.process.stderr:
@@ -114,8 +130,7 @@ def _run_pool(worker_args: list[list[str]], job_dir: str, on_event: Callable[[in
                 continue
             if event is None:
                 worker = pool[index]
-                worker.process.wait()
-                if worker.process.returncode != 0:
+                if not worker.finished():
                     raise worker.failure()
                 finished.add(index)
             elif event.get("bpy_loaded"):

@@ -3,6 +3,7 @@ interpreter. ``make test-matrix`` runs this under bpy 4.2, 4.5 and 5.3 (numpy 1.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import sys
@@ -97,15 +98,20 @@ def test_workers_run_under_the_interpreter_and_numpy_of_blender(empty, tmp_path,
     report = tmp_path / "workers"
     report.mkdir()
     probe = (
-        "import atexit, json, os, sys, warnings; warnings.simplefilter('error', DeprecationWarning)\n"
-        "def _report():\n"
+        "import json, os, sys, warnings; warnings.simplefilter('error', DeprecationWarning)\n"
+        "sys.path[:0] = json.loads(sys.argv[1])\n"
+        "import photon_bake.engine.worker as _worker\n"
+        "_task = _worker.main\n"
+        "def _report(argv):\n"
+        "    code = _task(argv)\n"
         "    mods = {n: getattr(sys.modules.get(n), '__file__', None) for n in ('numpy', 'embreex', 'xatlas')}\n"
         "    np = sys.modules.get('numpy')\n"
         "    env = dict(executable=sys.executable, version=sys.version, prefix=sys.prefix,\n"
         "               numpy=getattr(np, '__version__', None), modules=mods, bpy='bpy' in sys.modules)\n"
         f"    with open(os.path.join({str(report)!r}, '%d.json' % os.getpid()), 'w') as f:\n"
         "        json.dump(env, f)\n"
-        "atexit.register(_report)\n")
+        "    return code\n"
+        "_worker.main = _report\n")
     monkeypatch.setattr(workers, "_BOOT", probe + workers._BOOT)
 
     S.simple_scene()
@@ -114,14 +120,16 @@ def test_workers_run_under_the_interpreter_and_numpy_of_blender(empty, tmp_path,
             ob.photon_bake.resolution = 32
     empty.photon_bake.output_dir = str(tmp_path / "maps")
     empty.photon_bake.workers = 2
+    embree_before = "embreex" in sys.modules
     assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    # Blender's process must not load embreex: its Embree and oneTBB would sit beside the ones Cycles uses.
+    assert embree_before or "embreex" not in sys.modules
 
     reports = [json.loads(p.read_text()) for p in sorted(report.glob("*.json"))]
     assert len(reports) >= 2, "expected a layout and a trace worker"
-    import embreex
-    import xatlas
-
-    here = {"numpy": np.__file__, "embreex": embreex.__file__, "xatlas": xatlas.__file__}
+    # Where this process would import them from, without loading a second Embree and oneTBB beside Blender's.
+    here = {"numpy": np.__file__, "embreex": importlib.util.find_spec("embreex").origin,
+            "xatlas": importlib.util.find_spec("xatlas").origin}
     for env in reports:
         assert os.path.realpath(env["executable"]) == os.path.realpath(sys.executable)
         assert env["version"] == sys.version and env["prefix"] == sys.prefix

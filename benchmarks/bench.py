@@ -62,11 +62,12 @@ def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 3) -> dict:
     rays = recorder.rays
     ray_count = sum(len(o) for o, _ in rays)
     traced, raw = [], []
+    tally = FluxTally.empty(plan.texel_count)  # one per worker process in a bake, too
     for r in range(rounds):
-        tally = FluxTally.empty(plan.texel_count)
-        start = time.process_time()
+        segments, start = tally.segments, time.process_time()
         tracer.trace_batch(r + 1, photons, tally)
-        traced.append(tally.segments / (time.process_time() - start))
+        tally.flux  # adds the buffered deposits
+        traced.append((tally.segments - segments) / (time.process_time() - start))
         start = time.process_time()
         for _ in range(3):
             for origin, direction in rays:
@@ -74,7 +75,7 @@ def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 3) -> dict:
         raw.append(3 * ray_count / (time.process_time() - start))
     seg, ray = float(np.median(traced)), float(np.median(raw))
     return {"tracer_segments_per_s": seg, "raw_embree_rays_per_s": ray, "tracer_efficiency": seg / ray,
-            "segments_per_photon": tally.segments / photons, "batch_rays": tracer.wavefront}
+            "segments_per_photon": tally.segments / (rounds * photons), "batch_rays": tracer.wavefront}
 
 
 def photons_per_second(plan: TracePlan, photons: int, workers: int) -> float:

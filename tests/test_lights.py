@@ -175,3 +175,17 @@ def test_two_sided_emission_leaves_both_faces():
     assert_mean(photons.power.astype(np.float64), 2 * np.pi * lamp.triangle_areas().sum() * np.ones(3))
     up = np.mean(photons.direction[2] > 0)
     assert abs(up - 0.5) < 5 * np.sqrt(0.25 / N)
+
+
+@pytest.mark.parametrize("weights", [np.array([1.0, 2.0, 3.0, 0.0, 10.0]),
+                                     np.random.default_rng(4).random(1000) ** 4])
+def test_alias_table_draws_in_proportion_to_the_weights(weights):
+    """Index frequencies over N draws are binomial: each within 5 standard deviations sqrt(N p (1 − p)) of N p;
+    a zero weight is never drawn."""
+    from photon_bake.engine.lights import AliasTable, random_generator
+
+    draws = 1_000_000
+    counts = np.bincount(AliasTable(weights).sample(random_generator(1, 2), draws), minlength=len(weights))
+    p = weights / weights.sum()
+    assert np.all(np.abs(counts - draws * p) <= 5 * np.sqrt(draws * p * (1 - p)) + 1e-9)
+    assert counts[weights == 0].sum() == 0

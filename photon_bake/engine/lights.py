@@ -33,8 +33,18 @@ class EmittedPhotons:
     paper_color: np.ndarray  # light colour, brightest channel 1 (paper method only)
 
 
-def _random(rng: np.random.Generator, rows: int, n: int) -> np.ndarray:
-    return rng.random((rows, n), dtype=np.float32)
+def random_generator(seed: int, stream: int) -> np.random.Generator:
+    """The random stream (``seed``, ``stream``): SFC64, the fastest of numpy's generators for ``uniform``."""
+    return np.random.Generator(np.random.SFC64([seed, stream]))
+
+
+def uniform(rng: np.random.Generator, *shape: int) -> np.ndarray:
+    """float32 uniform random numbers in [0, 1) of ``shape``, the top 24 bits of the generator's raw 32-bit halves
+    (half the cost of ``rng.random(dtype=float32)``, which the tracer spends several times per ray)."""
+    count = int(np.prod(shape))
+    bits = rng.bit_generator.random_raw((count + 1) // 2).view(np.uint32)[:count]
+    bits >>= 8
+    return np.multiply(bits, np.float32(2.0**-24), dtype=np.float32).reshape(shape)
 
 
 def _constant(rgb: np.ndarray, n: int) -> np.ndarray:
@@ -45,9 +55,41 @@ def _constant(rgb: np.ndarray, n: int) -> np.ndarray:
 # Sampling primitives: u arguments are uniform random numbers in [0, 1); vectors are (3, n) arrays
 
 
-def uniform_sphere(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
-    """Uniform unit vectors on the sphere, (3, n) of the dtype of ``u1``; pdf 1/(4π) sr⁻¹."""
-    out = np.empty((3, len(u1)), u1.dtype)
+class AliasTable:
+    """Walker's alias method: index i with probability weights[i] / Σ weights, O(1) per draw whatever the count.
+
+    One 64-bit random word per draw: its low 32 bits pick a column (multiply-shift, bias below count/2³²), its top
+    24 bits decide between the column and its alias."""
+
+    def __init__(self, weights: np.ndarray):
+        weights = np.asarray(weights, np.float64)
+        self.count = len(weights)
+        scaled = (weights * (self.count / weights.sum())).tolist()
+        keep, alias = np.ones(self.count), np.arange(self.count)
+        small = [i for i, w in enumerate(scaled) if w < 1.0]
+        large = [i for i, w in enumerate(scaled) if w >= 1.0]
+        while small and large:  # Vose: fill each short column from a tall one
+            s, t = small.pop(), large[-1]
+            keep[s], alias[s] = scaled[s], t
+            scaled[t] -= 1.0 - scaled[s]
+            if scaled[t] < 1.0:
+                small.append(large.pop())
+        self.keep, self.alias = keep.astype(np.float32), alias.astype(np.intp)  # leftovers keep 1 (rounding)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` indices (intp)."""
+        bits = rng.bit_generator.random_raw(n)
+        column = ((bits & np.uint64(0xFFFFFFFF)) * np.uint64(self.count)) >> np.uint64(32)
+        column = column.astype(np.intp)
+        bits >>= np.uint64(40)
+        accept = np.multiply(bits, np.float32(2.0**-24), dtype=np.float32) < self.keep.take(column)
+        return np.where(accept, column, self.alias.take(column))
+
+
+def uniform_sphere(u1: np.ndarray, u2: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Uniform unit vectors on the sphere, (3, n) of the dtype of ``u1`` (into ``out`` if given); pdf 1/(4π) sr⁻¹."""
+    if out is None:
+        out = np.empty((3, len(u1)), u1.dtype)
     z = out[2]
     np.multiply(u1, -2.0, out=z)
     z += 1.0
@@ -156,7 +198,7 @@ class PointEmitter:
         self.flux_w = light.power_w * light.color
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = _random(rng, 4, n)
+        u = uniform(rng, 4, n)
         direction = uniform_sphere(u[0], u[1])
         origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[2], u[3])
         return EmittedPhotons(origin, direction, _constant(self.flux_w, n), _constant(self.flux_w / _peak(self.flux_w), n))
@@ -194,7 +236,7 @@ class SpotEmitter:
         return integral / span
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = _random(rng, 4, n)
+        u = uniform(rng, 4, n)
         axis = self.light.direction
         direction = uniform_cone(axis, self.cos_half, u[0], u[1])
         origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[2], u[3])
@@ -213,7 +255,7 @@ class AreaEmitter:
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         light = self.light
-        u = _random(rng, 4, n)
+        u = uniform(rng, 4, n)
         if light.shape in ("DISK", "ELLIPSE"):
             x, y = uniform_disk(u[0], u[1])
             x, y = 0.5 * x, 0.5 * y
@@ -239,7 +281,7 @@ class SunEmitter:
         self.flux_w = self.irradiance * _mean_shadow_area(centre, half_extent, light.direction[:, None])
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = _random(rng, 4, n)
+        u = uniform(rng, 4, n)
         if self.cos_half < 1.0:
             direction = uniform_cone(self.light.direction, self.cos_half, u[0], u[1])
         else:
@@ -262,7 +304,7 @@ class WorldEmitter:
         self.flux_w = radiance * 4.0 * np.pi * _mean_shadow_area(centre, half_extent, uniform_sphere(u[0], u[1]))
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = _random(rng, 4, n)
+        u = uniform(rng, 4, n)
         direction = uniform_sphere(u[0], u[1])
         origin, area = _box_shadow(direction, self.centre, self.half_extent, u[2], u[3])
         power = (self.radiance * 4.0 * np.pi).astype(np.float32)[:, None] * area
@@ -282,9 +324,8 @@ class EmissiveTriangleEmitter:
         area = 0.5 * np.linalg.norm(cross, axis=1)
         normal = cross / np.maximum(2.0 * area, 1e-30)[:, None]
         weight = area * radiance.mean(axis=1)
-        self.cdf = np.cumsum(weight)
-        total_weight = float(self.cdf[-1])
-        self.cdf /= total_weight
+        self.choice = AliasTable(weight)
+        total_weight = float(weight.sum())
         self.flux_w = np.pi * (area[:, None] * radiance).sum(axis=0)
         peak = np.max(radiance, axis=1, keepdims=True)
         # one column per triangle: lifted first corner, edges, normal, flux estimate π·A·L/p (W), paper colour
@@ -294,13 +335,13 @@ class EmissiveTriangleEmitter:
             radiance / np.where(peak > 0, peak, 1.0)], axis=1).T.astype(np.float32, order="C")
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        u = _random(rng, 5, n)
-        tri = np.minimum(np.searchsorted(self.cdf, u[0], side="right"), len(self.cdf) - 1)
-        col = np.take(self.table, tri, axis=1)  # contiguous rows: arithmetic on strided views is 5-10x slower
-        s = np.sqrt(u[1])
-        b1, b2 = s * (1.0 - u[2]), s * u[2]  # uniform barycentrics
+        tri = self.choice.sample(rng, n)
+        col = np.take(self.table, tri, axis=1, mode="clip")  # contiguous rows: strided arithmetic is 5-10x slower
+        u = uniform(rng, 4, n)
+        s = np.sqrt(u[0])
+        b1, b2 = s * (1.0 - u[1]), s * u[1]  # uniform barycentrics
         origin = col[0:3] + b1 * col[3:6] + b2 * col[6:9]
-        direction = uniform_sphere(u[3], u[4])
+        direction = uniform_sphere(u[2], u[3])
         direction += col[9:12]
         return EmittedPhotons(origin, direction, col[12:15], col[15:18])
 

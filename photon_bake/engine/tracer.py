@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from . import scene as scene_types
-from .lights import LightSources, uniform_sphere
+from .lights import LightSources, random_generator, uniform, uniform_sphere
 
 METHODS = ("PHYSICAL", "PAPER")
 SURVIVAL_RULES = ("AUTO", "MAX", "MEAN")  # AUTO: MAX for PHYSICAL, MEAN (the paper's (r+g+b)/3) for PAPER
@@ -147,43 +147,57 @@ class FluxTally:
     """Flux deposited per texel, summed in float64.
 
     ``flux``: (texel_count + 1, 3) the sum of deposited photon powers (W·photons: divide by ``photons``); the
-    last row is the dummy texel of objects without a lightmap. Deposits are buffered and added with one
-    ``bincount`` per channel when the buffer fills, so a deposit costs the same however many texels there are.
+    last row is the dummy texel of objects without a lightmap. Deposits are buffered and added per channel when
+    the buffer fills: with one ``bincount`` when there are at least as many deposits as texels, else with
+    ``np.add.at``, whose cost does not grow with the texel count (3.4 M texels: 8 ms per million deposits, against
+    15 ms for a ``bincount`` of any size).
     """
 
-    _BUFFER_DEPOSITS = 1 << 22
+    _BUFFER_DEPOSITS = 1 << 18  # 5 MiB of buffer: stays in cache
 
     def __init__(self, flux: np.ndarray, photons: int = 0, segments: int = 0):
-        self._flux = flux
+        self._flux = np.ascontiguousarray(np.asarray(flux, np.float64).T)  # (3, texels + 1): one row per channel
         self.photons = photons
         self.segments = segments
-        self._pending: list[tuple[np.ndarray, np.ndarray]] = []
-        self._pending_count = 0
+        self._texel = self._rgb = None  # deposit buffer, allocated by the first deposit
+        self._pending = 0
 
     @classmethod
     def empty(cls, texel_count: int) -> "FluxTally":
         return cls(np.zeros((texel_count + 1, 3)))
 
-    def add(self, texel: np.ndarray, rgb: np.ndarray) -> None:
-        """Deposit ``rgb`` (3, n) W into flat texels ``texel`` (n,)."""
-        self._pending.append((texel, rgb))
-        self._pending_count += len(texel)
-        if self._pending_count >= self._BUFFER_DEPOSITS:
+    def add(self, texel: np.ndarray, rgb: np.ndarray, where: np.ndarray) -> None:
+        """Deposit ``rgb`` (3, n) W into flat texels ``texel`` (n,) where ``where`` (n,) is true."""
+        n = len(texel)
+        if self._texel is None:
+            self._texel = np.empty(self._BUFFER_DEPOSITS, np.intp)
+            self._rgb = np.empty((3, self._BUFFER_DEPOSITS), np.float32)
+        if n > self._BUFFER_DEPOSITS:
+            raise ValueError(f"at most {self._BUFFER_DEPOSITS} deposits at once, not {n}")
+        if self._pending + n > self._BUFFER_DEPOSITS:
             self._flush()
+        end = self._pending + n
+        self._texel[self._pending:end] = texel
+        np.multiply(rgb, where, out=self._rgb[:, self._pending:end])
+        self._pending = end
 
     def _flush(self) -> None:
-        if not self._pending:
+        count, texels = self._pending, self._flux.shape[1]
+        if count == 0:
             return
-        texel = np.concatenate([t for t, _ in self._pending])
-        rgb = np.concatenate([c for _, c in self._pending], axis=1)
+        texel = self._texel[:count]
         for c in range(3):
-            self._flux[:, c] += np.bincount(texel, weights=rgb[c], minlength=len(self._flux))
-        self._pending, self._pending_count = [], 0
+            weights = self._rgb[c, :count]
+            if count >= texels:
+                self._flux[c] += np.bincount(texel, weights=weights, minlength=texels)
+            else:
+                np.add.at(self._flux[c], texel, weights.astype(np.float64))  # same dtypes: numpy's fast path
+        self._pending = 0
 
     @property
     def flux(self) -> np.ndarray:
         self._flush()
-        return self._flux
+        return self._flux.T
 
     def merge(self, other: "FluxTally") -> None:
         """Add another tally (same layout) into this one."""
@@ -200,6 +214,16 @@ class FluxTally:
     def load(cls, path: str) -> "FluxTally":
         with np.load(path) as data:  # float32 texel sums; merge() adds them into float64
             return cls(data["flux"], int(data["photons"]), int(data["segments"]))
+
+
+class _Wavefront:
+    """The state of up to ``size`` photons in flight, as (3, size) float32 rows; a loop uses the first n slots."""
+
+    def __init__(self, size: int):
+        self.origin = np.empty((3, size), np.float32)  # m
+        self.direction = np.empty((3, size), np.float32)  # any length
+        self.power = np.empty((3, size), np.float32)  # W (PHYSICAL) or colour (PAPER)
+        self.bounces = np.empty(size, np.int32)  # bounces made so far
 
 
 class PhotonTracer:
@@ -229,95 +253,114 @@ class PhotonTracer:
         # triangle (one cache line per hit), transposed after the gather, wins.
         self.rows_table = np.ascontiguousarray(table.T) if len(table) <= _ROW_TABLE_LIMIT else None
         self.table = table
+        self.uncovered = ~plan.covered
         self.offset = np.float32(plan.surface_offset_m)
         self.wavefront = 32768  # rays per Embree call: large enough to amortise numpy, small enough for cache
 
-    def _lookup(self, tri: np.ndarray) -> np.ndarray:
-        """Per-triangle constants of ``tri`` (table indices) as contiguous (16, n) float32 rows."""
+    def _lookup(self, tri: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Per-triangle constants of ``tri`` (table indices) into the contiguous (16, n) float32 ``out``."""
         if self.rows_table is not None:
-            return np.take(self.rows_table, tri, axis=1)
-        return _rows_of(np.take(self.table, tri, axis=0))
+            return np.take(self.rows_table, tri, axis=1, mode="clip", out=out)
+        points = np.take(self.table, tri, axis=0, mode="clip")
+        for k in range(16):
+            out[k] = points[:, k]
+        return out
 
-    def _emit(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _emit(self, into: "_Wavefront", start: int, n: int, rng: np.random.Generator) -> None:
+        """Emit ``n`` photons into slots ``start`` … ``start + n − 1`` of ``into``."""
         emitted = self.emitters.sample(n, rng)
-        power = emitted.paper_color if self.rules.method == "PAPER" else emitted.power
-        return emitted.origin, emitted.direction, power
+        end = start + n
+        into.origin[:, start:end] = emitted.origin
+        into.direction[:, start:end] = emitted.direction
+        into.power[:, start:end] = emitted.paper_color if self.rules.method == "PAPER" else emitted.power
+        into.bounces[start:end] = 0
+
+    def _texels(self, col: np.ndarray, u: np.ndarray, v: np.ndarray, tri: np.ndarray) -> np.ndarray:
+        """Flat texel index (n,) of each hit from its barycentrics, the uncovered ones moved to their
+        triangle's fallback texel (so no flux is lost to rounding at chart edges)."""
+        first, width, x_max, y_max = col[12:16].view(np.int32)
+        x = _affine(col[6], u, col[8], v, col[10]).astype(np.intp)  # ≥ 0 up to rounding: truncation is floor
+        y = _affine(col[7], u, col[9], v, col[11]).astype(np.intp)
+        np.minimum(x, x_max, out=x)
+        np.minimum(y, y_max, out=y)
+        y *= width
+        x += y
+        x += first
+        empty = np.flatnonzero(self.uncovered.take(x))
+        x[empty] = self.fallback.take(tri.take(empty))
+        return x
 
     def trace_batch(self, batch_index: int, photons: int, tally: FluxTally) -> None:
         """Trace ``photons`` photons drawn from the random stream (seed, ``batch_index``) into ``tally``.
 
         The photons go through a wavefront of at most ``wavefront`` rays: whenever half of it has died, new
-        photons are emitted into it, so Embree and numpy always work on large arrays."""
-        rng = np.random.default_rng([self.rules.seed, batch_index])
+        photons are emitted into it, so Embree and numpy always work on large arrays. The survivors of each
+        bounce are gathered into the other of two preallocated wavefronts."""
+        rng = random_generator(self.rules.seed, batch_index)
         paper = self.rules.method == "PAPER"
-        covered, max_bounces = self.plan.covered, self.rules.max_bounces
-        origin = direction = power = np.empty((3, 0), np.float32)  # (3, n): m, any length, W or colour
-        bounces = np.empty(0, np.int32)  # bounces each photon has made
-        to_emit = photons
+        max_bounces, size = self.rules.max_bounces, self.wavefront
+        current, following = _Wavefront(size), _Wavefront(size)
+        embree_origin, embree_direction = np.empty((size, 3), np.float32), np.empty((size, 3), np.float32)
+        columns, scratch = np.empty(16 * size, np.float32), np.empty((3, size), np.float32)
+        n, to_emit = 0, photons
         while True:
-            if to_emit and origin.shape[1] <= self.wavefront // 2:
-                n = min(to_emit, self.wavefront - origin.shape[1])
-                origin, direction, power = (np.concatenate([old, new], axis=1) for old, new in
-                                            zip((origin, direction, power), self._emit(n, rng)))
-                bounces = np.concatenate([bounces, np.zeros(n, np.int32)])
-                to_emit -= n
-            if origin.shape[1] == 0:
+            if to_emit and n <= size // 2:
+                new = min(to_emit, size - n)
+                self._emit(current, n, new, rng)
+                n, to_emit = n + new, to_emit - new
+            if n == 0:
                 break
-            hit = self.embree.run(_rows_to_points(origin), _rows_to_points(direction), output=1)
-            tally.segments += origin.shape[1]
+            origin, direction = current.origin[:, :n], current.direction[:, :n]
+            power, bounces = current.power[:, :n], current.bounces[:n]
+            for k in range(3):  # Embree wants (n, 3) points: three strided row copies each
+                embree_origin[:n, k], embree_direction[:n, k] = origin[k], direction[k]
+            hit = self.embree.run(embree_origin[:n], embree_direction[:n], output=1)
+            tally.segments += n
             prim, u, v, t = hit["primID"], hit["u"], hit["v"], hit["tfar"]
-            missed = prim < 0
-            if np.count_nonzero(missed) > 0.3 * len(prim):  # many photons left the scene: drop them now
-                keep = np.flatnonzero(~missed)
+            missed = np.count_nonzero(prim < 0)
+            if missed > 0.3 * n:  # many photons left the scene (sun and sky photons, open scenes): drop them now
+                keep = np.flatnonzero(prim >= 0)
                 origin, direction, power = origin.take(keep, 1), direction.take(keep, 1), power.take(keep, 1)
                 bounces, prim, u, v, t = bounces.take(keep), prim.take(keep), u.take(keep), v.take(keep), t.take(keep)
-            else:  # the few misses look up table row 0 (zero normal and albedo): they deposit nothing and die
-                t = np.where(missed, np.float32(0), t)
-            tri = np.add(prim, 1, dtype=np.intp)  # table index; intp indices take twice as fast as int32
-            col = self._lookup(tri)
-            position = direction * t
+                n = len(keep)
+            # Any other miss has primID −1, u = v = 0 and a finite tfar (1e37): it looks up table row 0 (zero normal
+            # and albedo), deposits nothing and dies; its far-away position is never used.
+            tri = np.add(prim, 1, dtype=np.intp)  # intp indices take twice as fast as int32
+            col = self._lookup(tri, columns[:16 * n].reshape(16, n))
+            position = np.multiply(direction, t, out=scratch[:, :n])
             position += origin
             normal = col[0:3]
             d_dot_n = _dot(direction, normal)
             front = d_dot_n < 0.0
-
-            # deposit into the texel the hit falls in (x, y ≥ 0 up to rounding, so truncation is floor)
-            first, width, x_max, y_max = col[12:16].view(np.int32)
-            x = _affine(col[6], u, col[8], v, col[10]).astype(np.int32)
-            y = _affine(col[7], u, col[9], v, col[11]).astype(np.int32)
-            np.minimum(x, x_max, out=x)
-            np.minimum(y, y_max, out=y)
-            y *= width
-            texel = x
-            texel += y
-            texel += first
-            empty = np.flatnonzero(~covered.take(texel))
-            texel[empty] = self.fallback.take(tri.take(empty))
+            texel = self._texels(col, u, v, tri)
             reflected = power * col[3:6]
-            tally.add(texel, (reflected if paper else power) * front)  # back faces add 0
+            tally.add(texel, reflected if paper else power, front)  # back faces add 0
 
             # Russian roulette (and the bounce limit)
             if paper:
-                length = np.sqrt(direction[0] ** 2 + direction[1] ** 2 + direction[2] ** 2)
+                length = np.sqrt(_dot(direction, direction))
                 reflected *= np.abs(d_dot_n) / length
                 survive_p = self._survival(reflected, None)
             else:
                 survive_p = self._survival(reflected, power)
             survive_p[bounces >= max_bounces] = 0.0
-            alive = np.flatnonzero(rng.random(len(survive_p), dtype=np.float32) < survive_p)
-            power = reflected.take(alive, 1)
+            alive = np.flatnonzero(uniform(rng, n) < survive_p)
+            n = len(alive)
+            for k in range(3):  # row by row into contiguous slices: gathering into a strided 2-D view is slow
+                np.take(reflected[k], alive, out=following.power[k, :n])
+                np.take(position[k], alive, out=following.origin[k, :n])
             if not paper:
-                power /= survive_p.take(alive)
-            bounces = bounces.take(alive) + 1
+                following.power[:, :n] /= survive_p.take(alive)
+            np.add(bounces.take(alive), 1, out=following.bounces[:n])
 
             # cosine-distributed diffuse bounce about the facing normal: normal + a uniform unit vector
             facing = normal.take(alive, 1)
-            facing *= np.where(front.take(alive), np.float32(1), np.float32(-1))
-            n = len(alive)
-            direction = uniform_sphere(rng.random(n, dtype=np.float32), rng.random(n, dtype=np.float32))
+            np.negative(facing, out=facing, where=~front.take(alive))
+            direction = uniform_sphere(uniform(rng, n), uniform(rng, n), out=following.direction[:, :n])
             direction += facing
-            origin = position.take(alive, 1)
-            origin += facing * self.offset
+            facing *= self.offset
+            following.origin[:, :n] += facing
+            current, following = following, current
         tally.photons += photons
 
     def _survival(self, reflected: np.ndarray, power: np.ndarray | None) -> np.ndarray:

@@ -75,7 +75,48 @@ def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 3) -> dict:
         raw.append(3 * ray_count / (time.process_time() - start))
     seg, ray = float(np.median(traced)), float(np.median(raw))
     return {"tracer_segments_per_s": seg, "raw_embree_rays_per_s": ray, "tracer_efficiency": seg / ray,
-            "segments_per_photon": tally.segments / (rounds * photons), "batch_rays": tracer.wavefront}
+            "segments_per_photon": tally.segments / (rounds * photons), "batch_rays": tracer.wavefront,
+            "rays": rays}
+
+
+def _replay(corners: np.ndarray, rays_path: str, seconds: float, results) -> None:
+    """In a child process: raw ``embree.run`` over the recorded rays for ``seconds``; puts its rays/s."""
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(scene, corners)
+    with np.load(rays_path) as data:
+        batches = [(data[f"o{i}"], data[f"d{i}"]) for i in range(len(data.files) // 2)]
+    rays, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for origin, direction in batches:
+            scene.run(origin, direction, output=1)
+            rays += len(origin)
+    results.put(rays / (time.perf_counter() - start))
+
+
+def raw_embree_scaling(plan: TracePlan, rays: list, workers: int, seconds: float = 4.0) -> float:
+    """Rays/s of raw ``embree.run`` in ``workers`` processes at once ÷ in one: what this machine allows
+    ``worker_scaling`` to reach (cores that share a physical core or memory bandwidth scale less than ×N)."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    corners = np.ascontiguousarray(plan.corners, dtype=np.float32)
+    with tempfile.TemporaryDirectory(prefix="photon_bake_bench_") as folder:
+        path = os.path.join(folder, "rays.npz")
+        np.savez(path, **{f"{k}{i}": a for i, (o, d) in enumerate(rays) for k, a in (("o", o), ("d", d))})
+        rates = []
+        for count in (1, workers):
+            results = context.Queue()
+            processes = [context.Process(target=_replay, args=(corners, path, seconds, results))
+                         for _ in range(count)]
+            for process in processes:
+                process.start()
+            rates.append(sum(results.get() for _ in processes))
+            for process in processes:
+                process.join()
+    return rates[1] / rates[0]
 
 
 def photons_per_second(plan: TracePlan, photons: int, workers: int) -> float:
@@ -107,17 +148,22 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
     print(f"  embreex    {eff['raw_embree_rays_per_s'] / 1e6:6.2f} M rays/s on the same rays, batches of "
           f"{eff['batch_rays']}")
     print(f"  ratio      {eff['tracer_efficiency']:.3f}")
+    rays = eff.pop("rays")
     workers = default_worker_count()
     one = photons_per_second(plan, scaling_photons, 1)
     all_ = photons_per_second(plan, scaling_photons, workers)
+    ceiling = raw_embree_scaling(plan, rays, workers)
     print(f"  photons/s  {one / 1e6:.2f} M with 1 worker, {all_ / 1e6:.2f} M with {workers} workers "
           f"(×{all_ / one:.2f}; {scaling_photons:,} photons, wall time incl. worker start-up)")
+    print(f"  embreex    ×{ceiling:.2f} alone in {workers} processes at once (the same rays): this machine's "
+          "ceiling for the worker scaling")
     own, child = peak_rss_mb()
     peak = own + workers * child
     print(f"  peak RSS   {own:.0f} MiB main process, {child:.0f} MiB largest worker, "
           f"{peak:.0f} MiB with {workers} workers")
     return {"texels": stats.texels, "seconds": stats.seconds, **eff, "photons_per_s_1_worker": one,
             "photons_per_s_all_workers": all_, "workers": workers, "worker_scaling": all_ / one,
+            "raw_embree_process_scaling": ceiling,
             "peak_rss_mb": peak, "triangles": int(sum(len(o.triangles) for o in scene.objects))}
 
 

@@ -149,8 +149,8 @@ class FluxTally:
     ``flux``: (texel_count + 1, 3) the sum of deposited photon powers (W·photons: divide by ``photons``); the
     last row is the dummy texel of objects without a lightmap. Deposits are buffered and added per channel when
     the buffer fills: with one ``bincount`` when there are at least as many deposits as texels, else with
-    ``np.add.at``, whose cost does not grow with the texel count (3.4 M texels: 8 ms per million deposits, against
-    15 ms for a ``bincount`` of any size).
+    ``np.add.at``, whose cost does not grow with the texel count (measured at 3.4 M texels, per channel: about
+    7 ms per million deposits, against 15 ms for any ``bincount``, which always spans every texel).
     """
 
     _BUFFER_DEPOSITS = 1 << 18  # 5 MiB of buffer: stays in cache
@@ -262,7 +262,7 @@ class PhotonTracer:
         if self.rows_table is not None:
             return np.take(self.rows_table, tri, axis=1, mode="clip", out=out)
         points = np.take(self.table, tri, axis=0, mode="clip")
-        for k in range(16):
+        for k in range(16):  # one strided column copy at a time beats numpy's transposing copy
             out[k] = points[:, k]
         return out
 
@@ -394,21 +394,6 @@ def _affine(c: np.ndarray, u: np.ndarray, a: np.ndarray, v: np.ndarray, b: np.nd
     tmp = v * b
     out += tmp
     return out
-
-
-def _rows_of(points: np.ndarray) -> np.ndarray:
-    """(n, k) → C-contiguous (k, n), one strided column copy at a time (faster than a transposing copy)."""
-    rows = np.empty(points.shape[::-1], points.dtype)
-    for k in range(points.shape[1]):
-        rows[k] = points[:, k]
-    return rows
-
-
-def _rows_to_points(rows: np.ndarray) -> np.ndarray:
-    """(3, n) → C-contiguous (n, 3) for Embree; three strided row copies beat numpy's transposing copy."""
-    points = np.empty((rows.shape[1], 3), np.float32)
-    points[:, 0], points[:, 1], points[:, 2] = rows
-    return points
 
 
 def batch_sizes(photons: int, batch_photons: int) -> list[int]:

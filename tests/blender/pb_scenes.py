@@ -102,10 +102,6 @@ def down():
     return (0.0, 0.0, 0.0)
 
 
-def tilt(deg):
-    return (math.radians(deg), 0.0, 0.0)
-
-
 def one_sided_emitter(name, emission, strength):
     """An emission material that emits from the front face only (Mix Shader by Geometry ▸ Backfacing), the
     engine's convention; Cycles' plain Emission shader emits from both sides."""

@@ -3,6 +3,10 @@ clear errors for unusable input."""
 
 from __future__ import annotations
 
+import os
+import threading
+import time
+
 import numpy as np
 import pytest
 
@@ -10,7 +14,7 @@ from analytic_scenes import box_mesh, grid_plane, icosphere, quad_mesh
 from photon_bake.engine.dilate import dilate
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import MeshObject
-from photon_bake.engine.unwrap import MIN_SIZE, Atlas, unwrap
+from photon_bake.engine.unwrap import MIN_SIZE, Atlas, unwrap, wait_until_asleep
 
 MATERIAL = {"albedo": 0.5, "emission": 0.0}
 
@@ -196,3 +200,37 @@ def test_too_many_charts_for_a_forced_size_is_an_error():
     mesh = MeshObject("Debris", corners.reshape(-1, 3), np.arange(900).reshape(-1, 3), resolution=16, **MATERIAL)
     with pytest.raises(ValueError, match="Debris.*charts do not fit"):
         unwrap(mesh, 32, 1024)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs Linux's per-thread /proc entries")
+def test_xatlas_is_released_only_once_a_busy_thread_sleeps():
+    """The guard against xatlas's destructor deadlock: ``wait_until_asleep`` must not return while a thread still
+    runs (here a thread that spins for 0.3 s, then waits on an event), and must return soon after it sleeps."""
+    stop, native_id = threading.Event(), []
+
+    def spin_then_sleep():
+        native_id.append(str(threading.get_native_id()))
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            pass
+        stop.wait()
+
+    thread = threading.Thread(target=spin_then_sleep)
+    started = time.monotonic()
+    thread.start()
+    while not native_id:
+        time.sleep(0.001)
+    wait_until_asleep(set(native_id), timeout_s=10)
+    waited = time.monotonic() - started
+    stop.set()
+    thread.join()
+    assert 0.3 <= waited < 5, waited
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs Linux's per-thread /proc entries")
+def test_unwrapping_leaves_no_xatlas_threads_behind():
+    threads = len(os.listdir("/proc/self/task"))
+    for _ in range(3):  # a forced size re-packs several atlases
+        unwrap(icosphere("sphere", 1.0, 2, resolution=64, **MATERIAL), 10, 512)
+    left = {t: open(f"/proc/self/task/{t}/stat").read() for t in os.listdir("/proc/self/task")}
+    assert len(left) == threads, left

@@ -12,13 +12,17 @@ of a charted neighbour (a triangle sharing a vertex, else any charted one): they
 lands in a covered texel next to them.
 
 xatlas 0.0.11 can crash the process (SIGSEGV while packing) on some meshes, e.g. an exact 81,920-face icosphere;
-run ``unwrap`` in a worker process (as ``bake`` does) so that a crash cannot take the caller down.
+run ``unwrap`` in a worker process (as ``bake`` does) so that a crash cannot take the caller down. Its atlases are
+only destroyed once their task threads sleep, because destroying one can otherwise deadlock (see ``_run_xatlas``).
 """
 
 from __future__ import annotations
 
 import math
+import os
+import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import xatlas
@@ -123,16 +127,15 @@ def _xatlas_unwrap(mesh: MeshObject, texels_per_metre: float, max_resolution: in
     # xatlas drops faces below an absolute area (~1e-7 units²), so it gets the mesh in units of a typical triangle.
     unit_m = math.sqrt(np.median(areas[areas > 0]))
     centred = (mesh.positions - mesh.positions.mean(axis=0, dtype=np.float64)) / unit_m
-    atlas = xatlas.Atlas()
-    atlas.add_mesh(centred.astype(np.float32), mesh.triangles.astype(np.uint32))
-    atlas.generate(xatlas.ChartOptions(), _pack_options(scale * unit_m, padding))
-    vertex_uv, faces, charted = _read(atlas, mesh.triangles, mesh.name)
-    width, height = atlas.width, atlas.height
+    positions, triangles = centred.astype(np.float32), mesh.triangles.astype(np.uint32)
+    vertex_uv, faces, charted, width, height, charts = _run_xatlas(
+        lambda atlas: atlas.add_mesh(positions, triangles), _pack_options(scale * unit_m, padding), mesh.triangles,
+        mesh.name)
 
     target = forced or (max_resolution if scale < texels_per_metre or max(width, height) > max_resolution else 0)
     if target:
         vertex_uv, faces, charted, width, height = _fit(vertex_uv * (width, height), faces, target, padding,
-                                                        mesh.name, atlas.chart_count)
+                                                        mesh.name, charts)
     uv = _place_uncharted(vertex_uv[faces], charted, mesh.triangles, mesh.name)
     size = (forced, forced) if forced else (max(width, MIN_SIZE), max(height, MIN_SIZE))
     uv *= (width / size[0], height / size[1])                # same texel grid, in a larger map
@@ -146,6 +149,60 @@ def _pack_options(texels_per_unit: float, padding: int) -> xatlas.PackOptions:
     options.padding = padding
     options.bilinear = True
     return options
+
+
+def _run_xatlas(add_mesh: Callable[[xatlas.Atlas], None], options: xatlas.PackOptions, faces_in: np.ndarray,
+                name: str):
+    """Run xatlas on one mesh (``add_mesh(atlas)`` adds it, with faces ``faces_in``) and read the result (see
+    ``_read``), then width, height and chart count.
+
+    xatlas 0.0.11's task scheduler can deadlock when an atlas is destroyed: the destructor wakes each task
+    thread without holding that thread's mutex, so a thread caught between checking its wake-up flag and
+    falling asleep misses the call, and the destructor waits for it forever (a bake once hung so, in a layout
+    worker). A thread that is already asleep does get the call, so the atlas is released only once every
+    thread it started sleeps."""
+    threads_before = _thread_ids()
+    atlas = xatlas.Atlas()  # starts the scheduler's task threads
+    threads = _thread_ids() - threads_before
+    try:
+        add_mesh(atlas)
+        atlas.generate(xatlas.ChartOptions(), options)
+        return (*_read(atlas, faces_in, name), atlas.width, atlas.height, atlas.chart_count)
+    finally:
+        wait_until_asleep(threads)
+        del atlas
+
+
+_TASKS = "/proc/self/task"  # Linux: one folder per thread of this process
+
+
+def _thread_ids() -> set[str]:
+    """Native ids of this process's threads (empty where the system does not list them)."""
+    try:
+        return set(os.listdir(_TASKS))
+    except OSError:
+        return set()
+
+
+def wait_until_asleep(threads: set[str], timeout_s: float = 5.0) -> None:
+    """Return once each of ``threads`` (native ids) sleeps or has ended, or after ``timeout_s``. Where threads
+    cannot be inspected (no /proc: macOS, Windows), pause 5 ms instead, which lets a thread that was about to
+    sleep get there."""
+    if not os.path.isdir(_TASKS):
+        time.sleep(0.005)
+        return
+    deadline = time.monotonic() + timeout_s
+    while any(_thread_state(t) not in ("S", None) for t in threads) and time.monotonic() < deadline:
+        time.sleep(0.0005)
+
+
+def _thread_state(thread: str) -> str | None:
+    """The kernel's state letter of a thread of this process (R running, S sleeping, ...), None once it ended."""
+    try:
+        with open(f"{_TASKS}/{thread}/stat") as stat:
+            return stat.read().rpartition(")")[2].split()[0]  # the name in parentheses may hold spaces
+    except (OSError, IndexError):
+        return None
 
 
 def _read(atlas: xatlas.Atlas, faces_in: np.ndarray, name: str):
@@ -167,13 +224,13 @@ def _fit(texel_uv: np.ndarray, faces: np.ndarray, target: int, padding: int, nam
     the largest scale that fits wins. Returns (vertex UVs, faces, charted, width, height) like ``_read``."""
     scale = target / max(texel_uv.max(initial=1.0), 1.0)
     best, best_scale = None, 0.0
+    uv_mesh = texel_uv.astype(np.float32)
     for _ in range(FIT_TRIES):
-        atlas = xatlas.Atlas()
-        atlas.add_uv_mesh(texel_uv.astype(np.float32), faces)
-        atlas.generate(xatlas.ChartOptions(), _pack_options(scale, padding))
-        longest = max(atlas.width, atlas.height)
+        *packed, _charts = _run_xatlas(lambda atlas: atlas.add_uv_mesh(uv_mesh, faces), _pack_options(scale, padding),
+                                       faces, name)
+        longest = max(packed[3], packed[4])
         if longest <= target and scale > best_scale:
-            best, best_scale = (*_read(atlas, faces, name), atlas.width, atlas.height), scale
+            best, best_scale = packed, scale
             if longest >= _FILLED_ENOUGH * target:
                 break
         scale *= 0.98 * target / longest

@@ -147,16 +147,18 @@ class FluxTally:
     """Flux deposited per texel, summed in float64.
 
     ``flux``: (texel_count + 1, 3) the sum of deposited photon powers (W·photons: divide by ``photons``); the
-    last row is the dummy texel of objects without a lightmap. Deposits are buffered and added per channel when
-    the buffer fills: with one ``bincount`` when there are at least as many deposits as texels, else with
-    ``np.add.at``, whose cost does not grow with the texel count (measured at 3.4 M texels, per channel: about
-    7 ms per million deposits, against 15 ms for any ``bincount``, which always spans every texel).
+    last row is the dummy texel of objects without a lightmap. It is stored as one row per channel. Deposits are
+    buffered (in float64, the sums' type) and added per channel when the buffer fills: with one ``bincount`` when
+    there are at least as many deposits as texels, else with ``np.add.at``, whose cost does not grow with the
+    texel count (measured at 3.4 M texels, per channel: about 7 ms per million deposits, against 15 ms for any
+    ``bincount``, which always spans every texel).
     """
 
-    _BUFFER_DEPOSITS = 1 << 18  # 5 MiB of buffer: stays in cache
+    _BUFFER_DEPOSITS = 1 << 18  # 8 MiB of buffer
 
-    def __init__(self, flux: np.ndarray, photons: int = 0, segments: int = 0):
-        self._flux = np.ascontiguousarray(np.asarray(flux, np.float64).T)  # (3, texels + 1): one row per channel
+    def __init__(self, rows: np.ndarray, photons: int = 0, segments: int = 0):
+        """``rows``: (3, texel_count + 1) float64 texel sums, one row per channel."""
+        self._flux = rows
         self.photons = photons
         self.segments = segments
         self._texel = self._rgb = None  # deposit buffer, allocated by the first deposit
@@ -164,14 +166,14 @@ class FluxTally:
 
     @classmethod
     def empty(cls, texel_count: int) -> "FluxTally":
-        return cls(np.zeros((texel_count + 1, 3)))
+        return cls(np.zeros((3, texel_count + 1)))
 
     def add(self, texel: np.ndarray, rgb: np.ndarray, where: np.ndarray) -> None:
         """Deposit ``rgb`` (3, n) W into flat texels ``texel`` (n,) where ``where`` (n,) is true."""
         n = len(texel)
         if self._texel is None:
             self._texel = np.empty(self._BUFFER_DEPOSITS, np.intp)
-            self._rgb = np.empty((3, self._BUFFER_DEPOSITS), np.float32)
+            self._rgb = np.empty((3, self._BUFFER_DEPOSITS), np.float64)
         if n > self._BUFFER_DEPOSITS:
             raise ValueError(f"at most {self._BUFFER_DEPOSITS} deposits at once, not {n}")
         if self._pending + n > self._BUFFER_DEPOSITS:
@@ -191,7 +193,7 @@ class FluxTally:
             if count >= texels:
                 self._flux[c] += np.bincount(texel, weights=weights, minlength=texels)
             else:
-                np.add.at(self._flux[c], texel, weights.astype(np.float64))  # same dtypes: numpy's fast path
+                np.add.at(self._flux[c], texel, weights)  # float64 into float64: numpy's fast path
         self._pending = 0
 
     @property
@@ -199,21 +201,26 @@ class FluxTally:
         self._flush()
         return self._flux.T
 
-    def merge(self, other: "FluxTally") -> None:
-        """Add another tally (same layout) into this one."""
-        self.flux[:] += other.flux  # in float64, whatever precision the other tally travelled in
-        self.photons += other.photons
-        self.segments += other.segments
-
     def save(self, path: str) -> None:
-        """Write the tally for the parent process; the texel sums travel as float32 (half the bytes; 6e-8
-        relative rounding, far below the Monte Carlo noise) and are merged in float64."""
-        np.savez(path, flux=self.flux.astype(np.float32), photons=self.photons, segments=self.segments)
+        """Write the texel sums to ``path`` (.npy) for the parent process, as float32 (half the bytes; 6e-8
+        relative rounding, far below the Monte Carlo noise), converted straight into the file."""
+        self._flush()
+        rows = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=self._flux.shape)
+        rows[:] = self._flux
+        rows.flush()
+        del rows
 
-    @classmethod
-    def load(cls, path: str) -> "FluxTally":
-        with np.load(path) as data:  # float32 texel sums; merge() adds them into float64
-            return cls(data["flux"], int(data["photons"]), int(data["segments"]))
+    def merge_saved(self, path: str, photons: int, segments: int) -> None:
+        """Add the texel sums that ``save`` wrote to ``path``, read in place (no copy), and their photon and
+        segment counts."""
+        rows = np.load(path, mmap_mode="r")
+        if rows.shape != self._flux.shape:
+            raise ValueError(f"{path} holds a tally of shape {rows.shape}, not {self._flux.shape}")
+        self._flush()
+        np.add(self._flux, rows, out=self._flux)  # in float64
+        del rows  # closes the file (Windows cannot delete an open one)
+        self.photons += photons
+        self.segments += segments
 
 
 class _Wavefront:

@@ -4,7 +4,8 @@ Started by ``workers`` as ``python -I -c <boot> <paths> TASK ARGS...``:
 
 * ``layout meshes.npz OUT_DIR i,j,...``: unwrap and rasterize objects i, j, ... (``layout_meshes`` wrote the
   file), writing ``OUT_DIR/layout_<i>.npz`` each;
-* ``trace plan.npz tally.npz PHOTONS b,c,...``: trace batches b, c, ... of a saved ``TracePlan``.
+* ``trace plan.npz tally.npy PHOTONS``: trace the batches of a saved ``TracePlan`` whose indices arrive on stdin,
+  one per line, until stdin closes; then write the tally.
 
 Progress goes to stdout as one JSON object per line; any failure ends the process with a non-zero exit code and a
 traceback on stderr.
@@ -50,12 +51,15 @@ def layout_task(meshes_path: str, out_dir: str, objects: str) -> None:
                 print(json.dumps({"object": j}), flush=True)
 
 
-def trace_task(plan_path: str, tally_path: str, photons: str, batches: str) -> None:
+def trace_task(plan_path: str, tally_path: str, photons: str) -> None:
+    """Trace the batches named on stdin (the parent hands them out as workers finish their previous ones, so a
+    slower core gets fewer) and write the sum of their tallies."""
     plan = TracePlan.load(plan_path)
     tracer = PhotonTracer(plan)
     sizes = batch_sizes(int(photons), plan.rules.batch_photons)
     tally = FluxTally.empty(plan.texel_count)
-    for batch in _indices(batches):
+    for line in sys.stdin:
+        batch = int(line)
         before = tally.segments
         tracer.trace_batch(batch, sizes[batch], tally)
         print(json.dumps({"batch": batch, "photons": sizes[batch], "segments": tally.segments - before}),

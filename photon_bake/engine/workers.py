@@ -3,8 +3,9 @@
 Embree's ``run`` holds the GIL, so cores are used through processes, each with its own Embree scene. A worker is
 started with the interpreter running this code (``sys.executable``: Blender's bundled Python inside Blender) in
 isolated mode (``-I``), and is handed the parent's ``sys.path`` explicitly so it finds numpy, embreex and xatlas
-exactly where the parent did. Batch ``i`` always gets random stream (seed, i), and the batches are dealt out round
-robin, so the result does not depend on the number of workers beyond float summation order.
+exactly where the parent did. Batch ``i`` always gets random stream (seed, i), whichever worker traces it, so the
+result does not depend on the number of workers beyond float summation order. Batches are handed out as workers
+finish their previous ones, so a core that runs slower (another program, a busy neighbour VM) gets fewer.
 """
 
 from __future__ import annotations
@@ -54,11 +55,13 @@ class _Worker:
 
     EXIT_GRACE_S = 30.0
 
-    def __init__(self, index: int, args: list[str], job_dir: str, events: queue.Queue):
+    def __init__(self, index: int, args: list[str], job_dir: str, events: queue.Queue, fed: bool):
+        """``fed``: the worker reads its work items from stdin (see ``send``)."""
         self.index = index
         self.said_done = False
         self.stderr_tail: deque[str] = deque(maxlen=40)
-        self.process = subprocess.Popen(worker_command(args), cwd=job_dir, stdin=subprocess.DEVNULL,
+        self.process = subprocess.Popen(worker_command(args), cwd=job_dir,
+                                        stdin=subprocess.PIPE if fed else subprocess.DEVNULL,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
         self._threads = [threading.Thread(target=self._read_stdout, args=(events,), daemon=True),
                          threading.Thread(target=self._read_stderr, daemon=True)]
@@ -75,6 +78,21 @@ class _Worker:
             self.said_done = self.said_done or bool(event.get("done"))
             events.put((self.index, event))
         events.put((self.index, None))  # end of output
+
+    def send(self, item: str | None) -> None:
+        """Give the worker one more work item, or (``None``) tell it there are no more by closing its stdin. A
+        worker that has already exited is not written to: its exit code and output tell what happened."""
+        stdin = self.process.stdin
+        if stdin is None or stdin.closed:
+            return
+        try:
+            if item is None:
+                stdin.close()
+            else:
+                stdin.write(item + "\n")
+                stdin.flush()
+        except (BrokenPipeError, OSError):
+            pass
 
     def finished(self) -> bool:
         """Once its output has ended: whether the worker completed its task. A worker that said it was done but
@@ -110,16 +128,25 @@ class _Worker:
         return error
 
 
+_ITEMS_AHEAD = 2  # work items a fed worker holds: it starts the next one while the parent answers
+
+
 def _run_pool(worker_args: list[list[str]], job_dir: str, on_event: Callable[[int, dict], None],
-              cancel: Callable[[], bool] | None) -> None:
+              cancel: Callable[[], bool] | None, next_item: Callable[[], str | None] | None = None) -> None:
     """Run one worker per argument list until all have finished; ``on_event(worker, event)`` gets each JSON
-    line they print. Raises ``BakeCancelled`` when ``cancel()`` turns true and ``WorkerError`` when a worker
-    fails; in every case all workers are stopped before it returns."""
+    line they print. With ``next_item``, workers are fed work items on stdin: ``_ITEMS_AHEAD`` each at the start
+    and one more after each event they print, until ``next_item()`` returns None. Raises ``BakeCancelled`` when
+    ``cancel()`` turns true and ``WorkerError`` when a worker fails; in every case all workers are stopped before
+    it returns."""
     events: queue.Queue = queue.Queue()
     pool = []
     try:
         for k, args in enumerate(worker_args):
-            pool.append(_Worker(k, args, job_dir, events))
+            pool.append(_Worker(k, args, job_dir, events, fed=next_item is not None))
+        if next_item is not None:
+            for _ in range(_ITEMS_AHEAD):
+                for worker in pool:
+                    worker.send(next_item())
         finished = set()
         while len(finished) < len(pool):
             if cancel is not None and cancel():
@@ -137,14 +164,11 @@ def _run_pool(worker_args: list[list[str]], job_dir: str, on_event: Callable[[in
                 raise WorkerError(f"photon worker {index} imported bpy; the engine must stay bpy-free")
             elif not event.get("done"):
                 on_event(index, event)
+                if next_item is not None:
+                    pool[index].send(next_item())
     finally:
         for worker in pool:
             worker.stop()
-
-
-def _deal(count: int, workers: int) -> list[str]:
-    """Round-robin shares of ``count`` items for ``workers`` workers, as comma-separated index lists."""
-    return [",".join(str(i) for i in range(k, count, workers)) for k in range(workers)]
 
 
 def layout_in_workers(objects: list, options: dict, workers: int, job_dir: str,
@@ -199,18 +223,27 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
     plan_path = os.path.join(job_dir, "plan.npz")
     plan.save(plan_path)
     done = [0]
+    traced = [[0, 0] for _ in range(workers)]  # photons and segments per worker
 
-    def on_event(_worker: int, event: dict) -> None:
+    def on_event(worker: int, event: dict) -> None:
+        traced[worker][0] += event["photons"]
+        traced[worker][1] += event["segments"]
         done[0] += event["photons"]
         if progress is not None:
             progress(done[0], photons)
 
-    _run_pool([["trace", plan_path, os.path.join(job_dir, f"tally_{k}.npz"), photons, share]
-               for k, share in enumerate(_deal(len(sizes), workers))], job_dir, on_event, cancel)
+    batches = iter(range(len(sizes)))
+
+    def next_batch() -> str | None:
+        batch = next(batches, None)
+        return None if batch is None else str(batch)
+
+    tally_paths = [os.path.join(job_dir, f"tally_{k}.npy") for k in range(workers)]
+    _run_pool([["trace", plan_path, path, photons] for path in tally_paths], job_dir, on_event, cancel, next_batch)
     tally = FluxTally.empty(plan.texel_count)
-    for k in range(workers):
+    for k, path in enumerate(tally_paths):
         try:
-            tally.merge(FluxTally.load(os.path.join(job_dir, f"tally_{k}.npz")))
-        except OSError as error:
+            tally.merge_saved(path, *traced[k])
+        except (OSError, ValueError) as error:
             raise WorkerError(f"photon worker {k} ended without writing its result: {error}") from error
     return tally

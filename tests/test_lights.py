@@ -11,7 +11,8 @@ import pytest
 
 from analytic_scenes import quad_mesh
 from photon_bake.engine.bake import BakeSettings, bake
-from photon_bake.engine.lights import EmissiveTriangleEmitter, LightSources, SpotEmitter
+from photon_bake.engine.lights import (EmissiveTriangleEmitter, LightSources, SpotEmitter, orthonormal_basis,
+                                      uniform_sphere)
 from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight, SunLight
 
 N = 400_000
@@ -178,7 +179,9 @@ def test_two_sided_emission_leaves_both_faces():
 
 
 @pytest.mark.parametrize("weights", [np.array([1.0, 2.0, 3.0, 0.0, 10.0]),
-                                     np.random.default_rng(4).random(1000) ** 4])
+                                     np.random.default_rng(4).random(1000) ** 4,
+                                     np.full(7, 0.25)],  # equal weights take the table's shortcut
+                         ids=["five", "thousand", "equal"])
 def test_alias_table_draws_in_proportion_to_the_weights(weights):
     """Index frequencies over N draws are binomial: each within 5 standard deviations sqrt(N p (1 − p)) of N p;
     a zero weight is never drawn."""
@@ -189,3 +192,18 @@ def test_alias_table_draws_in_proportion_to_the_weights(weights):
     p = weights / weights.sum()
     assert np.all(np.abs(counts - draws * p) <= 5 * np.sqrt(draws * p * (1 - p)) + 1e-9)
     assert counts[weights == 0].sum() == 0
+
+
+def test_orthonormal_basis_is_unit_orthogonal_and_right_handed():
+    u = np.random.default_rng(5).random((2, 10000))
+    axes = np.concatenate([np.eye(3), -np.eye(3)]).T
+    directions = np.concatenate([uniform_sphere(u[0], u[1]), axes, [[0.0], [1e-9], [-1.0]]], axis=1)
+    directions /= np.linalg.norm(directions, axis=0)
+    e1, e2 = orthonormal_basis(directions)
+    for a, b in ((e1, e1), (e2, e2)):
+        np.testing.assert_allclose((a * b).sum(axis=0), 1.0, atol=1e-12)
+    for a, b in ((e1, e2), (e1, directions), (e2, directions)):
+        np.testing.assert_allclose((a * b).sum(axis=0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.cross(e1, e2, axis=0), directions, atol=1e-12)
+    single = orthonormal_basis(directions[:, 7])
+    np.testing.assert_allclose(np.stack(single), np.stack([e1[:, 7], e2[:, 7]]))

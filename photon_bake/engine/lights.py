@@ -4,8 +4,8 @@ An emitter's ``sample(n, rng)`` returns an ``EmittedPhotons`` record whose ``pow
 for each photon, Φ·(value / pdf), in watts (RGB): averaging it over many samples gives the light's total flux.
 ``EmitterSet`` picks emitters in proportion to their flux and divides by that probability, so the mean photon
 power over any number of photons is the scene's total emitted flux; the tracer divides the tally by the photon
-count. For the paper's method each photon also carries ``paper_color``, the light's colour scaled so its
-brightest channel is 1 (times the spot mask), which its roulette needs.
+count. Emitters made for the paper's method (``paper=True``) give each photon the light's colour instead, scaled
+so its brightest channel is 1 (times the spot mask), which is what that method's photons carry.
 
 Conventions (Cycles'): point and spot I = P·colour/(4π) W/sr; area L = P·colour/(π·A), one-sided towards the
 light's −Z; sun E = strength·colour W/m² on a facing surface; emissive triangles and the world are given as
@@ -14,6 +14,7 @@ radiance in W/(m²·sr).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,8 +30,7 @@ class EmittedPhotons:
 
     origin: np.ndarray  # m
     direction: np.ndarray  # any length (the tracer needs no unit vectors)
-    power: np.ndarray  # W: flux estimate per photon, RGB
-    paper_color: np.ndarray  # light colour, brightest channel 1 (paper method only)
+    power: np.ndarray  # W: flux estimate per photon, RGB; for the paper's method the light colour, brightest 1
 
 
 def random_generator(seed: int, stream: int) -> np.random.Generator:
@@ -41,7 +41,7 @@ def random_generator(seed: int, stream: int) -> np.random.Generator:
 def uniform(rng: np.random.Generator, *shape: int) -> np.ndarray:
     """float32 uniform random numbers in [0, 1) of ``shape``, the top 24 bits of the generator's raw 32-bit halves
     (half the cost of ``rng.random(dtype=float32)``, which the tracer spends several times per ray)."""
-    count = int(np.prod(shape))
+    count = math.prod(shape)  # np.prod of a tuple costs 15 µs
     bits = rng.bit_generator.random_raw((count + 1) // 2).view(np.uint32)[:count]
     bits >>= 8
     return np.multiply(bits, np.float32(2.0**-24), dtype=np.float32).reshape(shape)
@@ -75,12 +75,15 @@ class AliasTable:
             if scaled[t] < 1.0:
                 small.append(large.pop())
         self.keep, self.alias = keep.astype(np.float32), alias.astype(np.intp)  # leftovers keep 1 (rounding)
+        self.equal = bool(np.all(self.keep >= 1.0))  # equal weights (a quad's triangles): the column decides
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """``n`` indices (intp)."""
         bits = rng.bit_generator.random_raw(n)
         column = ((bits & np.uint64(0xFFFFFFFF)) * np.uint64(self.count)) >> np.uint64(32)
         column = column.astype(np.intp)
+        if self.equal:
+            return column
         bits >>= np.uint64(40)
         accept = np.multiply(bits, np.float32(2.0**-24), dtype=np.float32) < self.keep.take(column)
         return np.where(accept, column, self.alias.take(column))
@@ -125,12 +128,17 @@ def uniform_disk(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return r * np.cos(phi), r * np.sin(phi)
 
 
-def orthonormal_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors completing the unit ``axis`` (3,) to a right-handed orthonormal basis."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(axis, e1)
+def orthonormal_basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors completing each unit ``direction`` ((3,) or (3, n), rows x, y, z) to a right-handed
+    orthonormal basis, of the same shape. Branch-free (Duff et al. 2017, "Building an orthonormal basis,
+    revisited"): unit length by construction, no normalisation."""
+    x, y, z = direction
+    sign = np.copysign(np.ones_like(z), z)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    e1 = np.stack([1.0 + sign * x * x * a, sign * b, -sign * x])
+    e2 = np.stack([b, sign + y * y * a, -y])
+    return e1, e2
 
 
 def smoothstep(x: np.ndarray) -> np.ndarray:
@@ -139,19 +147,10 @@ def smoothstep(x: np.ndarray) -> np.ndarray:
     return t * t * (3.0 - 2.0 * t)
 
 
-def _peak(rgb: np.ndarray) -> float:
-    return float(np.max(rgb)) if np.max(rgb) > 0 else 1.0
-
-
-def _basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors (3, n) completing each unit ``direction`` (3, n) to an orthonormal basis."""
-    dx, dy, dz = direction
-    # e1 = direction × helper, helper = x axis unless the direction is close to it (then y axis)
-    use_y = np.abs(dx) >= 0.9
-    e1 = np.stack([np.where(use_y, -dz, 0.0), np.where(use_y, 0.0, dz), np.where(use_y, dx, -dy)])
-    e1 /= np.sqrt((e1 * e1).sum(axis=0))
-    e2 = np.stack([dy * e1[2] - dz * e1[1], dz * e1[0] - dx * e1[2], dx * e1[1] - dy * e1[0]])
-    return e1, e2
+def _paper_colour(rgb: np.ndarray) -> np.ndarray:
+    """``rgb`` scaled so its brightest channel is 1 (unchanged if black)."""
+    peak = float(np.max(rgb))
+    return np.asarray(rgb, np.float64) / (peak if peak > 0 else 1.0)
 
 
 def _sphere_surface_origins(centre, radius, direction, u1, u2):
@@ -161,16 +160,17 @@ def _sphere_surface_origins(centre, radius, direction, u1, u2):
     if radius <= 0.0:
         return np.repeat(centre, direction.shape[1], axis=1)
     x, y = uniform_disk(u1, u2)
-    e1, e2 = _basis(direction)
+    e1, e2 = orthonormal_basis(direction)
     height = np.sqrt(np.maximum(0.0, 1.0 - x * x - y * y))
     return (centre + np.float32(radius) * (x * e1 + y * e2 + height * direction)).astype(np.float32)
 
 
 def _box_shadow(direction, centre, half_extent, u1, u2):
-    """Origins (3, n) uniform on the rectangle perpendicular to each unit ``direction`` that just covers the
-    shadow of the box ``centre`` ± ``half_extent`` (every line along the direction through the box crosses it),
-    placed upstream of the box, and each rectangle's area (n,) in m²."""
-    e1, e2 = _basis(direction)
+    """Origins (3, n) uniform on the rectangle perpendicular to each unit ``direction`` (3, n), or to one
+    direction (3, 1), that just covers the shadow of the box ``centre`` ± ``half_extent`` (every line along the
+    direction through the box crosses it), placed upstream of the box, and each rectangle's area (n,) or (1,) in
+    m²."""
+    e1, e2 = orthonormal_basis(direction)
     h = np.asarray(half_extent, np.float32)[:, None]
     w1 = (np.abs(e1) * h).sum(axis=0)  # the box's half width along e1
     w2 = (np.abs(e2) * h).sum(axis=0)
@@ -193,26 +193,28 @@ def _mean_shadow_area(centre, half_extent, directions: np.ndarray) -> float:
 class PointEmitter:
     """Point (or sphere) light: total flux Φ = P·colour W, emitted uniformly in all directions."""
 
-    def __init__(self, light: PointLight):
+    def __init__(self, light: PointLight, paper: bool = False):
         self.light = light
         self.flux_w = light.power_w * light.color
+        self.carried = _paper_colour(self.flux_w) if paper else self.flux_w
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         u = uniform(rng, 4, n)
         direction = uniform_sphere(u[0], u[1])
         origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[2], u[3])
-        return EmittedPhotons(origin, direction, _constant(self.flux_w, n), _constant(self.flux_w / _peak(self.flux_w), n))
+        return EmittedPhotons(origin, direction, _constant(self.carried, n))
 
 
 class SpotEmitter:
     """Spot light: the point intensity I = P·colour/(4π) W/sr inside the cone, times the smoothstep blend."""
 
-    def __init__(self, light: SpotLight):
+    def __init__(self, light: SpotLight, paper: bool = False):
         self.light = light
         self.intensity_w_sr = light.power_w * light.color / (4.0 * np.pi)
         self.cos_half = float(np.cos(min(light.cone_angle_rad, np.pi) / 2.0))
         self.cone_sr = _TWO_PI * (1.0 - self.cos_half)
         self.flux_w = self.intensity_w_sr * self.cone_sr * self._mean_mask()
+        self.carried = _paper_colour(light.color) if paper else self.intensity_w_sr * self.cone_sr
 
     def mask(self, cos_angle: np.ndarray) -> np.ndarray:
         """Blender's spot falloff for directions at ``acos(cos_angle)`` from the axis (Cycles' spot.h)."""
@@ -241,17 +243,16 @@ class SpotEmitter:
         direction = uniform_cone(axis, self.cos_half, u[0], u[1])
         origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[2], u[3])
         mask = self.mask(axis.astype(np.float32) @ direction)
-        power = _constant(self.intensity_w_sr * self.cone_sr, n) * mask
-        colour = _constant(self.light.color / _peak(self.light.color), n) * mask
-        return EmittedPhotons(origin, direction, power, colour)
+        return EmittedPhotons(origin, direction, _constant(self.carried, n) * mask)
 
 
 class AreaEmitter:
     """Area light: flux Φ = P·colour W from a uniform, cosine-distributed (Lambertian) one-sided shape."""
 
-    def __init__(self, light: AreaLight):
+    def __init__(self, light: AreaLight, paper: bool = False):
         self.light = light
         self.flux_w = light.power_w * light.color
+        self.carried = _paper_colour(self.flux_w) if paper else self.flux_w
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         light = self.light
@@ -265,57 +266,63 @@ class AreaEmitter:
         axis_y = (light.axis_y * light.size_y_m).astype(np.float32)[:, None]
         origin = light.position.astype(np.float32)[:, None] + x * axis_x + y * axis_y
         direction = cosine_hemisphere(light.normal, u[2], u[3])
-        return EmittedPhotons(origin, direction, _constant(self.flux_w, n), _constant(self.flux_w / _peak(self.flux_w), n))
+        return EmittedPhotons(origin, direction, _constant(self.carried, n))
 
 
 class SunEmitter:
     """Sun: parallel photons (within the sun's angular radius) through a rectangle perpendicular to each photon's
     direction that covers the scene's bounding box: flux E·colour·A W through a rectangle of area A."""
 
-    def __init__(self, light: SunLight, centre: np.ndarray, half_extent: np.ndarray):
+    def __init__(self, light: SunLight, centre: np.ndarray, half_extent: np.ndarray, paper: bool = False):
         self.light = light
         self.centre = centre
         self.half_extent = half_extent
         self.cos_half = float(np.cos(light.angle_rad / 2.0))
         self.irradiance = light.irradiance_w_m2 * light.color
         self.flux_w = self.irradiance * _mean_shadow_area(centre, half_extent, light.direction[:, None])
+        self.paper_colour = _paper_colour(light.color) if paper else None
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         u = uniform(rng, 4, n)
         if self.cos_half < 1.0:
             direction = uniform_cone(self.light.direction, self.cos_half, u[0], u[1])
-        else:
-            direction = np.repeat(self.light.direction.astype(np.float32)[:, None], n, axis=1)
-        origin, area = _box_shadow(direction, self.centre, self.half_extent, u[2], u[3])
-        power = self.irradiance.astype(np.float32)[:, None] * area
-        return EmittedPhotons(origin, direction, power, _constant(self.light.color / _peak(self.light.color), n))
+            origin, area = _box_shadow(direction, self.centre, self.half_extent, u[2], u[3])
+        else:  # one direction: one rectangle
+            axis = self.light.direction.astype(np.float32)[:, None]
+            origin, area = _box_shadow(axis, self.centre, self.half_extent, u[2], u[3])
+            direction, area = np.repeat(axis, n, axis=1), np.repeat(area, n)
+        if self.paper_colour is not None:
+            return EmittedPhotons(origin, direction, _constant(self.paper_colour, n))
+        return EmittedPhotons(origin, direction, self.irradiance.astype(np.float32)[:, None] * area)
 
 
 class WorldEmitter:
     """Uniform background of radiance L W/(m²·sr): photons from uniformly random directions ω through a
     rectangle perpendicular to ω that covers the scene's bounding box; flux estimate L·4π·A(ω) W."""
 
-    def __init__(self, radiance: np.ndarray, centre: np.ndarray, half_extent: np.ndarray):
+    def __init__(self, radiance: np.ndarray, centre: np.ndarray, half_extent: np.ndarray, paper: bool = False):
         self.radiance = radiance
         self.centre = centre
         self.half_extent = half_extent
         # mean rectangle area over a fixed set of directions: only used to share photons between the lights
         u = np.random.default_rng(0).random((2, 4096), dtype=np.float32)
         self.flux_w = radiance * 4.0 * np.pi * _mean_shadow_area(centre, half_extent, uniform_sphere(u[0], u[1]))
+        self.paper_colour = _paper_colour(radiance) if paper else None
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         u = uniform(rng, 4, n)
         direction = uniform_sphere(u[0], u[1])
         origin, area = _box_shadow(direction, self.centre, self.half_extent, u[2], u[3])
-        power = (self.radiance * 4.0 * np.pi).astype(np.float32)[:, None] * area
-        return EmittedPhotons(origin, direction, power, _constant(self.radiance / _peak(self.radiance), n))
+        if self.paper_colour is not None:
+            return EmittedPhotons(origin, direction, _constant(self.paper_colour, n))
+        return EmittedPhotons(origin, direction, (self.radiance * 4.0 * np.pi).astype(np.float32)[:, None] * area)
 
 
 class EmissiveTriangleEmitter:
     """All front faces with emitted radiance L W/(m²·sr): flux π·A·L each, Lambertian; one triangle is picked in
     proportion to A·mean(L)."""
 
-    def __init__(self, corners: np.ndarray, radiance: np.ndarray, offset_m: float):
+    def __init__(self, corners: np.ndarray, radiance: np.ndarray, offset_m: float, paper: bool = False):
         """``corners``: (E, 3, 3) emissive triangles in metres; ``radiance``: (E, 3); ``offset_m``: how far
         origins are lifted off the surface so the first ray does not hit its own triangle."""
         e1 = corners[:, 1] - corners[:, 0]
@@ -327,12 +334,14 @@ class EmissiveTriangleEmitter:
         self.choice = AliasTable(weight)
         total_weight = float(weight.sum())
         self.flux_w = np.pi * (area[:, None] * radiance).sum(axis=0)
-        peak = np.max(radiance, axis=1, keepdims=True)
-        # one column per triangle: lifted first corner, edges, normal, flux estimate π·A·L/p (W), paper colour
-        self.table = np.concatenate([
-            corners[:, 0] + normal * offset_m, e1, e2, normal,
-            np.pi * total_weight * radiance / radiance.mean(axis=1, keepdims=True),
-            radiance / np.where(peak > 0, peak, 1.0)], axis=1).T.astype(np.float32, order="C")
+        if paper:
+            peak = np.max(radiance, axis=1, keepdims=True)
+            carried = radiance / np.where(peak > 0, peak, 1.0)
+        else:  # the flux estimate π·A·L/p (W)
+            carried = np.pi * total_weight * radiance / radiance.mean(axis=1, keepdims=True)
+        # one column per triangle: lifted first corner, edges, normal, what its photons carry
+        self.table = np.concatenate([corners[:, 0] + normal * offset_m, e1, e2, normal, carried],
+                                    axis=1).T.astype(np.float32, order="C")
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         tri = self.choice.sample(rng, n)
@@ -343,21 +352,23 @@ class EmissiveTriangleEmitter:
         origin = col[0:3] + b1 * col[3:6] + b2 * col[6:9]
         direction = uniform_sphere(u[2], u[3])
         direction += col[9:12]
-        return EmittedPhotons(origin, direction, col[12:15], col[15:18])
+        return EmittedPhotons(origin, direction, col[12:15])
 
 
 # ---------------------------------------------------------------------------------------------------------------
 
 
 class EmitterSet:
-    """All light sources of a scene; photons are drawn from an emitter with probability ∝ its mean RGB flux."""
+    """All light sources of a scene; photons are drawn from an emitter with probability ∝ its mean RGB flux.
+    With ``reweight`` (the physical method) each photon's power is divided by that probability."""
 
-    def __init__(self, emitters: list):
+    def __init__(self, emitters: list, reweight: bool = True):
         self.emitters = [e for e in emitters if float(np.mean(e.flux_w)) > 0.0]
         if not self.emitters:
             raise ValueError("the scene emits no light: add a light, an emissive material or a world colour")
         flux = np.array([float(np.mean(e.flux_w)) for e in self.emitters])
         self.pmf = flux / flux.sum()
+        self.reweight = reweight
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         """``n`` photons; ``power`` is each photon's flux estimate divided by its emitter's probability (W)."""
@@ -365,13 +376,11 @@ class EmitterSet:
             return self.emitters[0].sample(n, rng)
         counts = rng.multinomial(n, self.pmf)
         parts = [e.sample(int(k), rng) for e, k in zip(self.emitters, counts) if k > 0]
-        scale = np.concatenate([np.full(k, 1.0 / p, np.float32) for p, k in zip(self.pmf, counts) if k > 0])
-        return EmittedPhotons(
-            np.concatenate([p.origin for p in parts], axis=1),
-            np.concatenate([p.direction for p in parts], axis=1),
-            np.concatenate([p.power for p in parts], axis=1) * scale,
-            np.concatenate([p.paper_color for p in parts], axis=1),
-        )
+        power = np.concatenate([p.power for p in parts], axis=1)
+        if self.reweight:
+            power *= np.concatenate([np.full(k, 1.0 / p, np.float32) for p, k in zip(self.pmf, counts) if k > 0])
+        return EmittedPhotons(np.concatenate([p.origin for p in parts], axis=1),
+                              np.concatenate([p.direction for p in parts], axis=1), power)
 
 
 def scene_bounds(objects) -> tuple[np.ndarray, np.ndarray]:
@@ -415,20 +424,21 @@ class LightSources:
         return cls(list(scene.lights), np.concatenate(corners), np.concatenate(radiance),
                    np.asarray(scene.world_radiance, dtype=np.float64), centre, half_extent)
 
-    def emitters(self, surface_offset_m: float) -> EmitterSet:
-        """An ``EmitterSet`` over all sources; emissive-triangle photons start ``surface_offset_m`` off the face."""
+    def emitters(self, surface_offset_m: float, paper: bool = False) -> EmitterSet:
+        """An ``EmitterSet`` over all sources; emissive-triangle photons start ``surface_offset_m`` off the face.
+        With ``paper`` the photons carry the lights' colours (the paper's method) instead of watts."""
         kinds = {SpotLight: SpotEmitter, PointLight: PointEmitter, AreaLight: AreaEmitter}
         emitters = []
         for light in self.lights:
             if isinstance(light, SunLight):
-                emitters.append(SunEmitter(light, self.centre, self.half_extent))
+                emitters.append(SunEmitter(light, self.centre, self.half_extent, paper))
             elif type(light) in kinds:
-                emitters.append(kinds[type(light)](light))
+                emitters.append(kinds[type(light)](light, paper))
             else:
                 raise TypeError(f"unknown light type {type(light).__name__}")
         if len(self.emissive_corners):
             emitters.append(EmissiveTriangleEmitter(self.emissive_corners, self.emissive_radiance,
-                                                    surface_offset_m))
+                                                    surface_offset_m, paper))
         if np.max(self.world_radiance) > 0:
-            emitters.append(WorldEmitter(self.world_radiance, self.centre, self.half_extent))
-        return EmitterSet(emitters)
+            emitters.append(WorldEmitter(self.world_radiance, self.centre, self.half_extent, paper))
+        return EmitterSet(emitters, reweight=not paper)

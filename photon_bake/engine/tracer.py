@@ -247,7 +247,7 @@ class PhotonTracer:
         self.rules = plan.rules
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
-        self.emitters = plan.sources.emitters(plan.surface_offset_m)
+        self.emitters = plan.sources.emitters(plan.surface_offset_m, paper=plan.rules.method == "PAPER")
         # 16 float32 values per triangle (index 0: padding for misses), the integer ones stored bit for bit:
         # normal, albedo, texel mapping, then the map's first flat texel, width, largest x and largest y
         table = np.zeros((len(plan.tri_float), 16), np.float32)
@@ -279,7 +279,7 @@ class PhotonTracer:
         end = start + n
         into.origin[:, start:end] = emitted.origin
         into.direction[:, start:end] = emitted.direction
-        into.power[:, start:end] = emitted.paper_color if self.rules.method == "PAPER" else emitted.power
+        into.power[:, start:end] = emitted.power
         into.bounces[start:end] = 0
 
     def _texels(self, col: np.ndarray, u: np.ndarray, v: np.ndarray, tri: np.ndarray) -> np.ndarray:

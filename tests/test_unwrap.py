@@ -14,6 +14,7 @@ from analytic_scenes import box_mesh, grid_plane, icosphere, quad_mesh
 from photon_bake.engine.dilate import dilate
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import MeshObject
+from photon_bake.engine import unwrap as unwrap_module
 from photon_bake.engine.unwrap import MIN_SIZE, Atlas, unwrap, wait_until_asleep
 
 MATERIAL = {"albedo": 0.5, "emission": 0.0}
@@ -202,35 +203,37 @@ def test_too_many_charts_for_a_forced_size_is_an_error():
         unwrap(mesh, 32, 1024)
 
 
+def test_xatlas_is_released_only_once_its_threads_sleep(monkeypatch):
+    """The guard against xatlas's destructor deadlock: ``wait_until_asleep`` keeps polling while a thread runs
+    and returns once it sleeps or has ended."""
+    states = iter(["R", "R", "R", "S"])
+    polls = []
+    monkeypatch.setattr(unwrap_module, "_thread_state", lambda thread: polls.append(thread) or next(states))
+    monkeypatch.setattr(unwrap_module.os.path, "isdir", lambda path: True)
+    wait_until_asleep({"123"}, timeout_s=10)
+    assert polls == ["123"] * 4
+    monkeypatch.setattr(unwrap_module, "_thread_state", lambda thread: None)  # ended
+    wait_until_asleep({"123"}, timeout_s=10)
+
+
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs Linux's per-thread /proc entries")
-def test_xatlas_is_released_only_once_a_busy_thread_sleeps():
-    """The guard against xatlas's destructor deadlock: ``wait_until_asleep`` must not return while a thread still
-    runs (here a thread that spins for 0.3 s, then waits on an event), and must return soon after it sleeps."""
-    stop, native_id = threading.Event(), []
-
-    def spin_then_sleep():
-        native_id.append(str(threading.get_native_id()))
-        end = time.monotonic() + 0.3
-        while time.monotonic() < end:
-            pass
-        stop.wait()
-
-    thread = threading.Thread(target=spin_then_sleep)
-    started = time.monotonic()
+def test_thread_states_are_read_from_the_kernel():
+    release = threading.Event()
+    thread = threading.Thread(target=release.wait)
     thread.start()
-    while not native_id:
+    native = str(thread.native_id)
+    deadline = time.monotonic() + 10
+    while unwrap_module._thread_state(native) != "S" and time.monotonic() < deadline:  # blocked in wait()
         time.sleep(0.001)
-    wait_until_asleep(set(native_id), timeout_s=10)
-    waited = time.monotonic() - started
-    stop.set()
+    assert unwrap_module._thread_state(native) == "S"
+    release.set()
     thread.join()
-    assert 0.3 <= waited < 5, waited
+    assert unwrap_module._thread_state(native) is None
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs Linux's per-thread /proc entries")
 def test_unwrapping_leaves_no_xatlas_threads_behind():
-    threads = len(os.listdir("/proc/self/task"))
+    before = set(os.listdir("/proc/self/task"))
     for _ in range(3):  # a forced size re-packs several atlases
         unwrap(icosphere("sphere", 1.0, 2, resolution=64, **MATERIAL), 10, 512)
-    left = {t: open(f"/proc/self/task/{t}/stat").read() for t in os.listdir("/proc/self/task")}
-    assert len(left) == threads, left
+    assert set(os.listdir("/proc/self/task")) - before == set()

@@ -237,7 +237,7 @@ class PhotonTracer:
     """Traces photon batches of a ``TracePlan`` against one Embree scene (one per process).
 
     Photon state is kept as (3, n) float32 arrays (one row per component), so every numpy operation runs over
-    long contiguous rows; Embree gets (n, 3) copies."""
+    long contiguous rows; Embree reads them as (n, 3) transposed views, without copies."""
 
     def __init__(self, plan: TracePlan):
         from embreex import rtcore_scene
@@ -307,7 +307,6 @@ class PhotonTracer:
         paper = self.rules.method == "PAPER"
         max_bounces, size = self.rules.max_bounces, self.wavefront
         current, following = _Wavefront(size), _Wavefront(size)
-        embree_origin, embree_direction = np.empty((size, 3), np.float32), np.empty((size, 3), np.float32)
         columns, scratch = np.empty(16 * size, np.float32), np.empty((3, size), np.float32)
         n, to_emit = 0, photons
         while True:
@@ -319,9 +318,7 @@ class PhotonTracer:
                 break
             origin, direction = current.origin[:, :n], current.direction[:, :n]
             power, bounces = current.power[:, :n], current.bounces[:n]
-            for k in range(3):  # Embree wants (n, 3) points: three strided row copies each
-                embree_origin[:n, k], embree_direction[:n, k] = origin[k], direction[k]
-            hit = self.embree.run(embree_origin[:n], embree_direction[:n], output=1)
+            hit = self.embree.run(origin.T, direction.T, output=1)  # (n, 3) views: embreex reads any strides
             tally.segments += n
             prim, u, v, t = hit["primID"], hit["u"], hit["v"], hit["tfar"]
             missed = np.count_nonzero(prim < 0)

@@ -1,8 +1,11 @@
 """Tracing in parallel OS processes: start workers, stream their progress, cancel, and merge their tallies.
 
-Embree's ``run`` holds the GIL, so cores are used through processes, each with its own Embree scene. A worker is
-started with the interpreter running this code (``sys.executable``: Blender's bundled Python inside Blender) in
-isolated mode (``-I``), and is handed the parent's ``sys.path`` explicitly so it finds numpy, embreex and xatlas
+Cores are used through processes, each with its own Embree scene: embreex's ``run`` releases the GIL, but the numpy
+work between its calls is many short GIL-holding operations, so two tracer threads in one process gave only ×1.15
+(Cornell box) and ×1.17 (classroom) on two cores, where two processes give ×1.8–1.9 (steady state).
+
+A worker is started with the interpreter running this code (``sys.executable``: Blender's bundled Python inside
+Blender) in isolated mode (``-I``), and is handed the parent's ``sys.path`` explicitly so it finds numpy, embreex and xatlas
 exactly where the parent did. Batch ``i`` always gets random stream (seed, i), whichever worker traces it, so the
 result does not depend on the number of workers beyond float summation order. Batches are handed out as workers
 finish their previous ones, so a core that runs slower (another program, a busy neighbour VM) gets fewer.

@@ -2,7 +2,8 @@
 
 For each scene, from one run: wall time per pass, ray segments per second of the photon tracer in one process,
 raw embreex rays per second on the very same rays (same triangles, same batch size), their ratio, photons per
-second with one worker and with all workers, and peak memory. The last line is JSON:
+second with one worker and with all workers (end to end and in the steady state; best of three alternating runs,
+beside raw embreex in one and in as many processes), and peak memory. The last line is JSON:
 ``tracer_efficiency``, ``worker_scaling``, ``peak_rss_mb``, ``texels`` (of the large scene) and every figure per
 scene. Usage: ``make bench`` (or ``python benchmarks/bench.py [--photons N] [--scenes DIR]``).
 """
@@ -51,7 +52,7 @@ class RecordingEmbree:
         return self.scene.run(origin, direction, output=output)
 
 
-def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 3) -> dict:
+def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 5) -> dict:
     """Segments/s of the tracer vs raw ``embree.run`` on the same rays, measured alternately in this process's
     CPU time (both are single-threaded, so other load on the machine does not enter); medians."""
     tracer = PhotonTracer(plan)
@@ -96,9 +97,10 @@ def _replay(corners: np.ndarray, rays_path: str, seconds: float, results) -> Non
     results.put(rays / (time.perf_counter() - start))
 
 
-def raw_embree_scaling(plan: TracePlan, rays: list, workers: int, seconds: float = 4.0) -> float:
-    """Rays/s of raw ``embree.run`` in ``workers`` processes at once ÷ in one: what this machine allows
-    ``worker_scaling`` to reach (cores that share a physical core or memory bandwidth scale less than ×N)."""
+def raw_embree_rates(plan: TracePlan, rays: list, workers: int, seconds: float = 3.0) -> list[float]:
+    """Rays/s of raw ``embree.run`` in one process and in ``workers`` processes at once: their ratio is what this
+    machine allows ``worker_scaling`` to reach (cores that share a physical core or memory bandwidth, or a busy
+    host, scale less than ×N)."""
     import multiprocessing
 
     context = multiprocessing.get_context("spawn")
@@ -116,14 +118,24 @@ def raw_embree_scaling(plan: TracePlan, rays: list, workers: int, seconds: float
             rates.append(sum(results.get() for _ in processes))
             for process in processes:
                 process.join()
-    return rates[1] / rates[0]
+    return rates
 
 
-def photons_per_second(plan: TracePlan, photons: int, workers: int) -> float:
+SCALING_REPEATS = 3
+
+
+def photons_per_second(plan: TracePlan, photons: int, workers: int) -> dict:
+    """Photons/s of a trace in ``workers`` processes: end to end (start-up and merge included) and in the steady
+    state (between the first and the last finished batch, from the workers' progress lines)."""
+    finished = []  # (seconds since start, photons done)
     with tempfile.TemporaryDirectory(prefix="photon_bake_bench_", dir=job_folder_parent()) as job:
         start = time.perf_counter()
-        trace_in_workers(plan, photons, workers, job)
-        return photons / (time.perf_counter() - start)
+        trace_in_workers(plan, photons, workers, job,
+                         progress=lambda done, total: finished.append((time.perf_counter() - start, done)))
+        seconds = time.perf_counter() - start
+    (first_s, first_done), (last_s, last_done) = finished[workers - 1], finished[-1]
+    return {"end_to_end": photons / seconds, "steady": (last_done - first_done) / (last_s - first_s),
+            "first_batches_s": first_s, "after_last_batch_s": seconds - last_s}
 
 
 def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int, scaling_photons: int) -> dict:
@@ -150,20 +162,31 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
     print(f"  ratio      {eff['tracer_efficiency']:.3f}")
     rays = eff.pop("rays")
     workers = default_worker_count()
-    one = photons_per_second(plan, scaling_photons, 1)
-    all_ = photons_per_second(plan, scaling_photons, workers)
-    ceiling = raw_embree_scaling(plan, rays, workers)
-    print(f"  photons/s  {one / 1e6:.2f} M with 1 worker, {all_ / 1e6:.2f} M with {workers} workers "
-          f"(×{all_ / one:.2f}; {scaling_photons:,} photons, wall time incl. worker start-up)")
+    runs, raw = {1: [], workers: []}, []
+    for _ in range(SCALING_REPEATS):  # alternating, so a slow spell of the machine hits both sides
+        for count in runs:
+            runs[count].append(photons_per_second(plan, scaling_photons, count))
+        raw.append(raw_embree_rates(plan, rays, workers))
+    one, all_ = (max(runs[count], key=lambda run: run["end_to_end"]) for count in (1, workers))
+    ceiling = max(r[1] for r in raw) / max(r[0] for r in raw)
+    scaling, steady = all_["end_to_end"] / one["end_to_end"], all_["steady"] / one["steady"]
+    print(f"  photons/s  {one['end_to_end'] / 1e6:.2f} M with 1 worker, {all_['end_to_end'] / 1e6:.2f} M with "
+          f"{workers} workers (×{scaling:.2f}; {scaling_photons:,} photons, wall time from start to merged tally, "
+          f"best of {SCALING_REPEATS} alternating runs)")
+    print(f"  steady     {one['steady'] / 1e6:.2f} M with 1 worker, {all_['steady'] / 1e6:.2f} M with {workers} "
+          f"workers (×{steady:.2f}; between the first and the last finished batch)")
+    print(f"  overhead   until {workers} first batches were done: {one['first_batches_s']:.2f} s (1 worker), "
+          f"{all_['first_batches_s']:.2f} s ({workers}); after the last batch (save, merge): "
+          f"{one['after_last_batch_s']:.2f} s, {all_['after_last_batch_s']:.2f} s")
     print(f"  embreex    ×{ceiling:.2f} alone in {workers} processes at once (the same rays): this machine's "
           "ceiling for the worker scaling")
     own, child = peak_rss_mb()
     peak = own + workers * child
     print(f"  peak RSS   {own:.0f} MiB main process, {child:.0f} MiB largest worker, "
           f"{peak:.0f} MiB with {workers} workers")
-    return {"texels": stats.texels, "seconds": stats.seconds, **eff, "photons_per_s_1_worker": one,
-            "photons_per_s_all_workers": all_, "workers": workers, "worker_scaling": all_ / one,
-            "raw_embree_process_scaling": ceiling,
+    return {"texels": stats.texels, "seconds": stats.seconds, **eff, "photons_per_s_1_worker": one["end_to_end"],
+            "photons_per_s_all_workers": all_["end_to_end"], "workers": workers, "worker_scaling": scaling,
+            "worker_scaling_steady": steady, "raw_embree_process_scaling": ceiling,
             "peak_rss_mb": peak, "triangles": int(sum(len(o.triangles) for o in scene.objects))}
 
 
@@ -171,7 +194,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--photons", type=int, default=4_000_000, help="photons per bake (default 4 M)")
     parser.add_argument("--scaling-photons", type=int, default=16_000_000,
-                        help="photons for the 1-worker vs all-workers comparison (default 16 M)")
+                        help="photons for each 1-worker and all-workers run (default 16 M)")
     parser.add_argument("--scenes", default=str(REPO.parent / "shared" / "scenes"),
                         help="folder of the shared test scenes")
     args = parser.parse_args(argv)

@@ -207,3 +207,19 @@ def test_orthonormal_basis_is_unit_orthogonal_and_right_handed():
     np.testing.assert_allclose(np.cross(e1, e2, axis=0), directions, atol=1e-12)
     single = orthonormal_basis(directions[:, 7])
     np.testing.assert_allclose(np.stack(single), np.stack([e1[:, 7], e2[:, 7]]))
+
+
+def test_paper_photons_carry_their_lights_colour_without_reweighting():
+    """With two lights, physical photons are reweighted by 1/(probability of their light), so their mean is the
+    total flux; the paper's photons carry exactly their light's colour (brightest channel 1), and each light is
+    still picked in proportion to its flux (binomial, 5 σ)."""
+    red = PointLight((0, 0, 1), 30.0, (1.0, 0.2, 0.0))
+    blue = PointLight((0, 0, 2), 10.0, (0.0, 0.5, 1.0))
+    scene = Scene([floor], [red, blue])
+    physical, _ = emitted(scene)
+    assert_mean(physical.power.astype(np.float64), 30.0 * red.color + 10.0 * blue.color)
+    paper = LightSources.from_scene(scene).emitters(1e-6, paper=True).sample(N, np.random.default_rng(1)).power
+    is_red = np.all(paper == red.color.astype(np.float32)[:, None], axis=0)
+    assert np.all(is_red | np.all(paper == blue.color.astype(np.float32)[:, None], axis=0))
+    p_red = 30.0 * red.color.mean() / (30.0 * red.color.mean() + 10.0 * blue.color.mean())
+    assert abs(is_red.sum() - N * p_red) < 5 * np.sqrt(N * p_red * (1 - p_red))

@@ -150,8 +150,8 @@ class FluxTally:
     last row is the dummy texel of objects without a lightmap. It is stored as one row per channel. Deposits are
     buffered (in float64, the sums' type) and added per channel when the buffer fills: with one ``bincount`` when
     there are at least as many deposits as texels, else with ``np.add.at``, whose cost does not grow with the
-    texel count (measured at 3.4 M texels, per channel: about 7 ms per million deposits, against 15 ms for any
-    ``bincount``, which always spans every texel).
+    texel count (measured at 3.4 M texels, per channel: 7 ms per million random deposits, 12–15 ms per million of
+    a classroom bake's own, against 15 ms for every ``bincount``, which always spans all the texels).
     """
 
     _BUFFER_DEPOSITS = 1 << 18  # 8 MiB of buffer

@@ -2,13 +2,15 @@
 
 Cores are used through processes, each with its own Embree scene: embreex's ``run`` releases the GIL, but the numpy
 work between its calls is many short GIL-holding operations, so two tracer threads in one process gave only ×1.15
-(Cornell box) and ×1.17 (classroom) on two cores, where two processes give ×1.8–1.9 (steady state).
+(Cornell box) and ×1.17 (classroom) on two cores, where two processes give ×1.5–1.9 (depending on the host's
+load).
 
 A worker is started with the interpreter running this code (``sys.executable``: Blender's bundled Python inside
-Blender) in isolated mode (``-I``), and is handed the parent's ``sys.path`` explicitly so it finds numpy, embreex and xatlas
-exactly where the parent did. Batch ``i`` always gets random stream (seed, i), whichever worker traces it, so the
-result does not depend on the number of workers beyond float summation order. Batches are handed out as workers
-finish their previous ones, so a core that runs slower (another program, a busy neighbour VM) gets fewer.
+Blender) in isolated mode (``-I``), and is handed the parent's ``sys.path`` explicitly so it finds numpy, embreex
+and xatlas exactly where the parent did. Batch ``i`` always gets random stream (seed, i), whichever worker traces
+it, so the result does not depend on the number of workers beyond float summation order. Batches are handed out
+as workers finish their previous ones, so a core that runs slower (another program, a busy neighbour VM) gets
+fewer.
 """
 
 from __future__ import annotations
@@ -225,15 +227,13 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
     workers = max(1, min(workers, len(sizes)))
     plan_path = os.path.join(job_dir, "plan.npz")
     plan.save(plan_path)
-    done = [0]
     traced = [[0, 0] for _ in range(workers)]  # photons and segments per worker
 
     def on_event(worker: int, event: dict) -> None:
         traced[worker][0] += event["photons"]
         traced[worker][1] += event["segments"]
-        done[0] += event["photons"]
         if progress is not None:
-            progress(done[0], photons)
+            progress(sum(t[0] for t in traced), photons)
 
     batches = iter(range(len(sizes)))
 

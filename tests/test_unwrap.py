@@ -203,13 +203,13 @@ def test_too_many_charts_for_a_forced_size_is_an_error():
         unwrap(mesh, 32, 1024)
 
 
-def test_xatlas_is_released_only_once_its_threads_sleep(monkeypatch):
+def test_xatlas_is_released_only_once_its_threads_sleep(monkeypatch, tmp_path):
     """The guard against xatlas's destructor deadlock: ``wait_until_asleep`` keeps polling while a thread runs
     and returns once it sleeps or has ended."""
     states = iter(["R", "R", "R", "S"])
     polls = []
     monkeypatch.setattr(unwrap_module, "_thread_state", lambda thread: polls.append(thread) or next(states))
-    monkeypatch.setattr(unwrap_module.os.path, "isdir", lambda path: True)
+    monkeypatch.setattr(unwrap_module, "_TASKS", str(tmp_path))  # a thread folder exists, as on Linux
     wait_until_asleep({"123"}, timeout_s=10)
     assert polls == ["123"] * 4
     monkeypatch.setattr(unwrap_module, "_thread_state", lambda thread: None)  # ended
@@ -227,7 +227,9 @@ def test_thread_states_are_read_from_the_kernel():
         time.sleep(0.001)
     assert unwrap_module._thread_state(native) == "S"
     release.set()
-    thread.join()
+    thread.join()  # the kernel may list the thread for a moment after join returns
+    while unwrap_module._thread_state(native) is not None and time.monotonic() < deadline:
+        time.sleep(0.001)
     assert unwrap_module._thread_state(native) is None
 
 

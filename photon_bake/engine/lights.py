@@ -148,9 +148,10 @@ def smoothstep(x: np.ndarray) -> np.ndarray:
 
 
 def _paper_colour(rgb: np.ndarray) -> np.ndarray:
-    """``rgb`` scaled so its brightest channel is 1 (unchanged if black)."""
-    peak = float(np.max(rgb))
-    return np.asarray(rgb, np.float64) / (peak if peak > 0 else 1.0)
+    """``rgb`` (3,) or (n, 3) scaled so each colour's brightest channel is 1 (black stays black)."""
+    rgb = np.asarray(rgb, np.float64)
+    peak = rgb.max(axis=-1, keepdims=True)
+    return rgb / np.where(peak > 0, peak, 1.0)
 
 
 def _sphere_surface_origins(centre, radius, direction, u1, u2):
@@ -335,8 +336,7 @@ class EmissiveTriangleEmitter:
         total_weight = float(weight.sum())
         self.flux_w = np.pi * (area[:, None] * radiance).sum(axis=0)
         if paper:
-            peak = np.max(radiance, axis=1, keepdims=True)
-            carried = radiance / np.where(peak > 0, peak, 1.0)
+            carried = _paper_colour(radiance)
         else:  # the flux estimate π·A·L/p (W)
             carried = np.pi * total_weight * radiance / radiance.mean(axis=1, keepdims=True)
         # one column per triangle: lifted first corner, edges, normal, what its photons carry
@@ -371,7 +371,8 @@ class EmitterSet:
         self.reweight = reweight
 
     def sample(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
-        """``n`` photons; ``power`` is each photon's flux estimate divided by its emitter's probability (W)."""
+        """``n`` photons; with ``reweight`` each one's ``power`` is its flux estimate divided by its emitter's
+        probability (W), else it is what the emitter gave (the paper's colours)."""
         if len(self.emitters) == 1:  # the probability is 1
             return self.emitters[0].sample(n, rng)
         counts = rng.multinomial(n, self.pmf)

@@ -156,17 +156,17 @@ class FluxTally:
 
     _BUFFER_DEPOSITS = 1 << 18  # 8 MiB of buffer
 
-    def __init__(self, rows: np.ndarray, photons: int = 0, segments: int = 0):
-        """``rows``: (3, texel_count + 1) float64 texel sums, one row per channel."""
-        self._flux = rows
-        self.photons = photons
-        self.segments = segments
+    def __init__(self, texel_count: int):
+        self._flux = np.zeros((3, texel_count + 1))  # float64 texel sums, one row per channel
+        self.photons = 0
+        self.segments = 0
         self._texel = self._rgb = None  # deposit buffer, allocated by the first deposit
         self._pending = 0
 
     @classmethod
     def empty(cls, texel_count: int) -> "FluxTally":
-        return cls(np.zeros((3, texel_count + 1)))
+        """A tally of ``texel_count`` texels (plus the dummy texel) with nothing deposited."""
+        return cls(texel_count)
 
     def add(self, texel: np.ndarray, rgb: np.ndarray, where: np.ndarray) -> None:
         """Deposit ``rgb`` (3, n) W into flat texels ``texel`` (n,) where ``where`` (n,) is true."""

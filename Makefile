@@ -81,7 +81,7 @@ test-matrix: extension venvs-matrix
 	$(VENV_PY) tools/test_matrix.py $(foreach m,$(MATRIX),$(m):$(MATRIX_$(m))) -- $(PYTEST_ARGS)
 
 test-blender:
-	bash tests_blender/run.sh
+	bash tests/real_blender/run.sh
 
 clean:
 	rm -rf dist build .pytest_cache

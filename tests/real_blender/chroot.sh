@@ -1,18 +1,18 @@
 #!/usr/bin/env bash
 # Real-Blender test tier: a Debian trixie chroot holding Blender 4.3.2, Xvfb and friends.
 #
-#   tests_blender/chroot.sh ensure            create the chroot once (cached outside the repo)
-#   tests_blender/chroot.sh run [OPTS] CMD... run CMD inside it (repo bound at /work_in)
-#   tests_blender/chroot.sh path              print the chroot directory
-#   tests_blender/chroot.sh info              print what the chroot was built with
-#   tests_blender/chroot.sh clean             delete the chroot (refuses while anything is mounted in it)
+#   tests/real_blender/chroot.sh ensure            create the chroot once (cached outside the repo)
+#   tests/real_blender/chroot.sh run [OPTS] CMD... run CMD inside it (repo bound at /work_in)
+#   tests/real_blender/chroot.sh path              print the chroot directory
+#   tests/real_blender/chroot.sh info              print what the chroot was built with
+#   tests/real_blender/chroot.sh clean             delete the chroot (refuses while anything is mounted in it)
 #
-# Run as root. See tests_blender/README.md for the options and the facts measured.
+# Run as root. See tests/real_blender/README.md for the options and the facts measured.
 set -euo pipefail
 
 { : 3<&0; } 2>/dev/null || exec </dev/null   # CI may start us with stdin closed
 SCRIPT="$(readlink -f "${BASH_SOURCE[0]}")"
-REPO="$(cd "$(dirname "$SCRIPT")/.." && pwd)"
+REPO="$(cd "$(dirname "$SCRIPT")/../.." && pwd)"
 ROOT="${PHOTON_BAKE_CHROOT:-/var/cache/photon_bake/trixie-blender}"
 ROOT="$(readlink -m "$ROOT")"
 SUITE="${PHOTON_BAKE_SUITE:-trixie}"

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""The real-Blender tier's checks, run inside the trixie chroot under Xvfb by tests_blender/run.sh.
+"""The real-Blender tier's checks, run inside the trixie chroot under Xvfb by tests/real_blender/run.sh.
 
-  python3 tests_blender/tier.py run ZIP OUT_DIR       (inside the chroot: install, headless, CLI, UI)
-  python3 tests_blender/tier.py compare OUT_DIR        (on the host, after the bpy-module reference bake)
+  python3 tests/real_blender/tier.py run ZIP OUT_DIR       (inside the chroot: install, headless, CLI, UI)
+  python3 tests/real_blender/tier.py compare OUT_DIR        (on the host, after the bpy-module reference bake)
 
 Each check prints one line, ``PASS <name>: <figures>`` or ``FAIL <name>: <why>``, and is recorded in
 OUT_DIR/results_<part>.json; the exit code is 1 when any check failed. Work files live in a fresh folder under /tmp

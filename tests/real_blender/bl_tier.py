@@ -1,11 +1,11 @@
-"""Blender-side helpers of the real-Blender tier (tests_blender/run.sh): build the test scenes and inspect a baked
+"""Blender-side helpers of the real-Blender tier (tests/real_blender/run.sh): build the test scenes and inspect a baked
 .blend. Runs inside Debian's Blender 4.3.2 and, for the reference values, in the bpy module of .venv.
 
-  blender -b --python tests_blender/bl_tier.py -- scenes OUT_DIR PHOTONS TEXELS_PER_METRE
+  blender -b --python tests/real_blender/bl_tier.py -- scenes OUT_DIR PHOTONS TEXELS_PER_METRE
       writes OUT_DIR/cornell.blend (the demo's Cornell box, tools/demo.py) and OUT_DIR/nolight.blend
-  blender -b FILE --python tests_blender/bl_tier.py -- inspect JSON
+  blender -b FILE --python tests/real_blender/bl_tier.py -- inspect JSON
       writes what a bake left in FILE (images and their pixels, UV maps, materials, statistics) as JSON
-  python tests_blender/bl_tier.py reference FILE JSON        (the bpy module, .venv)
+  python tests/real_blender/bl_tier.py reference FILE JSON        (the bpy module, .venv)
       bakes FILE with the repository's add-on (imported directly) and writes the same JSON
 
 The scene builder needs the extension enabled (it sets ``Object.photon_bake``); it borrows ``build_cornell_box``
@@ -20,7 +20,7 @@ import os
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(HERE)
+REPO = os.path.dirname(os.path.dirname(HERE))
 BAKED = ("floor", "ceiling", "back_wall", "left_wall", "right_wall", "short_block", "tall_block")
 
 

@@ -1,20 +1,20 @@
 #!/usr/bin/env bash
 # The real-Blender tier (`make test-blender`): the packaged extension in Debian's Blender 4.3.2 (trixie chroot).
 #
-#   tests_blender/run.sh                 build the zip, install it into a fresh Blender user folder, bake the
+#   tests/real_blender/run.sh                 build the zip, install it into a fresh Blender user folder, bake the
 #                                        Cornell box headless (operator and CLI), check the saved files, the
 #                                        failing cases, then click the panel's Bake button under Xvfb and cancel
 #                                        a second bake with Esc; compare with the bpy-module bake of the same file
-#   tests_blender/run.sh --update-docs   the same, then copy the two screenshots into docs/ for the README
+#   tests/real_blender/run.sh --update-docs   the same, then copy the two screenshots into docs/ for the README
 #
 # Prints one PASS/FAIL line per check with its figures; exits 1 when any check failed (2: setup error). Writes
 # out/blender_tier/ (gitignored): logs, JSON of each baked file, screenshots. Run as root (chroot, mounts).
-# See tests_blender/README.md.
+# See tests/real_blender/README.md.
 set -euo pipefail
 
 { : 3<&0; } 2>/dev/null || exec </dev/null   # CI may start us with stdin closed
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-REPO="$(dirname "$HERE")"
+REPO="$(cd "$HERE/../.." && pwd)"
 OUT_REL="out/blender_tier"
 OUT="$REPO/$OUT_REL"
 CHROOT="$HERE/chroot.sh"
@@ -49,15 +49,15 @@ mkdir -p "$MESA_CACHE"
 rc=0
 step "checks in Blender (chroot, Xvfb)"
 "$CHROOT" run --xvfb --bind "$MESA_CACHE:/tmp/mesa-shader-cache" --env MESA_SHADER_CACHE_DIR=/tmp/mesa-shader-cache \
-    -- python3 tests_blender/tier.py run "$ZIP_REL" "$OUT_REL" || rc=$?
+    -- python3 tests/real_blender/tier.py run "$ZIP_REL" "$OUT_REL" || rc=$?
 
 step "reference: the bpy module bakes the same file"
 if [ -f "$OUT/cornell_unbaked.blend" ]; then
     mkdir -p "$OUT/reference"
     cp "$OUT/cornell_unbaked.blend" "$OUT/reference/cornell.blend"
-    if "$REPO/.venv/bin/python" tests_blender/bl_tier.py reference "$OUT/reference/cornell.blend" \
+    if "$REPO/.venv/bin/python" tests/real_blender/bl_tier.py reference "$OUT/reference/cornell.blend" \
         "$OUT/reference.json" >"$OUT/reference.log" 2>&1; then
-        python3 tests_blender/tier.py compare "$OUT_REL" "$OUT/reference.json" || rc=1
+        python3 tests/real_blender/tier.py compare "$OUT_REL" "$OUT/reference.json" || rc=1
     else
         echo "FAIL reference bake in the bpy module: $(tail -n 3 "$OUT/reference.log" | tr '\n' ' ')"
         rc=1

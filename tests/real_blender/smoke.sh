@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Smoke test of the real-Blender chroot (no extension involved): versions, headless Python, exit codes, and the full
 # UI under Xvfb with screenshots and a real xdotool click. Writes out/blender_smoke/{facts.txt,ui.png,clicked.png,
-# no_splash.png,ui.log}; exits non-zero when a check fails. Usage: tests_blender/smoke.sh   (as root)
+# no_splash.png,ui.log}; exits non-zero when a check fails. Usage: tests/real_blender/smoke.sh   (as root)
 set -euo pipefail
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-REPO="$(dirname "$HERE")"
+REPO="$(cd "$HERE/../.." && pwd)"
 CHROOT="$HERE/chroot.sh"
 OUT="$REPO/out/blender_smoke"
 mkdir -p "$OUT"
@@ -38,7 +38,7 @@ echo "exit code of a failing --python-expr with --python-exit-code 5: $rc" | tee
 set -u
 out=/work_in/out/blender_smoke
 start=$(date +%s)
-blender --factory-startup --python tests_blender/smoke_ui.py -- 30 >"$out/ui.log" 2>&1 &
+blender --factory-startup --python tests/real_blender/smoke_ui.py -- 30 >"$out/ui.log" 2>&1 &
 blender_pid=$!
 for _ in $(seq 60); do grep -q "^READY" "$out/ui.log" && break; sleep 1; done
 echo "UI ready after about $(( $(date +%s) - start )) s"

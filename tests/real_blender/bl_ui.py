@@ -1,6 +1,6 @@
-"""Blender-side half of the UI check of the real-Blender tier (tests_blender/tier.py drives it from outside).
+"""Blender-side half of the UI check of the real-Blender tier (tests/real_blender/tier.py drives it from outside).
 
-Run as ``blender FILE --python tests_blender/bl_ui.py -- DIR``. It only arranges the UI and reports; every click
+Run as ``blender FILE --python tests/real_blender/bl_ui.py -- DIR``. It only arranges the UI and reports; every click
 and key press comes from outside as real X input events (xdotool).
 
 - Layout: the 3D viewport of the Layout workspace is split; its left part becomes a Properties editor on the

@@ -1,6 +1,6 @@
-"""Blender-side half of tests_blender/smoke.sh: prove that the UI runs under Xvfb and gets real input events.
+"""Blender-side half of tests/real_blender/smoke.sh: prove that the UI runs under Xvfb and gets real input events.
 
-Run as `blender --factory-startup --python tests_blender/smoke_ui.py -- SECONDS`. Prints (flushed, one per line):
+Run as `blender --factory-startup --python tests/real_blender/smoke_ui.py -- SECONDS`. Prints (flushed, one per line):
   GPU <backend> | <renderer> | <version>     the drawing backend
   READY <window width> <window height>      once a modal event logger runs in the first window
   EVENT <type> <mouse_x> <mouse_y>          each mouse button press (window coordinates, origin bottom-left)

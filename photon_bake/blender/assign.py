@@ -405,7 +405,9 @@ def apply(context, prepared, result, file_names=None):
     used_files: set = set()
     written_meshes: dict = {}
     split_meshes: dict = {}
-    multiply = True  # the map holds incident light (E/π, or normalized for PAPER): shown = albedo × map
+    # A PHYSICAL map holds incident light (E/π): shown = albedo × map. A PAPER photon deposits light colour ×
+    # surface colour, so its map already holds reflected light: shown = map.
+    multiply = prepared.settings["method"] != "PAPER"
     warnings = []
     done = []
     try:

@@ -36,8 +36,9 @@ def snapshot():
             "meshes": sorted(m.name for m in bpy.data.meshes)}
 
 
-def fake_result(prepared, value=(0.25, 0.5, 1.0), size=8):
-    """A BakeResult-like object: UVs derived from loop indices (no conflicts), constant pixels."""
+def fake_result(prepared, value=(0.25, 0.5, 1.0), size=8, marker=True):
+    """A BakeResult-like object: UVs derived from loop indices (no conflicts), constant pixels (but for one
+    marker texel with values > 1 and small values when ``marker``)."""
     lms = []
     for t in prepared.targets:
         mo = prepared.engine_scene.objects[t.index]
@@ -46,7 +47,8 @@ def fake_result(prepared, value=(0.25, 0.5, 1.0), size=8):
         uv = loop_uv[t.tri_loops].astype(np.float32)
         px = np.empty((size, size, 3), np.float32)
         px[:] = value
-        px[0, 0] = (10.0, 0.1, 3.5)  # > 1 and small values must survive the EXR round trip
+        if marker:
+            px[0, 0] = (10.0, 0.1, 3.5)  # > 1 and small values must survive the EXR round trip
         lms.append(types.SimpleNamespace(name=mo.name, width=size, height=size, uv=uv, pixels=px,
                                          covered=np.ones((size, size), bool)))
     stats = types.SimpleNamespace(photons=1000, ray_segments=2500, seconds={"trace": 0.5, "unwrap": 0.1},
@@ -471,3 +473,62 @@ def test_partial_clear_keeps_shared_uv_layer(empty):
     assert "PhotonBake" in a.data.uv_layers and b.photon_bake.baked and b.photon_bake.image is not None
     assign.clear([b])
     assert snapshot() == before
+
+
+# ------------------------------------------------------------------------------------------- shown radiance
+
+def render_centre(tmp_path, name):
+    """Linear RGB at the centre of a 4×4 Cycles render of the scene from straight above (emission only)."""
+    scene = bpy.context.scene
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    cam.data.type = 'ORTHO'
+    cam.data.ortho_scale = 1.0
+    cam.location = (0, 0, 5)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    scene.world = None
+    scene.render.engine = 'CYCLES'
+    scene.cycles.device = 'CPU'
+    scene.cycles.samples = 1
+    scene.render.resolution_x = scene.render.resolution_y = 4
+    scene.render.resolution_percentage = 100
+    scene.view_settings.view_transform = 'Standard'
+    scene.render.image_settings.file_format = 'OPEN_EXR'
+    scene.render.image_settings.color_depth = '32'
+    scene.render.filepath = str(tmp_path / f"{name}.exr")
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(scene.render.filepath, check_existing=False)
+    px = np.empty(4 * 4 * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.objects.remove(cam)
+    return px.reshape(4, 4, 4)[1:3, 1:3, :3].mean(axis=(0, 1))
+
+
+@pytest.mark.parametrize("method", ["PHYSICAL", "PAPER"])
+def test_shown_radiance_per_method(empty, tmp_path, method):
+    """PHYSICAL maps hold incident light (E/π), shown as albedo × map; PAPER maps hold reflected light already
+    (each deposit is light colour × surface colour), shown as the map itself."""
+    S.light("POINT", 10.0)
+    albedo, value = np.array([0.5, 0.25, 1.0]), np.array([0.4, 0.6, 0.8])
+    ob = S.plane("Floor", 4.0, mat=S.material("Albedo", tuple(albedo)))
+    empty.photon_bake.method = method
+    prepared = extract.prepare(bpy.context)
+    result = fake_result(prepared, value=tuple(value), marker=False)
+    assign.apply(bpy.context, prepared, result)
+    nodes = ob.material_slots[0].material.node_tree.nodes
+    multiply = nodes.get("PhotonBake Albedo")
+    tex, em = nodes["PhotonBake Lightmap"], nodes["PhotonBake Shader"]
+    source = em.inputs["Color"].links[0].from_node
+    if method == "PHYSICAL":
+        assert multiply is not None and multiply.blend_type == 'MULTIPLY' and source == multiply
+        assert any(l.from_node == tex for s in multiply.inputs for l in s.links)
+    else:
+        assert multiply is None and source == tex
+    shown = render_centre(tmp_path, method)
+    # the same render of a plain emission of the expected colour (the film path scales channels slightly)
+    expect = albedo * value if method == "PHYSICAL" else value
+    wrong = value if method == "PHYSICAL" else albedo * value
+    ob.material_slots[0].material = S.material("Expected", emission=tuple(expect), strength=1.0, shader="EMISSION")
+    reference = render_centre(tmp_path, "reference")
+    assert np.allclose(shown, reference, rtol=1e-4), (shown, reference)
+    assert not np.allclose(shown, reference * wrong / expect, rtol=0.05)

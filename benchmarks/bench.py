@@ -22,13 +22,17 @@ import time
 import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "benchmarks")]
+sys.path[:0] = [str(REPO), str(REPO / "benchmarks"), str(REPO / "tools")]
 
 from glb_scene import load_glb  # noqa: E402
-from photon_bake.engine.bake import BakeSettings, bake  # noqa: E402
-from photon_bake.engine.cornell_box import cornell_box_scene  # noqa: E402
+from cornell_box import cornell_box_scene  # noqa: E402
+from photon_bake.engine.bake import bake  # noqa: E402
+from photon_bake.engine.object_map import ObjectMap  # noqa: E402
+from photon_bake.engine.plan import TracePlan, TraceRules  # noqa: E402
 from photon_bake.engine.rasterize import rasterize  # noqa: E402
-from photon_bake.engine.tracer import FluxTally, PhotonTracer, TracePlan, TraceRules  # noqa: E402
+from photon_bake.engine.settings import BakeSettings  # noqa: E402
+from photon_bake.engine.tally import FluxTally  # noqa: E402
+from photon_bake.engine.transport import PhotonTracer  # noqa: E402
 from photon_bake.engine.unwrap import unwrap  # noqa: E402
 from photon_bake.engine.workers import default_worker_count, job_folder_parent, trace_in_workers  # noqa: E402
 
@@ -58,12 +62,12 @@ def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 5) -> dict:
     tracer = PhotonTracer(plan)
     recorder = RecordingEmbree(tracer.embree, keep=40)
     tracer.embree = recorder
-    tracer.trace_batch(0, min(photons, 200_000), FluxTally.empty(plan.texel_count))  # warm-up and ray capture
+    tracer.trace_batch(0, min(photons, 200_000), FluxTally(plan.texel_count))  # warm-up and ray capture
     tracer.embree = recorder.scene
     rays = recorder.rays
     ray_count = sum(len(o) for o, _ in rays)
     traced, raw = [], []
-    tally = FluxTally.empty(plan.texel_count)  # one per worker process in a bake, too
+    tally = FluxTally(plan.texel_count)  # one per worker process in a bake, too
     for r in range(rounds):
         segments, start = tally.segments, time.process_time()
         tracer.trace_batch(r + 1, photons, tally)
@@ -149,8 +153,8 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
     maps = []
     for obj in scene.objects:
         if obj.bake:
-            atlas = unwrap(obj, settings.texels_per_metre, settings.max_resolution, settings.padding_texels)
-            maps.append((atlas, rasterize(obj, atlas)))
+            atlas = unwrap(obj, settings.unwrap)
+            maps.append(ObjectMap(atlas, rasterize(obj, atlas)))
         else:
             maps.append(None)
     plan = TracePlan.build(scene, maps, TraceRules(seed=1, batch_photons=settings.batch_photons))
@@ -202,7 +206,7 @@ def main(argv=None) -> int:
     figures = {}
     figures["cornell_box"] = run_scene(
         "Cornell box", cornell_box_scene(),
-        BakeSettings(photons=args.photons, texels_per_metre=200, max_resolution=256), 1_000_000,
+        BakeSettings(photons=args.photons, texels_per_unit=200, max_resolution=256), 1_000_000,
         args.scaling_photons)
     classroom = pathlib.Path(args.scenes) / "japanese-classroom" / "japanese_classroom.glb"
     if not classroom.exists():
@@ -215,7 +219,7 @@ def main(argv=None) -> int:
     scene.world_radiance = np.array([0.3, 0.35, 0.45])  # stands in for the sunsky's sky
     figures["japanese_classroom"] = run_scene(
         "Japanese classroom", scene,
-        BakeSettings(photons=args.photons, texels_per_metre=40, max_resolution=1024), 1_000_000,
+        BakeSettings(photons=args.photons, texels_per_unit=40, max_resolution=1024), 1_000_000,
         args.scaling_photons)
     big = figures["japanese_classroom"]
     print(json.dumps({"tracer_efficiency": big["tracer_efficiency"], "worker_scaling": big["worker_scaling"],

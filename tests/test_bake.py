@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from analytic_scenes import box_mesh, quad_mesh
-from photon_bake.engine.bake import BakeSettings, bake
+from photon_bake.engine.bake import bake
 from photon_bake.engine.errors import BakeError
 from photon_bake.engine.scene import MeshObject, PointLight, Scene
+from photon_bake.engine.settings import BakeSettings
 
 
 def rotated_scaled(mesh: MeshObject, name: str, scale: float, offset) -> MeshObject:
@@ -20,11 +23,10 @@ def rotated_scaled(mesh: MeshObject, name: str, scale: float, offset) -> MeshObj
 
 def test_instances_share_one_unwrap_but_get_their_own_maps():
     first = box_mesh("first", 0.3, inward=False, albedo=0.5, emission=0.0)
-    second = rotated_scaled(first, "second", 2.0, (1.5, 0, 0))
-    second.unwrap_like = 1
+    second = replace(rotated_scaled(first, "second", 2.0, (1.5, 0, 0)), unwrap_like=1)
     floor = quad_mesh("floor", (0, 0, -1), 3, 3, albedo=0.5, emission=0.0, bake=False)
     scene = Scene([floor, first, second], [PointLight((0, 0, 2), 100.0)])
-    result = bake(scene, BakeSettings(photons=100_000, workers=2, texels_per_metre=40))
+    result = bake(scene, BakeSettings(photons=100_000, workers=2, texels_per_unit=40))
     a, b = result.lightmaps
     np.testing.assert_array_equal(a.uv, b.uv)
     assert (a.width, a.height) == (b.width, b.height)

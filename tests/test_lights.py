@@ -6,14 +6,18 @@ the same sample), and texel irradiances follow Poisson statistics (relative σ =
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from analytic_scenes import quad_mesh
-from photon_bake.engine.bake import BakeSettings, bake
-from photon_bake.engine.lights import (EmissiveTriangleEmitter, LightSources, SpotEmitter, orthonormal_basis,
-                                      uniform_sphere)
+from photon_bake.engine.bake import bake
+from photon_bake.engine.estimators import PaperEstimator
+from photon_bake.engine.lights import EmissiveTriangles, SceneLights, SpotSource
+from photon_bake.engine.sampling import AliasTable, orthonormal_basis, random_generator, square_to_uniform_sphere
 from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight, SunLight
+from photon_bake.engine.settings import BakeSettings
 
 N = 400_000
 
@@ -33,9 +37,8 @@ def disk_mesh(name, radius, z, segments, **kwargs):
 
 
 def emitted(scene, n=N, seed=0):
-    sources = LightSources.from_scene(scene)
-    emitters = sources.emitters(1e-6)
-    return emitters.sample(n, np.random.default_rng(seed)), sources
+    sources = SceneLights.from_scene(scene)
+    return sources.light_set(1e-6).sample_emission(n, np.random.default_rng(seed)), sources
 
 
 def assert_mean(samples, expected):
@@ -84,7 +87,7 @@ def test_soft_sun_photons_cover_the_scene_from_every_direction_of_its_disc():
 
 def test_spot_flux_is_the_point_intensity_integrated_over_its_blended_cone():
     light = SpotLight((0, 0, 1), (0, 0, -1), 100.0, cone_angle_rad=np.radians(70), blend=0.4)
-    emitter = SpotEmitter(light)
+    emitter = SpotSource(light)
     # closed form used by the emitter vs. a direct numerical integral of the mask over the sphere
     cos = np.linspace(-1, 1, 2_000_001)
     mask = emitter.mask(cos).astype(np.float64)
@@ -125,7 +128,7 @@ def test_disk_emitter_irradiance_on_its_axis(kind):
     must show πL·R²/(R² + h²) (which varies by < 0.1 % over that distance)."""
     radius, height, radiance, half, res = 0.5, 1.0, 10.0, 2.0, 200
     plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
-    plane.lightmap_uv = planar_uv(plane, half)
+    plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     if kind == "area disk":
         power = radiance * np.pi * (np.pi * radius**2)  # Φ = L·π·A
         scene = Scene([plane], [AreaLight((0, 0, height), (1, 0, 0), (0, 1, 0), power, "DISK", 2 * radius)])
@@ -146,14 +149,14 @@ def test_disk_emitter_irradiance_on_its_axis(kind):
 def test_uniform_world_gives_pi_radiance_on_an_open_plane():
     half, res = 1.0, 16
     plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
-    plane.lightmap_uv = planar_uv(plane, half)
+    plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     radiance = np.array([0.5, 1.0, 2.0])
     photons = 2_000_000
     result = bake(Scene([plane], world_radiance=radiance), BakeSettings(photons=photons, seed=22, workers=1))
     lm = result.lightmaps[0]
     # every texel sees the full upper hemisphere: E = πL, stored E/π = L; a photon carries about Φ/N of the
     # world's flux Φ (the emitter's estimate), so a texel collects N·πL·A_texel/Φ photons
-    world = LightSources.from_scene(Scene([plane], world_radiance=radiance)).emitters(1e-6).emitters[0]
+    world = SceneLights.from_scene(Scene([plane], world_radiance=radiance)).light_set(1e-6).sources[0]
     counts = photons * (np.pi * radiance[0] * lm.texel_area_m2) / world.flux_w[0]
     for c in range(3):
         z = (lm.pixels[..., c] / radiance[c] - 1) * np.sqrt(counts)
@@ -163,8 +166,8 @@ def test_uniform_world_gives_pi_radiance_on_an_open_plane():
 def test_emissive_emitter_picks_triangles_by_area_times_radiance():
     corners = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 0, 1], [2, 0, 1], [0, 2, 1]]], float)
     radiance = np.array([[1.0, 1.0, 1.0], [0.5, 0.5, 0.5]])
-    emitter = EmissiveTriangleEmitter(corners, radiance, 0.0)
-    photons = emitter.sample(N, np.random.default_rng(3))
+    emitter = EmissiveTriangles(corners, radiance, 0.0)
+    photons = emitter.sample_emission(N, np.random.default_rng(3))
     share_top = np.mean(photons.origin[2] > 0.5)
     expected = (2.0 * 0.5) / (0.5 * 1.0 + 2.0 * 0.5)  # A·L: 0.5·1 and 2·0.5
     assert abs(share_top - expected) < 5 * np.sqrt(expected * (1 - expected) / N)
@@ -185,8 +188,6 @@ def test_two_sided_emission_leaves_both_faces():
 def test_alias_table_draws_in_proportion_to_the_weights(weights):
     """Index frequencies over N draws are binomial: each within 5 standard deviations sqrt(N p (1 − p)) of N p;
     a zero weight is never drawn."""
-    from photon_bake.engine.lights import AliasTable, random_generator
-
     draws = 1_000_000
     counts = np.bincount(AliasTable(weights).sample(random_generator(1, 2), draws), minlength=len(weights))
     p = weights / weights.sum()
@@ -197,7 +198,7 @@ def test_alias_table_draws_in_proportion_to_the_weights(weights):
 def test_orthonormal_basis_is_unit_orthogonal_and_right_handed():
     u = np.random.default_rng(5).random((2, 10000))
     axes = np.concatenate([np.eye(3), -np.eye(3)]).T
-    directions = np.concatenate([uniform_sphere(u[0], u[1]), axes, [[0.0], [1e-9], [-1.0]]], axis=1)
+    directions = np.concatenate([square_to_uniform_sphere(u[0], u[1]), axes, [[0.0], [1e-9], [-1.0]]], axis=1)
     directions /= np.linalg.norm(directions, axis=0)
     e1, e2 = orthonormal_basis(directions)
     for a, b in ((e1, e1), (e2, e2)):
@@ -218,8 +219,8 @@ def test_paper_photons_carry_their_lights_colour_without_reweighting():
     scene = Scene([floor], [red, blue])
     physical, _ = emitted(scene)
     assert_mean(physical.power.astype(np.float64), 30.0 * red.color + 10.0 * blue.color)
-    paper = LightSources.from_scene(scene).emitters(1e-6, paper=True).sample(N, np.random.default_rng(1)).power
-    is_red = np.all(paper == red.color.astype(np.float32)[:, None], axis=0)
-    assert np.all(is_red | np.all(paper == blue.color.astype(np.float32)[:, None], axis=0))
+    paper = PaperEstimator().carried(physical.power)
+    is_red = np.all(np.abs(paper - red.color[:, None]) < 1e-6, axis=0)  # float32 rounding of the division
+    assert np.all(is_red | np.all(np.abs(paper - blue.color[:, None]) < 1e-6, axis=0))
     p_red = 30.0 * red.color.mean() / (30.0 * red.color.mean() + 10.0 * blue.color.mean())
     assert abs(is_red.sum() - N * p_red) < 5 * np.sqrt(N * p_red * (1 - p_red))

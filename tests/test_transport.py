@@ -10,15 +10,21 @@ Every Monte Carlo tolerance here is derived from the photon count, with fixed se
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from analytic_scenes import box_mesh, icosphere, quad_mesh
-from photon_bake.engine.bake import BakeSettings, bake
+from photon_bake.engine.bake import bake
 from photon_bake.engine.lights import scene_bounds
+from photon_bake.engine.object_map import ObjectMap
+from photon_bake.engine.plan import TracePlan, TraceRules, batch_sizes
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import PointLight, Scene, SpotLight, SunLight
-from photon_bake.engine.tracer import FluxTally, PhotonTracer, TracePlan, TraceRules, batch_sizes
+from photon_bake.engine.settings import BakeSettings, UnwrapSettings
+from photon_bake.engine.tally import FluxTally
+from photon_bake.engine.transport import PhotonTracer
 from photon_bake.engine.unwrap import unwrap
 
 
@@ -39,7 +45,7 @@ def batch_totals(scene, rules, photons, maps):
     tracer = PhotonTracer(plan)
     totals = []
     for batch, size in enumerate(batch_sizes(photons, rules.batch_photons)):
-        tally = FluxTally.empty(plan.texel_count)
+        tally = FluxTally(plan.texel_count)
         tracer.trace_batch(batch, size, tally)
         totals.append(tally.flux[:-1].sum(axis=0) / size)
     return np.array(totals)
@@ -64,7 +70,7 @@ def assert_poisson(measured, exact, expected_counts):
 def test_point_light_over_plane_matches_inverse_square_law():
     half, res, height, power = 4.0, 64, 1.0, 1000.0
     plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
-    plane.lightmap_uv = planar_uv(plane, half)
+    plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     photons = 2_000_000
     scene = Scene([plane], [PointLight((0, 0, height), power)])
     result = bake(scene, BakeSettings(photons=photons, seed=1, workers=1))
@@ -87,7 +93,7 @@ def test_point_light_over_plane_matches_inverse_square_law():
 def test_sun_casts_a_sharp_shadow_behind_a_blocker():
     half, res, irradiance = 2.0, 128, 3.0
     floor = quad_mesh("floor", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
-    floor.lightmap_uv = planar_uv(floor, half)
+    floor = replace(floor, lightmap_uv=planar_uv(floor, half))
     blocker = quad_mesh("blocker", (0, 0, 1.0), 0.515625, 0.515625, albedo=0.0, emission=0.0, bake=False)
     photons = 3_000_000
     scene = Scene([floor, blocker], [SunLight((0, 0, -1), irradiance)])
@@ -118,7 +124,7 @@ def test_point_light_in_closed_sphere_gives_flux_over_one_minus_albedo():
     sphere = icosphere("sphere", radius, 3, albedo=albedo, emission=0.0)
     scene = Scene([sphere], [PointLight((0, 0, 0), power)])
     photons = 1_000_000
-    result = bake(scene, BakeSettings(photons=photons, seed=3, workers=1, texels_per_metre=12))
+    result = bake(scene, BakeSettings(photons=photons, seed=3, workers=1, texels_per_unit=12))
     lm = result.lightmaps[0]
     e = np.pi * lm.pixels[..., 0].astype(np.float64)[lm.covered]
     area = lm.texel_area_m2[lm.covered]
@@ -139,8 +145,8 @@ def test_closed_box_energy_balance(survival):
     box = box_mesh("box", 1.0, albedo=albedo, emission=0.0)
     power, colour = 50.0, np.array([1.0, 0.8, 0.6])
     scene = Scene([box], [PointLight((0.2, 0.1, -0.3), power, colour)])
-    atlas = unwrap(box, 8, 256)
-    maps = [(atlas, rasterize(box, atlas))]
+    atlas = unwrap(box, UnwrapSettings(8, 256))
+    maps = [ObjectMap(atlas, rasterize(box, atlas))]
     rules = TraceRules(survival=survival, seed=4, batch_photons=16384)
     totals = batch_totals(scene, rules, 40 * 16384, maps)
     # every photon ends on a wall, each wall reflects ρ of what reaches it: Σ flux = Φ / (1 − ρ) per channel
@@ -151,8 +157,8 @@ def test_roulette_rule_does_not_change_physical_means():
     albedo = np.array([0.9, 0.2, 0.5])
     box = box_mesh("box", 1.0, albedo=albedo, emission=0.0)
     scene = Scene([box], [PointLight((0, 0, 0.5), 10.0)])
-    atlas = unwrap(box, 4, 64)
-    maps = [(atlas, rasterize(box, atlas))]
+    atlas = unwrap(box, UnwrapSettings(4, 64))
+    maps = [ObjectMap(atlas, rasterize(box, atlas))]
     means = []
     for survival in ("MAX", "MEAN"):
         totals = batch_totals(scene, TraceRules(survival=survival, seed=5, batch_photons=16384), 30 * 16384, maps)
@@ -171,9 +177,9 @@ def test_flux_is_conserved_from_deposit_to_tally():
     inside = quad_mesh("unbaked", (0, 0, -0.5), 0.3, 0.3, albedo=0.0, emission=0.0, bake=False)
     power, photons = 10.0, 100_000
     scene = Scene([box, inside], [PointLight((0, 0, 0.2), power)])
-    atlas = unwrap(box, 16, 256)
-    plan = TracePlan.build(scene, [(atlas, rasterize(box, atlas)), None], TraceRules(seed=6))
-    tally = FluxTally.empty(plan.texel_count)
+    atlas = unwrap(box, UnwrapSettings(16, 256))
+    plan = TracePlan.build(scene, [ObjectMap(atlas, rasterize(box, atlas)), None], TraceRules(seed=6))
+    tally = FluxTally(plan.texel_count)
     PhotonTracer(plan).trace_batch(0, photons, tally)
     np.testing.assert_allclose(tally.flux.sum(axis=0), photons * power, rtol=1e-9)
     assert tally.flux[-1].sum() > 0  # the unbaked quad received flux too, in the dummy texel
@@ -184,7 +190,7 @@ def test_paper_mode_brightest_texel_is_one_per_channel():
     box = box_mesh("box", 1.0, albedo=(0.8, 0.4, 0.2), emission=0.0)
     floor = quad_mesh("floor", (0, 0, -0.9), 0.5, 0.5, albedo=(0.2, 0.9, 0.4), emission=0.0)
     scene = Scene([box, floor], [PointLight((0, 0, 0.5), 10.0, (1.0, 0.9, 0.7))])
-    result = bake(scene, BakeSettings(photons=200_000, seed=7, workers=1, method="PAPER", texels_per_metre=8))
+    result = bake(scene, BakeSettings(photons=200_000, seed=7, workers=1, method="PAPER", texels_per_unit=8))
     peak = np.max([lm.pixels[lm.covered].max(axis=0) for lm in result.lightmaps], axis=0)
     np.testing.assert_array_equal(peak, np.ones(3, np.float32))
 
@@ -215,8 +221,7 @@ def test_paper_mode_follows_the_papers_decay_rule_between_two_planes():
     floor = quad_mesh("floor", (0, 0, 0), 20.0, 20.0, albedo=rho_floor, emission=0.0, resolution=64)
     ceiling = quad_mesh("ceiling", (0, 0, gap), 20.0, 20.0, facing_up=False, albedo=rho_ceiling, emission=0.0,
                         resolution=64)
-    for mesh in (floor, ceiling):
-        mesh.lightmap_uv = planar_uv(mesh, 20.0)
+    floor, ceiling = (replace(mesh, lightmap_uv=planar_uv(mesh, 20.0)) for mesh in (floor, ceiling))
     beam = SpotLight((0, 0, gap * 0.99), (0, 0, -1), 1.0, cone_angle_rad=np.radians(0.5), blend=0.0)
     photons = 400_000
     result = bake(Scene([floor, ceiling], [beam]),

@@ -15,7 +15,10 @@ from photon_bake.engine.dilate import dilate
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import MeshObject
 from photon_bake.engine import unwrap as unwrap_module
-from photon_bake.engine.unwrap import MIN_SIZE, Atlas, unwrap, wait_until_asleep
+from photon_bake.engine.object_map import Atlas
+from photon_bake.engine.settings import UnwrapSettings
+from photon_bake.engine.unwrap import unwrap, wait_until_asleep
+from photon_bake.engine.validation import MIN_RESOLUTION
 
 MATERIAL = {"albedo": 0.5, "emission": 0.0}
 
@@ -68,21 +71,21 @@ def uv_coverage(layout: Atlas) -> np.ndarray:
 def assert_valid(layout: Atlas, mesh: MeshObject) -> None:
     assert layout.uv.shape == (len(mesh.triangles), 3, 2) and layout.uv.dtype == np.float32
     assert layout.uv.min() >= 0.0 and layout.uv.max() <= 1.0
-    assert layout.width >= MIN_SIZE and layout.height >= MIN_SIZE
+    assert layout.width >= MIN_RESOLUTION and layout.height >= MIN_RESOLUTION
 
 
 def test_size_follows_texel_density():
     quad = quad_mesh("quad", (0, 0, 0), 0.5, 0.5, **MATERIAL)                  # 1 m²
-    layout = unwrap(quad, 32, 1024)
+    layout = unwrap(quad, UnwrapSettings(32, 1024))
     assert_valid(layout, quad)
     assert 32 <= layout.width <= 40 and 32 <= layout.height <= 40
-    bigger = unwrap(quad_mesh("quad", (0, 0, 0), 1.0, 1.0, **MATERIAL), 32, 1024)  # 4 m²: twice as wide
+    bigger = unwrap(quad_mesh("quad", (0, 0, 0), 1.0, 1.0, **MATERIAL), UnwrapSettings(32, 1024))  # 4 m²: twice as wide
     assert 64 <= bigger.width <= 72
 
 
 def test_charts_keep_the_texel_density():
     box = box_mesh("box", 0.5, **MATERIAL)
-    layout = unwrap(box, 20, 1024)
+    layout = unwrap(box, UnwrapSettings(20, 1024))
     texels = uv_areas(layout.uv) * layout.width * layout.height / box.triangle_areas()
     np.testing.assert_allclose(texels, 20.0**2, rtol=0.02)                      # per face, in its own order
 
@@ -90,7 +93,7 @@ def test_charts_keep_the_texel_density():
 @pytest.mark.parametrize("resolution", [17, 64, 200])
 def test_forced_resolution_is_exact(resolution):
     sphere = icosphere("sphere", 1.0, 2, resolution=resolution, **MATERIAL)
-    layout = unwrap(sphere, 3, 64)                                            # both ignored when forced
+    layout = unwrap(sphere, UnwrapSettings(3, 64))  # both ignored when forced
     assert (layout.width, layout.height) == (resolution, resolution)
     assert_valid(layout, sphere)
     extent = layout.uv.reshape(-1, 2).max(axis=0) - layout.uv.reshape(-1, 2).min(axis=0)
@@ -99,23 +102,23 @@ def test_forced_resolution_is_exact(resolution):
 
 def test_max_resolution_scales_the_charts_down():
     sphere = icosphere("sphere", 1.0, 2, **MATERIAL)
-    free = unwrap(sphere, 64, 4096)
+    free = unwrap(sphere, UnwrapSettings(64, 4096))
     assert max(free.width, free.height) > 128
-    layout = unwrap(sphere, 64, 128)
+    layout = unwrap(sphere, UnwrapSettings(64, 128))
     assert 100 <= max(layout.width, layout.height) <= 128
     assert_valid(layout, sphere)
 
 
 def test_tiny_objects_get_the_minimum_size():
-    layout = unwrap(quad_mesh("speck", (0, 0, 0), 0.005, 0.005, **MATERIAL), 32, 1024)
-    assert (layout.width, layout.height) == (MIN_SIZE, MIN_SIZE)
+    layout = unwrap(quad_mesh("speck", (0, 0, 0), 0.005, 0.005, **MATERIAL), UnwrapSettings(32, 1024))
+    assert (layout.width, layout.height) == (MIN_RESOLUTION, MIN_RESOLUTION)
 
 
 def test_small_detailed_meshes_keep_every_face():
     tiny = grid_plane("Screw", 0.002, 20, **MATERIAL)                          # faces of 2e-8 m²
-    layout = unwrap(tiny, 16000, 1024)
+    layout = unwrap(tiny, UnwrapSettings(16000, 1024))
     assert (uv_areas(layout.uv) > 0).all()
-    same = unwrap(grid_plane("Screw", 2.0, 20, **MATERIAL), 16, 1024)          # 1000 × larger, 1000 × coarser
+    same = unwrap(grid_plane("Screw", 2.0, 20, **MATERIAL), UnwrapSettings(16, 1024))  # 1000 × larger, 1000 × coarser
     assert (layout.width, layout.height) == (same.width, same.height)
 
 
@@ -123,7 +126,7 @@ def test_small_detailed_meshes_keep_every_face():
                                   grid_plane("plane", 1.0, 6, **MATERIAL)], ids=["sphere", "box", "plane"])
 @pytest.mark.parametrize("texels_per_metre, max_resolution", [(16, 1024), (64, 96)])
 def test_charts_do_not_overlap_and_keep_their_padding(mesh, texels_per_metre, max_resolution):
-    layout = unwrap(mesh, texels_per_metre, max_resolution, padding_texels=2)
+    layout = unwrap(mesh, UnwrapSettings(texels_per_metre, max_resolution, 2))
     assert uv_coverage(layout).max() <= 1.0 + 1e-5                             # no UV overlap at all
     masks = chart_masks(mesh, layout)
     assert (np.sum(masks, axis=0) <= 1).all()                                  # no texel shared by two charts
@@ -138,7 +141,7 @@ def test_degenerate_triangles_get_a_point_inside_a_chart():
     positions = np.vstack([quad.positions, [[0.5, 0.5, 0.0]]])
     triangles = np.vstack([quad.triangles, [[0, 0, 1], [1, 2, 4], [4, 4, 4]]])  # repeated index, collinear, point
     mesh = MeshObject("quad", positions, triangles, **MATERIAL)
-    layout = unwrap(mesh, 32, 1024)
+    layout = unwrap(mesh, UnwrapSettings(32, 1024))
     assert_valid(layout, mesh)
     grid = rasterize(mesh, layout)
     assert grid.area_m2.sum() == pytest.approx(1.0, rel=1e-9)
@@ -155,44 +158,12 @@ def test_degenerate_triangles_get_a_point_inside_a_chart():
 def test_existing_uvs_are_used_and_sized_by_density():
     uv = np.array([[[0, 0], [0.5, 0], [0.5, 0.5]], [[0, 0], [0.5, 0.5], [0, 0.5]]], np.float32)
     quad = quad_mesh("quad", (0, 0, 0), 0.5, 0.5, lightmap_uv=uv, **MATERIAL)  # 1 m² on a quarter of the map
-    layout = unwrap(quad, 32, 1024)
+    layout = unwrap(quad, UnwrapSettings(32, 1024))
     np.testing.assert_array_equal(layout.uv, uv)
     assert (layout.width, layout.height) == (64, 64)
-    assert unwrap(quad, 32, 40).width == 40                                   # clamped to the maximum
+    assert unwrap(quad, UnwrapSettings(32, 40)).width == 40  # clamped to the maximum
     forced = quad_mesh("quad", (0, 0, 0), 0.5, 0.5, lightmap_uv=uv, resolution=100, **MATERIAL)
-    assert (unwrap(forced, 32, 64).width, unwrap(forced, 32, 64).height) == (100, 100)
-
-
-def test_existing_uvs_outside_the_unit_square_are_an_error():
-    uv = np.array([[[0, 0], [1.25, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], np.float32)
-    quad = quad_mesh("Crate.002", (0, 0, 0), 0.5, 0.5, lightmap_uv=uv, **MATERIAL)
-    with pytest.raises(ValueError, match=r"Crate\.002.*outside \[0, 1\].*Pack Islands"):
-        unwrap(quad, 32, 1024)
-    nearly = uv.copy()
-    nearly[0, 1, 0] = 1.0 + 1e-7                                               # float rounding is tolerated
-    layout = unwrap(quad_mesh("Crate.002", (0, 0, 0), 0.5, 0.5, lightmap_uv=nearly, **MATERIAL), 32, 1024)
-    assert layout.uv.max() == 1.0
-
-
-@pytest.mark.parametrize("bad, message", [(np.nan, "NaN or infinite"), (0.5, "zero area")])
-def test_bad_existing_uvs_name_the_object(bad, message):
-    uv = np.full((2, 3, 2), 0.5, np.float32)
-    uv[0, 0, 0] = bad
-    quad = quad_mesh("Floor", (0, 0, 0), 0.5, 0.5, lightmap_uv=uv, **MATERIAL)
-    with pytest.raises(ValueError, match=f"Floor.*{message}"):
-        unwrap(quad, 32, 1024)
-
-
-def test_unusable_meshes_name_the_object():
-    quad = quad_mesh("Lamp", (0, 0, 0), 0.5, 0.5, **MATERIAL)
-    nan = MeshObject("Lamp", np.where([[1], [0], [0], [0]], np.nan, quad.positions), quad.triangles, **MATERIAL)
-    flat = MeshObject("Lamp", [[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]], **MATERIAL)
-    empty = MeshObject("Lamp", quad.positions, np.zeros((0, 3)), **MATERIAL)
-    for mesh, message in ((nan, "NaN"), (flat, "zero surface area"), (empty, "no faces")):
-        with pytest.raises(ValueError, match=f"Lamp.*{message}"):
-            unwrap(mesh, 32, 1024)
-    with pytest.raises(ValueError, match="Lamp.*resolution"):
-        unwrap(quad_mesh("Lamp", (0, 0, 0), 0.5, 0.5, resolution=2, **MATERIAL), 32, 1024)
+    assert (unwrap(forced, UnwrapSettings(32, 64)).width, unwrap(forced, UnwrapSettings(32, 64)).height) == (100, 100)
 
 
 def test_too_many_charts_for_a_forced_size_is_an_error():
@@ -200,7 +171,7 @@ def test_too_many_charts_for_a_forced_size_is_an_error():
     corners = rng.random((300, 3, 3))
     mesh = MeshObject("Debris", corners.reshape(-1, 3), np.arange(900).reshape(-1, 3), resolution=16, **MATERIAL)
     with pytest.raises(ValueError, match="Debris.*charts do not fit"):
-        unwrap(mesh, 32, 1024)
+        unwrap(mesh, UnwrapSettings(32, 1024))
 
 
 def test_xatlas_is_released_only_once_its_threads_sleep(monkeypatch, tmp_path):
@@ -237,5 +208,5 @@ def test_thread_states_are_read_from_the_kernel():
 def test_unwrapping_leaves_no_xatlas_threads_behind():
     before = set(os.listdir("/proc/self/task"))
     for _ in range(3):  # a forced size re-packs several atlases
-        unwrap(icosphere("sphere", 1.0, 2, resolution=64, **MATERIAL), 10, 512)
+        unwrap(icosphere("sphere", 1.0, 2, resolution=64, **MATERIAL), UnwrapSettings(10, 512))
     assert set(os.listdir("/proc/self/task")) - before == set()

@@ -13,9 +13,10 @@ import pytest
 
 from analytic_scenes import box_mesh
 from photon_bake.engine import workers
-from photon_bake.engine.bake import BakeJob, BakeSettings, bake
+from photon_bake.engine.bake import BakeJob, bake
 from photon_bake.engine.errors import BakeCancelled, BakeError, WorkerError
 from photon_bake.engine.scene import PointLight, Scene
+from photon_bake.engine.settings import BakeSettings
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -26,14 +27,14 @@ def small_scene():
 
 
 def test_same_seed_gives_the_same_maps_with_one_and_two_workers():
-    settings = dict(photons=150_000, seed=11, texels_per_metre=8, batch_photons=16384)
+    settings = dict(photons=150_000, seed=11, texels_per_unit=8, batch_photons=16384)
     one = bake(small_scene(), BakeSettings(workers=1, **settings)).lightmaps[0].pixels
     two = bake(small_scene(), BakeSettings(workers=2, **settings)).lightmaps[0].pixels
     np.testing.assert_allclose(one, two, rtol=1e-5, atol=1e-7)
 
 
 def test_different_seeds_give_different_noise():
-    settings = dict(photons=100_000, texels_per_metre=8, workers=1, batch_photons=16384)
+    settings = dict(photons=100_000, texels_per_unit=8, workers=1, batch_photons=16384)
     a = bake(small_scene(), BakeSettings(seed=1, **settings)).lightmaps[0]
     b = bake(small_scene(), BakeSettings(seed=2, **settings)).lightmaps[0]
     assert np.abs(a.pixels - b.pixels)[a.covered].max() > 0
@@ -46,14 +47,14 @@ def test_different_seeds_give_different_noise():
 def test_a_failing_worker_becomes_a_clear_error(monkeypatch):
     monkeypatch.setattr(workers, "_BOOT", "import sys; sys.stderr.write('disk on fire\\n'); sys.exit(3)")
     with pytest.raises(WorkerError, match=r"exit code 3:\ndisk on fire"):
-        bake(small_scene(), BakeSettings(photons=10_000, workers=2, texels_per_metre=4))
+        bake(small_scene(), BakeSettings(photons=10_000, workers=2, texels_per_unit=4))
 
 
 def test_a_worker_killed_mid_bake_becomes_an_error_not_a_hang(monkeypatch):
     monkeypatch.setattr(workers, "_BOOT", "import os, signal; os.kill(os.getpid(), signal.SIGKILL)")
     started = time.monotonic()
     with pytest.raises(WorkerError, match="exit code -9"):
-        bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_metre=4))
+        bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_unit=4))
     assert time.monotonic() - started < 30
 
 
@@ -73,7 +74,7 @@ def test_a_worker_that_finished_but_does_not_exit_is_stopped(monkeypatch, tmp_pa
 
 
 def test_cancel_stops_the_workers_promptly():
-    job = BakeJob(small_scene(), BakeSettings(photons=50_000_000, workers=2, texels_per_metre=4,
+    job = BakeJob(small_scene(), BakeSettings(photons=50_000_000, workers=2, texels_per_unit=4,
                                              batch_photons=16384))
     job.start()
     deadline = time.monotonic() + 60
@@ -88,8 +89,8 @@ def test_cancel_stops_the_workers_promptly():
 
 
 def test_engine_imports_no_bpy():
-    code = ("import sys; import photon_bake.engine.bake, photon_bake.engine.worker, photon_bake.engine.cornell_box;"
-            "assert 'bpy' not in sys.modules, 'bpy was imported'")
+    modules = ", ".join(f"photon_bake.engine.{p.stem}" for p in (REPO / "photon_bake" / "engine").glob("*.py"))
+    code = f"import sys; import {modules}; assert 'bpy' not in sys.modules, 'bpy was imported'"
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)
     offenders = [p.name for p in (REPO / "photon_bake" / "engine").glob("*.py")
                  if any(line.strip().startswith(("import bpy", "from bpy")) for line in p.read_text().splitlines())]
@@ -99,8 +100,8 @@ def test_engine_imports_no_bpy():
 def test_a_crash_while_unwrapping_names_the_object(monkeypatch):
     """xatlas can segfault on some meshes; the error must say which object and what to do."""
     boot = ("import sys, json, os, signal; args = sys.argv[2:]; "
-            "print(json.dumps({'start': int(args[3].split(',')[0])}), flush=True) if args[0] == 'layout' else None; "
+            "print(json.dumps({'start': int(args[3].split(',')[0])}), flush=True) if args[0] == 'unwrap' else None; "
             "os.kill(os.getpid(), signal.SIGSEGV)")
     monkeypatch.setattr(workers, "_BOOT", boot)
     with pytest.raises(BakeError, match=r"Unwrapping object 'box' crashed xatlas .*Unwrap = Existing"):
-        bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_metre=4))
+        bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_unit=4))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .scene import MeshObject, Scene
+from photon_bake.engine.scene import MeshObject, Scene
 
 # name -> list of quads (4 corners each, millimetres, Cornell axes)
 QUADS_MM = {

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+TOOLS = Path(__file__).resolve().parent
 
 
 def parse(argv):
@@ -48,7 +49,10 @@ def build_cornell_box():
     import bpy
 
     from photon_bake.blender import compat
-    from photon_bake.engine import cornell_box as cb
+
+    if str(TOOLS) not in sys.path:
+        sys.path.insert(0, str(TOOLS))
+    import cornell_box as cb
 
     scene = bpy.context.scene
     for name in cb.QUADS_MM:

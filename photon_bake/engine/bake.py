@@ -6,7 +6,6 @@ a background thread for Blender's modal operator. Tracing happens in worker proc
 
 from __future__ import annotations
 
-import os
 import tempfile
 import threading
 import time
@@ -16,39 +15,21 @@ from typing import Callable
 import numpy as np
 
 from .dilate import dilate
-from .errors import BakeCancelled, BakeError
-from .lights import LightSources
-from .normalize import paper_lightmaps, physical_lightmaps
+from .errors import BakeCancelled
+from .estimators import estimator
+from .memory import check_memory
+from .object_map import ObjectMap
+from .plan import TracePlan, TraceRules
 from .scene import Scene
-from .tracer import METHODS, SURVIVAL_RULES, TracePlan, TraceRules
-from .workers import default_worker_count, job_folder_parent, layout_in_workers, trace_in_workers
-
-# float64 flux per worker and for the merge, areas, coverage, output and dilation copies: bytes per texel
-_BYTES_PER_TEXEL = 24 * 3 + 8 + 1 + 12 * 3
-MAX_RESOLUTION_LIMIT = 16384
+from .settings import BakeSettings
+from .validation import validate
+from .workers import default_worker_count, job_folder_parent, trace_in_workers, unwrap_in_workers
 
 
-@dataclass
-class BakeSettings:
-    """What to bake and how. Units: ``texels_per_metre`` texels per metre of surface; ``max_resolution`` and
-    ``padding_texels`` texels."""
-
-    photons: int = 2_000_000
-    seed: int = 0
-    workers: int = 0  # 0: all cores
-    texels_per_metre: float = 20.0
-    max_resolution: int = 1024
-    method: str = "PHYSICAL"  # or "PAPER"
-    max_bounces: int = 64
-    survival: str = "AUTO"  # roulette rule: "MAX" or "MEAN" of the photon's colour; AUTO: MAX, or MEAN for PAPER
-    padding_texels: int = 2
-    batch_photons: int = 262144
-
-
-@dataclass
+@dataclass(frozen=True)
 class Lightmap:
     """One object's baked map. ``uv``: (T, 3, 2) float32 per-corner UVs in [0, 1] in the object's triangle order.
-    ``pixels``: (H, W, 3) float32, row 0 = bottom; PHYSICAL: E/π in W/(m²·sr), PAPER: normalized to 1.
+    ``pixels``: (H, W, 3) float32, row 0 = bottom, in the estimator's ``map_unit`` (PHYSICAL: E/π in W/(m²·sr)).
     ``covered``: (H, W) bool texels with surface; ``texel_area_m2``: (H, W) world area per texel."""
 
     name: str
@@ -72,56 +53,14 @@ class BakeStats:
     workers: int = 0
 
 
-@dataclass
+@dataclass(frozen=True)
 class BakeResult:
     lightmaps: list[Lightmap]
     stats: BakeStats
 
 
-def validate(scene: Scene, settings: BakeSettings) -> None:
-    """Raise ``BakeError`` with a specific message for input the bake cannot handle."""
-    if settings.method not in METHODS:
-        raise BakeError(f"Unknown method {settings.method!r}: use one of {', '.join(METHODS)}.")
-    if settings.survival not in SURVIVAL_RULES:
-        raise BakeError(f"Unknown survival rule {settings.survival!r}: use one of {', '.join(SURVIVAL_RULES)}.")
-    if settings.photons < 1:
-        raise BakeError("The photon count must be at least 1.")
-    if not 4 <= settings.max_resolution <= MAX_RESOLUTION_LIMIT:
-        raise BakeError(f"Maximum resolution {settings.max_resolution} is outside 4–{MAX_RESOLUTION_LIMIT}.")
-    if not settings.texels_per_metre > 0:
-        raise BakeError("Texels per metre must be positive.")
-    if not scene.objects:
-        raise BakeError("There are no mesh objects to bake.")
-    if not any(o.bake for o in scene.objects):
-        raise BakeError("No object is included in the bake: include at least one mesh.")
-    for obj in scene.objects:
-        if len(obj.triangles) == 0:
-            raise BakeError(f"Object '{obj.name}' has no faces: remove it from the bake or give it geometry.")
-        if not np.isfinite(obj.positions).all():
-            raise BakeError(f"Object '{obj.name}' has vertices with NaN or infinite coordinates: fix or delete them.")
-        if obj.triangles.min() < 0 or obj.triangles.max() >= len(obj.positions):
-            raise BakeError(f"Object '{obj.name}' has triangles that index missing vertices.")
-        if not (np.isfinite(obj.albedo).all() and np.isfinite(obj.emission).all()):
-            raise BakeError(f"Object '{obj.name}' has a material with NaN or infinite colour values.")
-        if obj.bake and obj.resolution > MAX_RESOLUTION_LIMIT:
-            raise BakeError(f"Object '{obj.name}': resolution {obj.resolution} exceeds {MAX_RESOLUTION_LIMIT}; "
-                            "choose a smaller lightmap resolution.")
-        if obj.unwrap_like is not None:
-            other = scene.objects[obj.unwrap_like] if 0 <= obj.unwrap_like < len(scene.objects) else None
-            if (other is None or other is obj or not other.bake or other.unwrap_like is not None
-                    or len(other.triangles) != len(obj.triangles)):
-                raise BakeError(f"Object '{obj.name}' is to reuse the unwrap of object {obj.unwrap_like}, which is "
-                                "not a baked object with the same triangles that unwraps on its own.")
-        if obj.bake and obj.triangle_areas().sum() <= 0:
-            raise BakeError(f"Object '{obj.name}' has zero surface area: every face is degenerate.")
-    try:
-        LightSources.from_scene(scene).emitters(1e-6)
-    except ValueError:
-        raise BakeError("The scene emits no light: add a light, an emissive material or a world colour.") from None
-
-
-def _layout_objects(scene: Scene, baked: list[int]) -> list:
-    """The baked objects for the layout pass, ``unwrap_like`` renumbered to positions in that list."""
+def _unwrap_objects(scene: Scene, baked: list[int]) -> list:
+    """The baked objects for the unwrap pass, ``unwrap_like`` renumbered to positions in that list."""
     position = {i: k for k, i in enumerate(baked)}
     out = []
     for i in baked:
@@ -131,28 +70,9 @@ def _layout_objects(scene: Scene, baked: list[int]) -> list:
     return out
 
 
-def available_memory_bytes() -> int | None:
-    """Memory the bake can still use: Linux's MemAvailable (free memory plus reclaimable caches), else the free
-    physical pages; None where neither is known."""
-    try:
-        with open("/proc/meminfo") as meminfo:
-            for line in meminfo:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def _check_memory(texels: int, workers: int) -> None:
-    need = texels * (_BYTES_PER_TEXEL + 24 * workers)
-    available = available_memory_bytes()
-    if available is not None and need > 0.8 * available:
-        raise BakeError(f"The lightmaps need {texels:,} texels (about {need / 2**30:.1f} GiB), more memory than is "
-                        f"free ({available / 2**30:.1f} GiB): lower texels per metre or the maximum resolution.")
+def _largest(scene: Scene, maps: dict[int, ObjectMap]) -> str:
+    i = max(maps, key=lambda k: maps[k].grid.width * maps[k].grid.height)
+    return f"object '{scene.objects[i].name}' at {maps[i].grid.width}×{maps[i].grid.height} texels"
 
 
 class _Progress:
@@ -178,6 +98,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     validate(scene, settings)
     bar = _Progress(progress, cancel)
     workers = settings.workers or default_worker_count()
+    method = estimator(settings.method, settings.survival)
     seconds = {}
 
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
@@ -186,25 +107,19 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         start = time.perf_counter()
         bar.report(0.0, "Unwrapping")
 
-        def laid_out(done: int, total: int) -> None:
+        def unwrapped(done: int, total: int) -> None:
             bar.report(0.1 * done / total, f"Unwrapped {done} of {total} objects")
 
-        options = {"texels_per_metre": settings.texels_per_metre, "max_resolution": settings.max_resolution,
-                   "padding_texels": settings.padding_texels}
-        layouts = layout_in_workers(_layout_objects(scene, baked), options, workers, job_dir, laid_out,
-                                    bar.cancel)
-        atlases = {i: atlas for i, (atlas, _) in zip(baked, layouts)}
-        grids = {i: grid for i, (_, grid) in zip(baked, layouts)}
+        maps = dict(zip(baked, unwrap_in_workers(_unwrap_objects(scene, baked), settings.unwrap, workers, job_dir,
+                                                 unwrapped, bar.cancel)))
         seconds["unwrap"] = time.perf_counter() - start
-        texels = sum(a.width * a.height for a in atlases.values())
-        _check_memory(texels, workers)
+        texels = sum(m.grid.width * m.grid.height for m in maps.values())
+        check_memory(texels, workers, _largest(scene, maps))
 
         # -- trace: photons in worker processes -------------------------------------------------------------
         start = time.perf_counter()
-        rules = TraceRules(settings.method, settings.survival, settings.max_bounces, settings.seed,
-                           settings.batch_photons)
-        plan = TracePlan.build(scene, [(atlases[i], grids[i]) if i in grids else None
-                                       for i in range(len(scene.objects))], rules)
+        plan = TracePlan.build(scene, [maps.get(i) for i in range(len(scene.objects))],
+                               TraceRules.from_settings(settings))
         bar.report(0.1, "Tracing photons")
 
         def traced(done: int, total: int) -> None:
@@ -213,19 +128,15 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         tally = trace_in_workers(plan, settings.photons, workers, job_dir, traced, bar.cancel)
         seconds["trace"] = time.perf_counter() - start
 
-    # -- normalize: flux → E/π (physical) or the paper's per-channel scaling ------------------------------------
+    # -- normalize: summed deposits → the estimator's map values -------------------------------------------------
     start = time.perf_counter()
     bar.report(0.95, "Normalizing")
-    fluxes, offset = [], 0
+    fluxes, first = [], 0
     for i in baked:
-        size = grids[i].width * grids[i].height
-        fluxes.append(tally.flux[offset:offset + size])
-        offset += size
-    areas = [grids[i].area_m2 for i in baked]
-    if settings.method == "PAPER":
-        values = paper_lightmaps(fluxes, areas)
-    else:
-        values = physical_lightmaps(fluxes, areas, tally.photons)
+        size = maps[i].grid.width * maps[i].grid.height
+        fluxes.append(tally.flux[first:first + size])
+        first += size
+    values = method.lightmaps(fluxes, [maps[i].grid.area_m2 for i in baked], tally.photons)
     seconds["normalize"] = time.perf_counter() - start
 
     # -- dilate: fill chart padding so bilinear lookups never see black ------------------------------------------
@@ -233,9 +144,9 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     bar.report(0.98, "Dilating")
     lightmaps = []
     for i, value in zip(baked, values):
-        grid = grids[i]
-        pixels = dilate(value, grid.covered, max(settings.padding_texels, 1))
-        lightmaps.append(Lightmap(scene.objects[i].name, grid.width, grid.height, atlases[i].uv, pixels,
+        atlas, grid = maps[i].atlas, maps[i].grid
+        pixels = dilate(value, grid.covered, max(settings.padding, 1))
+        lightmaps.append(Lightmap(scene.objects[i].name, grid.width, grid.height, atlas.uv, pixels,
                                   grid.covered, grid.area_m2))
     seconds["dilate"] = time.perf_counter() - start
     bar.report(1.0, "Done")

@@ -16,13 +16,12 @@ texel x = floor(u·W), y = floor(v·H); flat index y·W + x.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
 from .scene import MeshObject
-from .unwrap import Atlas
+from .object_map import Atlas, TexelGrid
 
 ROWS_PER_CHUNK = 1 << 16
 """(triangle, texel row) pairs scanned at once (~ 1 kB each)."""
@@ -35,25 +34,6 @@ FILL_PER_BATCH = 1 << 19
 
 MIN_PIECES_TEXEL2 = 1e-12
 """A triangle whose UV pieces add up to less than this many texels² puts its whole area into one texel."""
-
-
-@dataclass
-class TexelGrid:
-    """Per-texel surface areas of one object's lightmap.
-
-    ``area_m2``: (H, W) float64 world-space area of the surface inside each texel, m².
-    ``covered``: (H, W) bool, ``area_m2 > 0``.
-    ``fallback_texel``: (T,) int32 flat index (y·W + x) of a texel each triangle covers: one holding its largest
-    UV piece, or, for a triangle of (almost) zero UV area, the texel of its UV centroid, which then holds its whole
-    area. It is covered for every triangle of positive world area; a triangle of zero world area (which receives
-    no photons) gets the texel of its UV centroid, covered or not.
-    """
-
-    width: int
-    height: int
-    area_m2: np.ndarray
-    covered: np.ndarray
-    fallback_texel: np.ndarray
 
 
 class _Strips(NamedTuple):

@@ -17,7 +17,17 @@ def _vec3(value) -> np.ndarray:
     return np.asarray(value, dtype=np.float64).reshape(3)
 
 
-@dataclass
+def _unit(value) -> np.ndarray:
+    v = _vec3(value)
+    return v / np.linalg.norm(v)
+
+
+def _set(record, name: str, value) -> None:
+    """Store the normalised form of a field of a frozen record while it is being built."""
+    object.__setattr__(record, name, value)
+
+
+@dataclass(frozen=True)
 class MeshObject:
     """One object's triangles in world space with per-triangle material values.
 
@@ -49,14 +59,15 @@ class MeshObject:
     unwrap_like: int | None = None
 
     def __post_init__(self):
-        self.positions = np.ascontiguousarray(self.positions, dtype=np.float32).reshape(-1, 3)
-        self.triangles = np.ascontiguousarray(self.triangles, dtype=np.int32).reshape(-1, 3)
+        _set(self, "positions", np.ascontiguousarray(self.positions, dtype=np.float32).reshape(-1, 3))
+        _set(self, "triangles", np.ascontiguousarray(self.triangles, dtype=np.int32).reshape(-1, 3))
         n = len(self.triangles)
-        self.albedo = np.ascontiguousarray(np.broadcast_to(self.albedo, (n, 3)), dtype=np.float32)
-        self.emission = np.ascontiguousarray(np.broadcast_to(self.emission, (n, 3)), dtype=np.float32)
-        self.emission_two_sided = np.ascontiguousarray(np.broadcast_to(self.emission_two_sided, (n,)), dtype=bool)
+        _set(self, "albedo", np.ascontiguousarray(np.broadcast_to(self.albedo, (n, 3)), dtype=np.float32))
+        _set(self, "emission", np.ascontiguousarray(np.broadcast_to(self.emission, (n, 3)), dtype=np.float32))
+        _set(self, "emission_two_sided",
+             np.ascontiguousarray(np.broadcast_to(self.emission_two_sided, (n,)), dtype=bool))
         if self.lightmap_uv is not None:
-            self.lightmap_uv = np.ascontiguousarray(self.lightmap_uv, dtype=np.float32).reshape(n, 3, 2)
+            _set(self, "lightmap_uv", np.ascontiguousarray(self.lightmap_uv, dtype=np.float32).reshape(n, 3, 2))
 
     @property
     def corners(self) -> np.ndarray:
@@ -69,7 +80,7 @@ class MeshObject:
         return 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
 
 
-@dataclass
+@dataclass(frozen=True)
 class PointLight:
     """Omnidirectional light: radiant intensity I = power_w · colour / (4π) W/sr (Cycles' convention).
 
@@ -82,11 +93,11 @@ class PointLight:
     radius_m: float = 0.0
 
     def __post_init__(self):
-        self.position = _vec3(self.position)
-        self.color = _vec3(self.color)
+        _set(self, "position", _vec3(self.position))
+        _set(self, "color", _vec3(self.color))
 
 
-@dataclass
+@dataclass(frozen=True)
 class SpotLight:
     """A point light masked to a cone: the point's intensity P·colour/(4π) W/sr inside the cone, times Blender's
     smoothstep blend towards the edge, with no extra cosine (Cycles 4.x).
@@ -104,16 +115,15 @@ class SpotLight:
     radius_m: float = 0.0
 
     def __post_init__(self):
-        self.position = _vec3(self.position)
-        self.direction = _vec3(self.direction)
-        self.direction /= np.linalg.norm(self.direction)
-        self.color = _vec3(self.color)
+        _set(self, "position", _vec3(self.position))
+        _set(self, "direction", _unit(self.direction))
+        _set(self, "color", _vec3(self.color))
 
 
 AREA_SHAPES = ("SQUARE", "RECTANGLE", "DISK", "ELLIPSE")
 
 
-@dataclass
+@dataclass(frozen=True)
 class AreaLight:
     """One-sided Lambertian emitter of total flux power_w · colour W, radiance L = P·colour/(π·A) W/(m²·sr).
 
@@ -133,14 +143,14 @@ class AreaLight:
     color: np.ndarray = field(default_factory=lambda: np.ones(3))
 
     def __post_init__(self):
-        self.position = _vec3(self.position)
-        self.axis_x = _vec3(self.axis_x) / np.linalg.norm(self.axis_x)
-        self.axis_y = _vec3(self.axis_y) / np.linalg.norm(self.axis_y)
-        self.color = _vec3(self.color)
+        _set(self, "position", _vec3(self.position))
+        _set(self, "axis_x", _unit(self.axis_x))
+        _set(self, "axis_y", _unit(self.axis_y))
+        _set(self, "color", _vec3(self.color))
         if self.shape not in AREA_SHAPES:
             raise ValueError(f"area light shape must be one of {AREA_SHAPES}, not {self.shape!r}")
         if self.shape in ("SQUARE", "DISK"):
-            self.size_y_m = self.size_x_m
+            _set(self, "size_y_m", self.size_x_m)
 
     @property
     def normal(self) -> np.ndarray:
@@ -154,7 +164,7 @@ class AreaLight:
         return a * np.pi / 4.0 if self.shape in ("DISK", "ELLIPSE") else a
 
 
-@dataclass
+@dataclass(frozen=True)
 class SunLight:
     """Distant light: irradiance ``irradiance_w_m2`` · colour W/m² on a surface facing it (Blender's strength).
 
@@ -168,12 +178,11 @@ class SunLight:
     angle_rad: float = 0.0
 
     def __post_init__(self):
-        self.direction = _vec3(self.direction)
-        self.direction /= np.linalg.norm(self.direction)
-        self.color = _vec3(self.color)
+        _set(self, "direction", _unit(self.direction))
+        _set(self, "color", _vec3(self.color))
 
 
-@dataclass
+@dataclass(frozen=True)
 class Scene:
     """Everything the bake needs: objects, lights, and a uniform world background of ``world_radiance``
     W/(m²·sr) (RGB; zero for none). Emissive triangles in the objects are light sources too."""
@@ -183,4 +192,13 @@ class Scene:
     world_radiance: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self):
-        self.world_radiance = _vec3(self.world_radiance)
+        _set(self, "objects", list(self.objects))
+        _set(self, "lights", list(self.lights))
+        _set(self, "world_radiance", _vec3(self.world_radiance))
+
+    def emits_light(self) -> bool:
+        """Whether anything emits: a light with power, an emissive triangle or a world colour."""
+        lights = any(float(getattr(light, "power_w", getattr(light, "irradiance_w_m2", 0.0))) > 0
+                     and float(np.max(light.color)) > 0 for light in self.lights)
+        emissive = any(float(o.emission.max(initial=0.0)) > 0 for o in self.objects)
+        return lights or emissive or float(self.world_radiance.max()) > 0

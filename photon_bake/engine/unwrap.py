@@ -3,9 +3,9 @@
 xatlas's own "fit this resolution" estimate is far off (a 128² request can give 170 × 144), so sizes are met here:
 the charts are computed once from the mesh (the slow part, ~1 min for 150 k triangles), then, when the atlas must
 fit a size, only the resulting UV charts are re-packed by xatlas at smaller or larger scales (fast), keeping
-``padding_texels`` of gutter exact in the final texels.
+``padding`` of gutter exact in the final texels.
 
-Each chart's texels grown by ``padding_texels`` rings never reach another chart, so ``dilate`` with that radius
+Each chart's texels grown by ``padding`` rings never reach another chart, so ``dilate`` with that radius
 fills gutters without bleeding. xatlas ignores faces below an absolute area, so it is handed the mesh in units of
 its median triangle. Triangles it still leaves out of every chart (zero area) get all three UVs at the UV centroid
 of a charted neighbour (a triangle sharing a vertex, else any charted one): they carry no area, and any lookup
@@ -21,19 +21,15 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 import xatlas
 
+from .object_map import Atlas
 from .scene import MeshObject
-
-MIN_SIZE = 4
-"""Smallest lightmap width or height in texels."""
-
-UV_TOLERANCE = 1e-6
-"""How far user UVs may stray outside [0, 1] (float rounding) before they are an error; within it they are clamped."""
+from .settings import UnwrapSettings
+from .validation import MIN_RESOLUTION
 
 FIT_TRIES = 8
 """How many re-packs may be tried to fit the charts into a size."""
@@ -42,67 +38,26 @@ _FILLED_ENOUGH = 0.95
 _NO_CHART = 0xFFFFFFFF
 
 
-@dataclass
-class Atlas:
-    """One object's lightmap layout: ``width`` × ``height`` texels and ``uv`` (T, 3, 2) float32 per-corner UVs in
-    [0, 1] (V up: v = 0 is the bottom row, row 0 of the [y, x] arrays)."""
+def unwrap(mesh: MeshObject, settings: UnwrapSettings) -> Atlas:
+    """Lay out ``mesh``'s lightmap (the mesh and settings passed ``validation``).
 
-    width: int
-    height: int
-    uv: np.ndarray
+    With ``mesh.lightmap_uv`` the user's UVs are used as they are (clamped to [0, 1]), on a square map of
+    ``mesh.resolution`` texels, or (resolution 0) of the size that gives ``texels_per_unit`` on average, clamped to
+    [MIN_RESOLUTION, max_resolution]. Otherwise xatlas unwraps the mesh with ``padding`` texels of gutter round
+    each chart: at ``texels_per_unit`` (width ≠ height allowed), scaled down to fit ``max_resolution`` ×
+    ``max_resolution`` when larger, or exactly ``mesh.resolution`` × ``mesh.resolution`` when that is set (it
+    overrides max_resolution).
 
-
-def unwrap(mesh: MeshObject, texels_per_metre: float, max_resolution: int, padding_texels: int = 2) -> Atlas:
-    """Lay out ``mesh``'s lightmap.
-
-    With ``mesh.lightmap_uv`` the user's UVs are used as they are, on a square map of ``mesh.resolution`` texels,
-    or (resolution 0) of the size that gives ``texels_per_metre`` on average, clamped to [MIN_SIZE, max_resolution].
-    Otherwise xatlas unwraps the mesh with ``padding_texels`` of gutter round each chart: at
-    ``texels_per_metre`` (width ≠ height allowed), scaled down to fit ``max_resolution`` × ``max_resolution`` when
-    larger, or exactly ``mesh.resolution`` × ``mesh.resolution`` when that is set (it overrides max_resolution).
-
-    Raises ValueError, naming the object, for unusable input: no faces, NaN/infinite positions, zero total area,
-    bad UVs, or charts that cannot fit the requested size.
+    Raises ValueError, naming the object, when user UVs have zero area or the charts cannot fit the size.
     """
-    _check_input(mesh, texels_per_metre, max_resolution, padding_texels)
     if mesh.lightmap_uv is not None:
-        return _existing_uv(mesh, texels_per_metre, max_resolution)
-    return _xatlas_unwrap(mesh, texels_per_metre, max_resolution, padding_texels)
+        return _existing_uv(mesh, settings.texels_per_unit, settings.max_resolution)
+    return _xatlas_unwrap(mesh, settings.texels_per_unit, settings.max_resolution, settings.padding)
 
 
-def _check_input(mesh: MeshObject, texels_per_metre: float, max_resolution: int, padding_texels: int) -> None:
-    name = mesh.name
-    if not (math.isfinite(texels_per_metre) and texels_per_metre > 0):
-        raise ValueError(f"Object '{name}': texels per metre must be positive, not {texels_per_metre}.")
-    if max_resolution < MIN_SIZE:
-        raise ValueError(f"Object '{name}': the maximum resolution must be at least {MIN_SIZE}, not {max_resolution}.")
-    if padding_texels < 0:
-        raise ValueError(f"Object '{name}': padding must be zero or more texels, not {padding_texels}.")
-    if 0 < mesh.resolution < MIN_SIZE or mesh.resolution < 0:
-        raise ValueError(f"Object '{name}': lightmap resolution {mesh.resolution} is too small; use 0 (automatic) "
-                         f"or at least {MIN_SIZE}.")
-    if len(mesh.triangles) == 0:
-        raise ValueError(f"Object '{name}' has no faces: remove it from the bake or give it geometry.")
-    if mesh.triangles.min() < 0 or mesh.triangles.max() >= len(mesh.positions):
-        raise ValueError(f"Object '{name}' has triangles that index missing vertices.")
-    if not np.isfinite(mesh.positions).all():
-        raise ValueError(f"Object '{name}' has vertices with NaN or infinite coordinates: fix or delete them.")
-    if not mesh.triangle_areas().sum() > 0:
-        raise ValueError(f"Object '{name}' has zero surface area: every face is degenerate.")
-
-
-def _existing_uv(mesh: MeshObject, texels_per_metre: float, max_resolution: int) -> Atlas:
-    """The user's UV layer, validated, on a square map."""
-    uv = mesh.lightmap_uv
-    if not np.isfinite(uv).all():
-        raise ValueError(f"Object '{mesh.name}': its lightmap UV layer has NaN or infinite coordinates; fix the UV "
-                         "map or let photon_bake unwrap the object.")
-    lo, hi = uv.reshape(-1, 2).min(axis=0), uv.reshape(-1, 2).max(axis=0)
-    if lo.min() < -UV_TOLERANCE or hi.max() > 1 + UV_TOLERANCE:
-        raise ValueError(f"Object '{mesh.name}': its lightmap UVs reach outside [0, 1] (u {lo[0]:.4g} to {hi[0]:.4g}, "
-                         f"v {lo[1]:.4g} to {hi[1]:.4g}); pack the UV islands into the unit square "
-                         "(UV > Pack Islands) or let photon_bake unwrap the object.")
-    uv = np.clip(uv, 0.0, 1.0).astype(np.float32)
+def _existing_uv(mesh: MeshObject, texels_per_unit: float, max_resolution: int) -> Atlas:
+    """The user's UV layer on a square map."""
+    uv = np.clip(mesh.lightmap_uv, 0.0, 1.0).astype(np.float32)
     size = mesh.resolution
     if size == 0:
         d = uv.astype(np.float64)
@@ -111,19 +66,19 @@ def _existing_uv(mesh: MeshObject, texels_per_metre: float, max_resolution: int)
         if uv_area <= 0:
             raise ValueError(f"Object '{mesh.name}': its lightmap UVs have zero area (every face is collapsed to a "
                              "point or line); unwrap the UV map or let photon_bake unwrap the object.")
-        density = math.sqrt(mesh.triangle_areas().sum() / uv_area) * texels_per_metre
-        size = int(np.clip(math.ceil(density), MIN_SIZE, max_resolution))
+        density = math.sqrt(mesh.triangle_areas().sum() / uv_area) * texels_per_unit
+        size = int(np.clip(math.ceil(density), MIN_RESOLUTION, max_resolution))
     return Atlas(size, size, uv)
 
 
-def _xatlas_unwrap(mesh: MeshObject, texels_per_metre: float, max_resolution: int, padding: int) -> Atlas:
+def _xatlas_unwrap(mesh: MeshObject, texels_per_unit: float, max_resolution: int, padding: int) -> Atlas:
     """xatlas charts, packed at the texel density or fitted to a size (see ``unwrap``)."""
     areas = mesh.triangle_areas()
     side_m = math.sqrt(areas.sum())
     forced = mesh.resolution
     # Chart layout does not depend on the scale, so the first pack uses a scale near the final one: this keeps
     # xatlas from packing a huge atlas that is then scaled down anyway.
-    scale = forced / side_m if forced else min(texels_per_metre, max_resolution / side_m)
+    scale = forced / side_m if forced else min(texels_per_unit, max_resolution / side_m)
     # xatlas drops faces below an absolute area (~1e-7 units²), so it gets the mesh in units of a typical triangle.
     unit_m = math.sqrt(np.median(areas[areas > 0]))
     centred = (mesh.positions - mesh.positions.mean(axis=0, dtype=np.float64)) / unit_m
@@ -132,12 +87,12 @@ def _xatlas_unwrap(mesh: MeshObject, texels_per_metre: float, max_resolution: in
         lambda atlas: atlas.add_mesh(positions, triangles), _pack_options(scale * unit_m, padding), mesh.triangles,
         mesh.name)
 
-    target = forced or (max_resolution if scale < texels_per_metre or max(width, height) > max_resolution else 0)
+    target = forced or (max_resolution if scale < texels_per_unit or max(width, height) > max_resolution else 0)
     if target:
         vertex_uv, faces, charted, width, height = _fit(vertex_uv * (width, height), faces, target, padding,
                                                         mesh.name, charts)
     uv = _place_uncharted(vertex_uv[faces], charted, mesh.triangles, mesh.name)
-    size = (forced, forced) if forced else (max(width, MIN_SIZE), max(height, MIN_SIZE))
+    size = (forced, forced) if forced else (max(width, MIN_RESOLUTION), max(height, MIN_RESOLUTION))
     uv *= (width / size[0], height / size[1])                # same texel grid, in a larger map
     return Atlas(size[0], size[1], np.clip(uv, 0.0, 1.0).astype(np.float32))
 
@@ -158,9 +113,8 @@ def _run_xatlas(add_mesh: Callable[[xatlas.Atlas], None], options: xatlas.PackOp
 
     xatlas 0.0.11's task scheduler can deadlock when an atlas is destroyed: the destructor wakes each task
     thread without holding that thread's mutex, so a thread caught between checking its wake-up flag and
-    falling asleep misses the call, and the destructor waits for it forever (a bake once hung so, in a layout
-    worker). A thread that is already asleep does get the call, so the atlas is released only once every
-    thread it started sleeps."""
+    falling asleep misses the call, and the destructor waits for it forever. A thread that is already asleep
+    does get the call, so the atlas is released only once every thread it started sleeps."""
     threads_before = _thread_ids()
     atlas = xatlas.Atlas()  # starts the scheduler's task threads
     threads = _thread_ids() - threads_before

@@ -2,8 +2,8 @@
 
 Started by ``workers`` as ``python -I -c <boot> <paths> TASK ARGS...``:
 
-* ``layout meshes.npz OUT_DIR i,j,...``: unwrap and rasterize objects i, j, ... (``layout_meshes`` wrote the
-  file), writing ``OUT_DIR/layout_<i>.npz`` each;
+* ``unwrap meshes.npz OUT_DIR i,j,...``: unwrap and rasterize objects i, j, ... (``unwrap_job.save_meshes``
+  wrote the file), writing ``OUT_DIR/map_<i>.npz`` each;
 * ``trace plan.npz tally.npy PHOTONS``: trace the batches of a saved ``TracePlan`` whose indices arrive on stdin,
   one per line, until stdin closes; then write the tally.
 
@@ -19,45 +19,48 @@ import os
 import sys
 import traceback
 
-from .layout import load_meshes, save_layout
-from .tracer import FluxTally, PhotonTracer, TracePlan, batch_sizes
+from .plan import TracePlan, batch_sizes
+from .tally import FluxTally
+from .unwrap_job import load_meshes, save_object_map
 
 
 def _indices(text: str) -> list[int]:
     return [int(i) for i in text.split(",") if i]
 
 
-def layout_task(meshes_path: str, out_dir: str, objects: str) -> None:
+def unwrap_task(meshes_path: str, out_dir: str, objects: str) -> None:
     """Unwrap objects i, j, ... and lay out the objects that reuse their unwraps (``unwrap_like``) too."""
+    from .object_map import Atlas, ObjectMap
     from .rasterize import rasterize
-    from .unwrap import Atlas, unwrap
+    from .unwrap import unwrap
 
-    meshes, options = load_meshes(meshes_path)
+    meshes, settings = load_meshes(meshes_path)
     for i in _indices(objects):
         print(json.dumps({"start": i}), flush=True)
         try:
-            atlas = unwrap(meshes[i], options["texels_per_metre"], options["max_resolution"],
-                           options["padding_texels"])
+            atlas = unwrap(meshes[i], settings)
         except ValueError as error:  # bad input: the message is for the user
             print(json.dumps({"object": i, "error": str(error)}), flush=True)
             return
-        save_layout(f"{out_dir}/layout_{i}.npz", atlas, rasterize(meshes[i], atlas))
+        save_object_map(f"{out_dir}/map_{i}.npz", ObjectMap(atlas, rasterize(meshes[i], atlas)))
         print(json.dumps({"object": i}), flush=True)
         for j, mesh in enumerate(meshes):
             if mesh.unwrap_like == i:
                 size = (mesh.resolution, mesh.resolution) if mesh.resolution else (atlas.width, atlas.height)
                 shared = Atlas(*size, atlas.uv)
-                save_layout(f"{out_dir}/layout_{j}.npz", shared, rasterize(mesh, shared))
+                save_object_map(f"{out_dir}/map_{j}.npz", ObjectMap(shared, rasterize(mesh, shared)))
                 print(json.dumps({"object": j}), flush=True)
 
 
 def trace_task(plan_path: str, tally_path: str, photons: str) -> None:
     """Trace the batches named on stdin (the parent hands them out as workers finish their previous ones, so a
     slower core gets fewer) and write the sum of their tallies."""
+    from .transport import PhotonTracer
+
     plan = TracePlan.load(plan_path)
     tracer = PhotonTracer(plan)
     sizes = batch_sizes(int(photons), plan.rules.batch_photons)
-    tally = FluxTally.empty(plan.texel_count)
+    tally = FluxTally(plan.texel_count)
     for line in sys.stdin:
         batch = int(line)
         before = tally.segments
@@ -67,7 +70,7 @@ def trace_task(plan_path: str, tally_path: str, photons: str) -> None:
     tally.save(tally_path)
 
 
-TASKS = {"layout": layout_task, "trace": trace_task}
+TASKS = {"unwrap": unwrap_task, "trace": trace_task}
 
 
 def main(argv: list[str]) -> int:

@@ -24,8 +24,13 @@ import threading
 from collections import deque
 from typing import Callable
 
-from .errors import BakeCancelled, WorkerError
-from .tracer import FluxTally, TracePlan, batch_sizes
+from .errors import BakeCancelled, BakeError, WorkerError
+from .plan import TracePlan, batch_sizes
+from .object_map import ObjectMap
+from .scene import MeshObject
+from .settings import UnwrapSettings
+from .tally import FluxTally
+from .unwrap_job import load_object_map, save_meshes
 
 _BOOT = ("import sys, json; sys.path[:0] = json.loads(sys.argv[1]); "
          "from photon_bake.engine.worker import run_and_exit; run_and_exit(sys.argv[2:])")
@@ -176,19 +181,14 @@ def _run_pool(worker_args: list[list[str]], job_dir: str, on_event: Callable[[in
             worker.stop()
 
 
-def layout_in_workers(objects: list, options: dict, workers: int, job_dir: str,
+def unwrap_in_workers(objects: list[MeshObject], settings: UnwrapSettings, workers: int, job_dir: str,
                       progress: Callable[[int, int], None] | None = None,
-                      cancel: Callable[[], bool] | None = None) -> list:
-    """Unwrap and rasterize every ``MeshObject`` of ``objects`` in up to ``workers`` processes.
-
-    ``options``: ``texels_per_metre``, ``max_resolution``, ``padding_texels``; an object's ``unwrap_like`` is an
-    index into ``objects``. Returns ``(Atlas, TexelGrid)`` per object. An object the unwrap rejects raises
-    ``BakeError`` with its message."""
-    from .errors import BakeError
-    from .layout import load_layout, save_meshes
-
+                      cancel: Callable[[], bool] | None = None) -> list[ObjectMap]:
+    """Unwrap and rasterize every ``MeshObject`` of ``objects`` in up to ``workers`` processes; an object's
+    ``unwrap_like`` is an index into ``objects``. Returns one ``ObjectMap`` per object. An object the unwrap
+    rejects raises ``BakeError`` with its message."""
     meshes_path = os.path.join(job_dir, "meshes.npz")
-    save_meshes(meshes_path, objects, options)
+    save_meshes(meshes_path, objects, settings)
     owners = [i for i, o in enumerate(objects) if o.unwrap_like is None]  # the others come with their owner
     workers = max(1, min(workers, len(owners)))
     done, working_on = [], {}
@@ -205,7 +205,7 @@ def layout_in_workers(objects: list, options: dict, workers: int, job_dir: str,
 
     try:
         shares = [",".join(str(owners[k]) for k in range(w, len(owners), workers)) for w in range(workers)]
-        _run_pool([["layout", meshes_path, job_dir, share] for share in shares], job_dir, on_event, cancel)
+        _run_pool([["unwrap", meshes_path, job_dir, share] for share in shares], job_dir, on_event, cancel)
     except WorkerError as error:  # xatlas can crash the process (segfault) on some meshes
         name = objects[working_on[error.worker]].name if error.worker in working_on else None
         if name is None:
@@ -213,7 +213,7 @@ def layout_in_workers(objects: list, options: dict, workers: int, job_dir: str,
         raise BakeError(f"Unwrapping object '{name}' crashed xatlas (worker exit code {error.exit_code}). Give it "
                         "a lightmap UV map of your own and bake with Unwrap = Existing, or change its mesh "
                         "slightly.") from error
-    return [load_layout(os.path.join(job_dir, f"layout_{i}.npz")) for i in range(len(objects))]
+    return [load_object_map(os.path.join(job_dir, f"map_{i}.npz")) for i in range(len(objects))]
 
 
 def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
@@ -243,7 +243,7 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
 
     tally_paths = [os.path.join(job_dir, f"tally_{k}.npy") for k in range(workers)]
     _run_pool([["trace", plan_path, path, photons] for path in tally_paths], job_dir, on_event, cancel, next_batch)
-    tally = FluxTally.empty(plan.texel_count)
+    tally = FluxTally(plan.texel_count)
     for k, path in enumerate(tally_paths):
         try:
             tally.merge_saved(path, *traced[k])

@@ -1,0 +1,55 @@
+"""The bake's memory model: how many bytes a lightmap texel costs and how much memory is free.
+
+One model for every caller: the Blender glue checks its estimate of the texel count before the bake starts, the
+engine checks the exact count once the maps are laid out.
+"""
+
+from __future__ import annotations
+
+import os
+
+from .errors import BakeError
+
+BYTES_PER_TEXEL = 24 * 3 + 8 + 1 + 12 * 3 + 16
+"""Bytes per texel whatever the worker count: the merged float64 RGB tally (24), the texel area (8), the coverage
+(1), three float32 RGB copies (normalized, dilated, written; 36) and the float32 RGBA image the caller keeps (16)."""
+
+BYTES_PER_TEXEL_PER_WORKER = 24
+"""Bytes per texel that every worker process adds: its own float64 RGB tally."""
+
+FREE_FRACTION = 0.8
+"""Share of the free memory a bake may plan to use; the rest is left to Blender and the system."""
+
+
+def available_memory_bytes() -> int | None:
+    """Memory the bake can still use: Linux's MemAvailable (free memory plus reclaimable caches), else the free
+    physical pages; None where neither is known."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def bytes_needed(texels: int, workers: int) -> int:
+    """Bytes a bake of ``texels`` texels in ``workers`` worker processes needs."""
+    return int(texels) * (BYTES_PER_TEXEL + BYTES_PER_TEXEL_PER_WORKER * max(1, int(workers)))
+
+
+def check_memory(texels: int, workers: int, largest: str = "", available: int | None = None) -> None:
+    """Raise ``BakeError`` when ``texels`` texels do not fit in the free memory (``available`` bytes, measured
+    when None). ``largest`` names the biggest map for the message (e.g. "object 'Floor' at 2048×2048 texels")."""
+    available = available_memory_bytes() if available is None else available
+    need = bytes_needed(texels, workers)
+    if available is None or need <= FREE_FRACTION * available:
+        return
+    where = f"; the largest is {largest}" if largest else ""
+    raise BakeError(f"The lightmaps need {texels:,} texels (about {need / 2**30:.1f} GiB), more memory than the "
+                    f"{FREE_FRACTION * available / 2**30:.1f} GiB a bake may use{where}. Lower Texels per Metre, "
+                    "Max Resolution or the object's own resolution (Object ▸ Photon Bake), or use fewer workers.")

@@ -1,0 +1,52 @@
+"""The bake's settings as frozen records: what the caller asks for (``BakeSettings``) and the part the unwrap pass
+needs (``UnwrapSettings``).
+
+Field names follow the documented scripting API (``Scene.photon_bake``), so a setting is called the same in a
+user's script, the panel, the CLI and the engine. A misspelt field is a ``TypeError``; change a record with
+``dataclasses.replace``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+SURVIVAL_RULES = ("AUTO", "MAX", "MEAN")
+"""Russian-roulette rules: survival from the MAX or the MEAN of the photon's colour; AUTO lets the method choose."""
+
+
+@dataclass(frozen=True)
+class UnwrapSettings:
+    """How lightmaps are laid out: ``texels_per_unit`` texels per metre of surface, maps of at most
+    ``max_resolution`` × ``max_resolution`` texels, ``padding`` texels of gutter round every chart."""
+
+    texels_per_unit: float = 20.0
+    max_resolution: int = 1024
+    padding: int = 2
+
+
+@dataclass(frozen=True)
+class BakeSettings:
+    """What to bake and how.
+
+    ``photons``: photons traced in all. ``seed``: the random seed; batch i of ``batch_photons`` photons uses the
+    random stream (seed, i), so the maps do not depend on ``workers`` (0: one per core). ``method``: an estimator
+    name (``estimators.ESTIMATORS``). ``max_bounces``: surface hits after which a photon stops. ``survival``: one of
+    ``SURVIVAL_RULES``. ``texels_per_unit`` (texels per metre), ``max_resolution`` and ``padding`` (texels): the
+    layout, see ``UnwrapSettings``.
+    """
+
+    photons: int = 2_000_000
+    seed: int = 0
+    workers: int = 0
+    texels_per_unit: float = 20.0
+    max_resolution: int = 1024
+    method: str = "PHYSICAL"
+    max_bounces: int = 64
+    survival: str = "AUTO"
+    padding: int = 2
+    batch_photons: int = 262144
+
+    @property
+    def unwrap(self) -> UnwrapSettings:
+        """The layout part of these settings."""
+        return UnwrapSettings(self.texels_per_unit, self.max_resolution, self.padding)

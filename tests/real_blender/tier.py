@@ -57,6 +57,11 @@ def save_log(out_dir, name, cmd, rc, out, err):
         f.write(f"$ {' '.join(cmd)}\nexit code {rc}\n--- stdout\n{out}\n--- stderr\n{err}\n")
 
 
+def load_json(path):
+    with open(path) as f:
+        return json.load(f)
+
+
 def tail(text, n=3):
     lines = [line for line in text.strip().splitlines() if line.strip()]
     return " | ".join(lines[-n:])
@@ -122,8 +127,7 @@ def inspect_file(blender_cmd, blend, json_path, env):
                               "inspect", json_path], env=env)
     if rc != 0 or not os.path.isfile(json_path):
         return None, f"inspect exited {rc}: {tail(err or out)}"
-    with open(json_path) as f:
-        return json.load(f), ""
+    return load_json(json_path), ""
 
 
 # ------------------------------------------------------------------------------------------------ headless steps
@@ -435,6 +439,7 @@ def image_means(path, crop_spec=None):
 
 
 def step_ui(scenes, out_dir, env):
+    """The UI check: Blender with its window under Xvfb, driven only by real X events (see ``UI``)."""
     blend = fresh_copy(scenes, "cornell.blend", "ui")
     set_photons = (f"import bpy; bpy.context.scene.photon_bake.photons = {UI_PHOTONS}; "
                    "bpy.ops.wm.save_mainfile()")
@@ -442,25 +447,54 @@ def step_ui(scenes, out_dir, env):
     t0 = time.monotonic()
     ui = UI(blend, out_dir, env)
     try:
-        _ui_checks(ui, out_dir, t0)
+        ui_checks(ui, out_dir, t0)
     finally:
         ui.close()
 
 
-def _ui_checks(ui, out_dir, t0):
+def ui_checks(ui, out_dir, t0):
+    """The UI checks in order; a step returns None or False when the later ones cannot run after it."""
+    areas = ui_started(ui, t0)
+    if areas is None:
+        return
+    props, view3d = areas
+    button = scroll_to_bake_button(ui, props)
+    if button is None:
+        return
+    first = bake_by_click(ui, props, button)
+    if first is None:
+        return
+    shots, panel_crop = first
+    if not inspect_ui_result(ui, out_dir):
+        return
+    material_preview_shows_maps(ui, view3d)
+    if not esc_cancels_second_bake(ui, props, button, panel_crop):
+        return
+    ui_quits(ui, t0)
+    pick_doc_shots(ui, shots)
+
+
+def ui_started(ui, t0):
+    """Wait for bl_ui.py's first report; returns the (Properties, 3D viewport) areas it arranged, or None."""
     s = ui.wait(lambda s: s.get("ready"), 120)
     if not check("UI start", s is not None, f"Blender UI under Xvfb ready after {time.monotonic() - t0:.1f} s "
                  f"({s.get('gpu')})" if s else "the UI did not come up (see ui_blender.log)"):
-        return
+        return None
     time.sleep(1.0)
     ui.screen_h = s["window"][1]
     props, view3d = s["areas"][s["panel_area"]], s["areas"][s["view_area"]]
     if not check("UI layout", props["type"] == 'PROPERTIES' and view3d["type"] == 'VIEW_3D',
                  f"Properties editor at {ui.x_rect(props)}, 3D viewport at {ui.x_rect(view3d)} (x, y, w, h)"
                  if props["type"] == 'PROPERTIES' else f"areas: {s['areas']}"):
-        return
+        return None
+    return props, view3d
+
+
+def scroll_to_bake_button(ui, props):
+    """Close the splash, scroll the Properties editor to its end (the Photon Bake panel is last in the Render
+    tab) and find the Bake button by hover probes; returns its screen position (x, y) or None."""
     rx, ry, rw, rh = props["window_region"]
-    # the splash (if any) eats the first event; then scroll the Properties editor to its end (wheel events)
+    # the splash (if any) eats the first event; then 40 wheel-down clicks
     ui.xdo("mousemove", rx + rw // 2, ui.screen_h - (ry + rh // 2), "key", "Escape")
     time.sleep(0.5)
     ui.xdo("click", "--repeat", 40, "--delay", 15, 5)
@@ -471,9 +505,14 @@ def _ui_checks(ui, out_dir, t0):
                  f"Properties > Render > Photon Bake: 'Bake Lightmaps' at screen ({x}, {y}), found by {probes} "
                  f"hover probes (Ctrl+C over a button copies its Python command)" if x is not None
                  else f"no button copied bpy.ops.photon_bake.bake() after {probes} probes"):
-        return
+        return None
+    return x, y
 
-    # ---- first bake: a real click
+
+def bake_by_click(ui, props, button):
+    """Click Bake, watch the progress bar in panel screenshots until the bake ends; returns (screenshots, the
+    panel's crop rectangle) or None."""
+    x, y = button
     n_events = len(ui.state().get("events", []))
     ui.xdo("mousemove", x, y, "click", 1)
     s = ui.wait(lambda s: s.get("running") or s.get("has_stats"), 20, 0.05)
@@ -483,11 +522,10 @@ def _ui_checks(ui, out_dir, t0):
                  f"xdotool click at ({x}, {y}) arrived as LEFTMOUSE at window ({click['x']}, {click['y']}); "
                  f"photon_bake_running = True, status '{s.get('status')}'" if s and click and s.get("running")
                  else f"state after click: running={s and s.get('running')} events={events}"):
-        return
+        return None
     t_click = time.monotonic()
     panel_top = max(0, y - 50)
-    panel_crop = (props["x"], panel_top, props["width"],
-                  min(ui.screen_h - (props["y"]) - panel_top, 360))
+    panel_crop = (props["x"], panel_top, props["width"], min(ui.screen_h - props["y"] - panel_top, 360))
     shots, workers, s = watch_bake(ui, "progress", panel_crop)
     s = ui.wait(lambda s: not s.get("running"), 300)
     bake_s = time.monotonic() - t_click
@@ -503,17 +541,25 @@ def _ui_checks(ui, out_dir, t0):
           f"photons, {s.get('stat_photons_per_second', 0):,.0f} photons/s, {s.get('stat_workers')} workers"
           if s else "the bake did not finish in time")
     if not ok:
-        return
+        return None
     time.sleep(0.5)
     ui.shot("panel_after.png", panel_crop)
+    return shots, panel_crop
+
+
+def inspect_ui_result(ui, out_dir):
+    """Check that the live scene after the UI bake passes the same inspection as the saved files. False when
+    bl_ui.py did not run the inspection: Blender is not answering commands, so the later steps cannot run."""
     if ui.command("inspect") is None:
         return check("UI result inspected in Blender", False, "the inspect command did not run")
-    with open(os.path.join(ui.dir, "inspect.json")) as f:
-        data = json.load(f)
+    data = load_json(os.path.join(ui.dir, "inspect.json"))
     shutil.copy2(os.path.join(ui.dir, "inspect.json"), os.path.join(out_dir, "ui.json"))
     check_baked("UI result inspected in Blender", data, UI_PHOTONS, os.path.join(ui.dir, "lightmaps"))
+    return True
 
-    # ---- the baked viewport in Material Preview
+
+def material_preview_shows_maps(ui, view3d):
+    """Switch the viewport to Material Preview and wait until it settles showing the red and green walls."""
     vx, vy, vw, vh = ui.x_rect(view3d)
     view_crop = (vx, vy + 27, vw, vh - 27)  # without the header
     ui.command("material_preview")
@@ -521,27 +567,31 @@ def _ui_checks(ui, out_dir, t0):
     shutil.copy2(path, os.path.join(ui.shots, "viewport.png"))
     blocked = sum(b for _t, b in ui.state().get("blocked", []))
     full, left, right = wall_colours(path, view_crop[2], view_crop[3])
-    check("viewport in Material Preview", settled and not ui.state().get("errors"),
-          f"{'settled' if settled else 'not settled'} after {secs:.1f} s (Blender's UI blocked {blocked:.0f} s in "
-          f"all, EEVEE compiling shaders on llvmpipe); mean RGB {[round(v, 3) for v in full]}, left strip "
-          f"{[round(v, 3) for v in left]} (red wall), right strip {[round(v, 3) for v in right]} (green wall)"
-          f"{'; errors ' + str(ui.state().get('errors')) if ui.state().get('errors') else ''}")
+    errors = ui.state().get("errors")
+    return check("viewport in Material Preview", settled and not errors,
+                 f"{'settled' if settled else 'not settled'} after {secs:.1f} s (Blender's UI blocked {blocked:.0f} s "
+                 f"in all, EEVEE compiling shaders on llvmpipe); mean RGB {[round(v, 3) for v in full]}, left strip "
+                 f"{[round(v, 3) for v in left]} (red wall), right strip {[round(v, 3) for v in right]} (green wall)"
+                 f"{'; errors ' + str(errors) if errors else ''}")
 
-    # ---- second bake, cancelled with a real Esc key press
+
+def esc_cancels_second_bake(ui, props, button, panel_crop):
+    """Click Bake again and press Esc (a real key event) once it passed 15 %: the bake stops, no worker is left
+    and the scene is exactly as before the click. False when the second bake did not start."""
     before = ui.state()
-    clip = ui.probe(x, y)
-    if not (clip or "").startswith("bpy.ops.photon_bake.bake"):
+    x, y = button
+    if not (ui.probe(x, y) or "").startswith("bpy.ops.photon_bake.bake"):  # the panel moved: find it again
         x, y, _n = ui.find_button(props["window_region"], "bpy.ops.photon_bake.bake")
     n_events = len(before.get("events", []))
     ui.xdo("mousemove", x, y, "click", 1)
     s = ui.wait(lambda s: s.get("running"), 20, 0.05)
     if not check("second bake started", s is not None, f"click at ({x}, {y})" if s else "not running"):
-        return
-    shots2, workers2, s = watch_bake(ui, "cancel", panel_crop, until_progress=0.15, max_shots=2)
+        return False
+    _shots, workers, s = watch_bake(ui, "cancel", panel_crop, until_progress=0.15, max_shots=2)
     at = s.get("progress", 0)
     ui.xdo("key", "Escape")
     t_esc = time.monotonic()
-    s = ui.wait(lambda s: not s.get("running"), 30)
+    ui.wait(lambda s: not s.get("running"), 30)
     esc_s = time.monotonic() - t_esc
     time.sleep(0.5)
     s = ui.state()
@@ -552,17 +602,19 @@ def _ui_checks(ui, out_dir, t0):
         s.get("stat_seconds_total") == before.get("stat_seconds_total")
     check("Esc cancels, scene unchanged", bool(esc) and "Cancelled" in (s.get("status") or "") and same
           and not left_over,
-          f"Esc at progress {at:.2f} ({len(workers2)} workers running), bake stopped {esc_s:.1f} s later; "
+          f"Esc at progress {at:.2f} ({len(workers)} workers running), bake stopped {esc_s:.1f} s later; "
           f"status '{s.get('status')}'; images, UV maps, material slots and stats identical to before: {same}; "
           f"worker processes left: {len(left_over)}")
+    return True
 
+
+def ui_quits(ui, t0):
     ui.command("quit")
     try:
         rc = ui.proc.wait(30)
     except subprocess.TimeoutExpired:
         rc = None
-    check("UI quit", rc == 0, f"Blender exited {rc}; UI part took {time.monotonic() - t0:.1f} s")
-    pick_doc_shots(ui, shots)
+    return check("UI quit", rc == 0, f"Blender exited {rc}; UI part took {time.monotonic() - t0:.1f} s")
 
 
 def pick_doc_shots(ui, shots):

@@ -14,6 +14,7 @@ from tools/demo.py, which only needs the bpy-free ``photon_bake.engine.cornell_b
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import json
 import os
@@ -152,6 +153,7 @@ def inspect():
                 "finite": bool(np.isfinite(px).all()), "min": float(rgb.min()), "max": float(rgb.max()),
                 "mean_rgb": [float(v) for v in rgb.reshape(-1, 3).mean(axis=0)],
                 "sum": float(rgb.astype(np.float64).sum()),
+                "sha256": hashlib.sha256(px.tobytes()).hexdigest(),  # of the float32 RGBA pixels, bit for bit
             }
             if uv_name in ob.data.uv_layers:
                 entry["surface_mean_rgb"] = [float(v) for v in surface_mean(ob, img, uv_name)]

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """The real-Blender tier's checks, run inside the trixie chroot under Xvfb by tests/real_blender/run.sh.
 
-  python3 tests/real_blender/tier.py run ZIP OUT_DIR       (inside the chroot: install, headless, CLI, UI)
-  python3 tests/real_blender/tier.py compare OUT_DIR        (on the host, after the bpy-module reference bake)
+  python3 tests/real_blender/tier.py run ZIP OUT_DIR                (inside the chroot: install, headless, CLI, UI)
+  python3 tests/real_blender/tier.py compare OUT_DIR REF_JSON       (on the host, after the bpy-module bake)
 
 Each check prints one line, ``PASS <name>: <figures>`` or ``FAIL <name>: <why>``, and is recorded in
 OUT_DIR/results_<part>.json; the exit code is 1 when any check failed. Work files live in a fresh folder under /tmp
@@ -27,7 +27,16 @@ BAKED = ("floor", "ceiling", "back_wall", "left_wall", "right_wall", "short_bloc
 PHOTONS = int(os.environ.get("PHOTON_BAKE_TIER_PHOTONS", "500000"))  # headless and CLI bakes
 UI_PHOTONS = int(os.environ.get("PHOTON_BAKE_TIER_UI_PHOTONS", "5000000"))  # long enough to watch and cancel
 TEXELS = 128.0  # texels per metre: about 72 x 72 texels per wall
-TOLERANCE = 0.03  # relative, per object and channel, real Blender vs the bpy module (different RNG streams)
+# Two bakes of one file with the same seed and settings on this machine give bit-identical maps, whichever of the
+# two Blenders bakes it (real 4.3.2: Python 3.13, numpy 2.2.4; the bpy module 4.5.4: Python 3.11, numpy 1.26.4;
+# measured identical), so the tier compares the maps' SHA-256 and allows no band:
+# - batch i of the photons draws random stream (seed, i), SFC64, whose bits are the same in every numpy version;
+# - both bake with one worker per core of this machine; the engine hands every worker its first two batches at the
+#   start, so with at most 2 batches per worker (the default 500,000 photons are 2 batches of 262,144) which worker
+#   sums which batch into its float32 tally is fixed (later batches go to whichever worker finishes first, and a
+#   different grouping changes the last bit of some texels);
+# - embreex 4.4.0 and xatlas 0.0.11 are the same releases in both (their cp311 and cp313 wheels).
+# A difference therefore means the Blenders read the scene differently, or a result depends on the interpreter.
 
 RESULTS: list[dict] = []
 WORK = "/tmp/photon_bake_tier"
@@ -646,6 +655,7 @@ def cmd_run(zip_path, out_dir):
     if os.path.isfile(os.path.join(scenes, "cornell.blend")):
         guarded("headless operator", step_operator, scenes, out_dir, env)
         guarded("CLI", step_cli, scenes, out_dir, env)
+        guarded("operator vs CLI", step_operator_vs_cli, out_dir)
         guarded("failing cases", step_failures, scenes, out_dir, env)
         if os.environ.get("DISPLAY"):
             guarded("UI", step_ui, scenes, out_dir, env)
@@ -676,44 +686,45 @@ def finish(out_dir, part, seconds):
     return 1 if failed else 0
 
 
+def identical_maps(name: str, a: dict, b: dict, what: str) -> bool:
+    """Check that two inspected bakes hold bit-identical maps (same SHA-256 of the float32 pixels, see the
+    comment at the top); on a difference, say which maps differ and by how much their surface means do."""
+    digest = {ob: [((d["objects"].get(ob) or {}).get("image") or {}).get("sha256") for d in (a, b)] for ob in BAKED}
+    differ = [ob for ob, (u, v) in digest.items() if u is None or u != v]
+    workers = f"{a.get('stat_workers', 0):.0f} and {b.get('stat_workers', 0):.0f} workers"
+    if not differ:
+        fl = a["objects"]["floor"]["surface_mean_rgb"]
+        return check(name, True, f"all 7 maps bit-identical (SHA-256 of the float32 pixels), {what}; "
+                     f"{a.get('stat_photons', 0):,.0f} photons, {workers}; floor surface mean E/pi = "
+                     f"({fl[0]:.4f}, {fl[1]:.4f}, {fl[2]:.4f})")
+    details = []
+    for ob in differ:
+        sa, sb = (((d["objects"].get(ob) or {}).get("surface_mean_rgb")) for d in (a, b))
+        rel = max(abs(u / v - 1) if v > 0 else float("inf") for u, v in zip(sa, sb)) if sa and sb else None
+        details.append(f"{ob} (surface mean {rel * 100:.4f} % apart)" if rel is not None else f"{ob} (missing)")
+    return check(name, False, f"{len(differ)} of 7 maps differ, {what}: {', '.join(details)}; {workers}")
+
+
+def step_operator_vs_cli(out_dir):
+    """The operator and the CLI bake the same file in the same Blender: their maps must be identical."""
+    paths = [os.path.join(out_dir, f"{n}.json") for n in ("operator", "cli")]
+    missing = [p for p in paths if not os.path.isfile(p)]
+    if missing:
+        return check("operator vs CLI", False, f"{', '.join(missing)} missing")
+    return identical_maps("operator vs CLI", *map(load_json, paths), "operator and CLI bakes of one file")
+
+
 def cmd_compare(out_dir, ref_json):
-    """Real Blender (operator, CLI, UI bakes) against the bpy-module bake of the same file."""
-    with open(ref_json) as f:
-        ref = json.load(f)
-    for name, photons in (("operator", PHOTONS), ("cli", PHOTONS)):
+    """Real Blender's operator and CLI bakes against the bpy-module bake of the same file."""
+    ref = load_json(ref_json)
+    for name in ("operator", "cli"):
         path = os.path.join(out_dir, f"{name}.json")
         if not os.path.isfile(path):
             check(f"{name} vs bpy module", False, f"{path} missing")
             continue
-        with open(path) as f:
-            got = json.load(f)
-        worst, worst_at = 0.0, ""
-        for ob in BAKED:
-            a = got["objects"][ob].get("surface_mean_rgb")
-            b = ref["objects"][ob].get("surface_mean_rgb")
-            if not a or not b:
-                worst, worst_at = float("inf"), f"{ob}: missing"
-                break
-            for c, (u, v) in enumerate(zip(a, b)):
-                rel = abs(u / v - 1) if v > 0 else float("inf")
-                if rel > worst:
-                    worst, worst_at = rel, f"{ob} {'RGB'[c]}"
-        fa, fb = got["objects"]["floor"]["surface_mean_rgb"], ref["objects"]["floor"]["surface_mean_rgb"]
-        check(f"{name} vs bpy module", worst <= TOLERANCE,
-              f"surface means of E/pi of all 7 maps "
-              + (f"within {worst * 100:.2f} % ({worst_at}) of" if worst > 0 else "identical to")
-              + f" the bpy {ref['blender']} bake of the same .blend (tolerance {TOLERANCE * 100:.0f} %); floor "
-              f"({fa[0]:.4f}, {fa[1]:.4f}, "
-              f"{fa[2]:.4f}) vs ({fb[0]:.4f}, {fb[1]:.4f}, {fb[2]:.4f})")
-    op, cli = (os.path.join(out_dir, f"{n}.json") for n in ("operator", "cli"))
-    if os.path.isfile(op) and os.path.isfile(cli):
-        with open(op) as f:
-            a = json.load(f)
-        with open(cli) as f:
-            b = json.load(f)
-        same = all(a["objects"][ob]["image"]["sum"] == b["objects"][ob]["image"]["sum"] for ob in BAKED)
-        print("INFO operator and CLI bakes (same file, same seed): "
-              + ("identical maps" if same else "maps differ slightly"), flush=True)
+        got = load_json(path)
+        identical_maps(f"{name} vs bpy module", got, ref,
+                       f"Blender {got.get('blender')} and the bpy module {ref.get('blender')}")
     return finish(out_dir, "compare", 0.0)
 
 

@@ -9,7 +9,8 @@
       bakes FILE with the repository's add-on (imported directly) and writes the same JSON
 
 The scene builder needs the extension enabled (it sets ``Object.photon_bake``); it borrows ``build_cornell_box``
-from tools/demo.py, which only needs the bpy-free ``photon_bake.engine.cornell_box`` data.
+from tools/demo.py, which reads the published geometry from tools/cornell_box.py and imports the repository's
+``photon_bake.blender.compat``.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ BAKED = ("floor", "ceiling", "back_wall", "left_wall", "right_wall", "short_bloc
 
 def _demo():
     if REPO not in sys.path:
-        sys.path.append(REPO)  # for photon_bake.engine.cornell_box (plain data, no bpy)
+        sys.path.append(REPO)  # build_cornell_box imports photon_bake.blender.compat
     spec = importlib.util.spec_from_file_location("photon_bake_demo", os.path.join(REPO, "tools", "demo.py"))
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -139,7 +139,7 @@ def test_disk_emitter_irradiance_on_its_axis(kind):
         expected_radius = np.sqrt(lamp.triangle_areas().sum() / np.pi)  # same-area disk (the 256-gon is 0.01 % smaller)
         power = radiance * np.pi * lamp.triangle_areas().sum()
     photons = 4_000_000
-    result = bake(scene, BakeSettings(photons=photons, seed=21, workers=1))
+    result = bake(scene, BakeSettings(photons=photons, seed=21, workers=1, gather="NONE"))
     e, area = centre_texels(result, res, half, 0.02)
     expected = on_axis_disk_irradiance(radiance, expected_radius, height)
     counts = photons * expected * area.sum() / power  # photons landing in these texels together
@@ -152,7 +152,7 @@ def test_uniform_world_gives_pi_radiance_on_an_open_plane():
     plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     radiance = np.array([0.5, 1.0, 2.0])
     photons = 2_000_000
-    result = bake(Scene([plane], world_radiance=radiance), BakeSettings(photons=photons, seed=22, workers=1))
+    result = bake(Scene([plane], world_radiance=radiance), BakeSettings(photons=photons, seed=22, workers=1, gather="NONE"))
     lm = result.lightmaps[0]
     # every texel sees the full upper hemisphere: E = πL, stored E/π = L; a photon carries about Φ/N of the
     # world's flux Φ (the emitter's estimate), so a texel collects N·πL·A_texel/Φ photons

@@ -73,7 +73,7 @@ def test_point_light_over_plane_matches_inverse_square_law():
     plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     photons = 2_000_000
     scene = Scene([plane], [PointLight((0, 0, height), power)])
-    result = bake(scene, BakeSettings(photons=photons, seed=1, workers=1))
+    result = bake(scene, BakeSettings(photons=photons, seed=1, workers=1, gather="NONE"))
     e_over_pi = result.lightmaps[0].pixels[..., 0].astype(np.float64)
     # exact texel average of E = I·h/(h² + r²)^{3/2}, by 8×8 sub-sampling of every texel
     sub = (np.arange(8) + 0.5) / 8
@@ -97,7 +97,7 @@ def test_sun_casts_a_sharp_shadow_behind_a_blocker():
     blocker = quad_mesh("blocker", (0, 0, 1.0), 0.515625, 0.515625, albedo=0.0, emission=0.0, bake=False)
     photons = 3_000_000
     scene = Scene([floor, blocker], [SunLight((0, 0, -1), irradiance)])
-    result = bake(scene, BakeSettings(photons=photons, seed=2, workers=1))
+    result = bake(scene, BakeSettings(photons=photons, seed=2, workers=1, gather="NONE"))
     e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)
     x, y = texel_centres(res, half)
     texel = 2 * half / res
@@ -124,7 +124,7 @@ def test_point_light_in_closed_sphere_gives_flux_over_one_minus_albedo():
     sphere = icosphere("sphere", radius, 3, albedo=albedo, emission=0.0)
     scene = Scene([sphere], [PointLight((0, 0, 0), power)])
     photons = 1_000_000
-    result = bake(scene, BakeSettings(photons=photons, seed=3, workers=1, texels_per_unit=12))
+    result = bake(scene, BakeSettings(photons=photons, seed=3, workers=1, texels_per_unit=12, gather="NONE"))
     lm = result.lightmaps[0]
     e = np.pi * lm.pixels[..., 0].astype(np.float64)[lm.covered]
     area = lm.texel_area_m2[lm.covered]

@@ -1,4 +1,5 @@
-"""The bake as a row of named passes: validate → unwrap (with exact texel areas) → trace → normalize → dilate.
+"""The bake as a row of named passes: validate → unwrap (with exact texel areas) → direct → photons → final gather
+→ normalize → dilate.
 
 ``bake(scene, settings)`` runs them synchronously (scripts, the CLI, tests); ``BakeJob`` runs the same function on
 a background thread for Blender's modal operator. Tracing happens in worker processes either way.
@@ -18,12 +19,13 @@ from .dilate import dilate
 from .errors import BakeCancelled
 from .estimators import estimator
 from .memory import check_memory
-from .object_map import ObjectMap
+from .object_map import ObjectMap, per_triangle_map
 from .plan import TracePlan, TraceRules
 from .scene import Scene
 from .settings import BakeSettings
 from .validation import validate
-from .workers import default_worker_count, job_folder_parent, trace_in_workers, unwrap_in_workers
+from .workers import (default_worker_count, gather_in_workers, job_folder_parent, trace_in_workers,
+                      unwrap_in_workers)
 
 
 @dataclass(frozen=True)
@@ -43,11 +45,13 @@ class Lightmap:
 
 @dataclass
 class BakeStats:
-    """Figures of one bake: photons traced, ray segments cast, seconds per pass, throughput, texels, workers."""
+    """Figures of one bake: photons traced, photon ray segments cast, seconds per pass, rays per gathering pass
+    (``rays``: "direct" shadow rays, "final" gather rays), photon throughput, texels, workers."""
 
     photons: int = 0
     ray_segments: int = 0
     seconds: dict = field(default_factory=dict)
+    rays: dict = field(default_factory=dict)
     photons_per_second: float = 0.0
     texels: int = 0
     workers: int = 0
@@ -99,62 +103,111 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     bar = _Progress(progress, cancel)
     workers = settings.workers or default_worker_count()
     method = estimator(settings.method, settings.survival)
-    seconds = {}
+    seconds, rays = {}, {}
+    # progress bar share of each pass
+    spans = ({"unwrap": 0.1, "direct": 0.15, "photons": 0.25, "final": 0.45} if settings.gathers_final else
+             {"unwrap": 0.1, "direct": 0.2, "photons": 0.65, "final": 0.0} if settings.gathers_direct else
+             {"unwrap": 0.1, "direct": 0.0, "photons": 0.85, "final": 0.0})
+    at = [0.0]
+
+    def stage(name: str, label: str) -> Callable[[int, int], None]:
+        begin = at[0]
+        at[0] += spans[name]
+
+        def report(done: int, total: int) -> None:
+            bar.report(begin + spans[name] * done / max(total, 1), f"{label}: {done:,} / {total:,}")
+        return report
 
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
     with tempfile.TemporaryDirectory(prefix="photon_bake_job_", dir=job_folder_parent()) as job_dir:
         # -- unwrap: one xatlas atlas per baked object and the exact world area of every texel (workers) ------
         start = time.perf_counter()
         bar.report(0.0, "Unwrapping")
-
-        def unwrapped(done: int, total: int) -> None:
-            bar.report(0.1 * done / total, f"Unwrapped {done} of {total} objects")
-
         maps = dict(zip(baked, unwrap_in_workers(_unwrap_objects(scene, baked), settings.unwrap, workers, job_dir,
-                                                 unwrapped, bar.cancel)))
+                                                 stage("unwrap", "Unwrapped objects"), bar.cancel)))
         seconds["unwrap"] = time.perf_counter() - start
-        texels = sum(m.grid.width * m.grid.height for m in maps.values())
-        check_memory(texels, workers, _largest(scene, maps))
-
-        # -- trace: photons in worker processes -------------------------------------------------------------
-        start = time.perf_counter()
+        if settings.gathers_final:  # gather rays that hit an object without a lightmap find its light here
+            for i, obj in enumerate(scene.objects):
+                maps.setdefault(i, per_triangle_map(obj.triangle_areas()))
+        texels = sum(maps[i].grid.width * maps[i].grid.height for i in baked)
+        check_memory(sum(m.grid.width * m.grid.height for m in maps.values()), workers, _largest(scene, maps),
+                     gathered=settings.gathers_direct)
         plan = TracePlan.build(scene, [maps.get(i) for i in range(len(scene.objects))],
                                TraceRules.from_settings(settings))
-        bar.report(0.1, "Tracing photons")
+        area = np.concatenate([maps[i].grid.area_m2.ravel() for i in sorted(maps)] + [np.ones(1)])
 
-        def traced(done: int, total: int) -> None:
-            bar.report(0.1 + 0.85 * done / total, f"Tracing photons: {done:,} / {total:,}")
+        # -- direct: light samples and shadow rays from points on every texel (workers) ----------------------
+        direct = None
+        if settings.gathers_direct:
+            start = time.perf_counter()
+            tally, rays["direct"] = gather_in_workers(plan, "direct", settings.direct_samples, None, workers,
+                                                      job_dir, stage("direct", "Direct light: points"), bar.cancel)
+            direct, weight = _weighted_mean(tally)
+            seconds["direct"] = time.perf_counter() - start
 
-        tally = trace_in_workers(plan, settings.photons, workers, job_dir, traced, bar.cancel)
-        seconds["trace"] = time.perf_counter() - start
+        # -- photons: traced in worker processes ---------------------------------------------------------------
+        start = time.perf_counter()
+        photons = trace_in_workers(plan, settings.photons, workers, job_dir, stage("photons", "Tracing photons"),
+                                   bar.cancel)
+        seconds["photons"] = time.perf_counter() - start
 
-    # -- normalize: summed deposits → the estimator's map values -------------------------------------------------
+        # -- final gather: one bounce over the known irradiance, from points on every texel (workers) -----------
+        if settings.gathers_direct:
+            indirect = np.divide(photons.flux, (photons.photons * area)[:, None], out=np.zeros_like(photons.flux),
+                                 where=area[:, None] > 0)
+            if settings.gathers_final:
+                start = time.perf_counter()
+                tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples, direct + indirect,
+                                                         workers, job_dir, stage("final", "Final gather: points"),
+                                                         bar.cancel)
+                indirect, final_weight = _weighted_mean(tally)
+                weight = np.minimum(weight, final_weight)
+                seconds["final"] = time.perf_counter() - start
+
+    # -- normalize: the estimator's map values, or the gathered irradiance E/π -----------------------------------
     start = time.perf_counter()
     bar.report(0.95, "Normalizing")
-    fluxes, first = [], 0
-    for i in baked:
+    slices, first = {}, 0
+    for i in sorted(maps):
         size = maps[i].grid.width * maps[i].grid.height
-        fluxes.append(tally.flux[first:first + size])
+        slices[i] = slice(first, first + size)
         first += size
-    values = method.lightmaps(fluxes, [maps[i].grid.area_m2 for i in baked], tally.photons)
+    if direct is not None:
+        energy = direct + indirect
+        values = [(energy[slices[i]] / np.pi).reshape(maps[i].grid.height, maps[i].grid.width, 3).astype(np.float32)
+                  for i in baked]
+        valid = [maps[i].grid.covered & (weight[slices[i]] > 0).reshape(maps[i].grid.covered.shape) for i in baked]
+    else:
+        values = method.lightmaps([photons.flux[slices[i]] for i in baked], [maps[i].grid.area_m2 for i in baked],
+                                  photons.photons)
+        valid = [maps[i].grid.covered for i in baked]
     seconds["normalize"] = time.perf_counter() - start
 
-    # -- dilate: fill chart padding so bilinear lookups never see black ------------------------------------------
+    # -- dilate: fill chart padding (and texels no sample point reached) from valid neighbours ---------------------
     start = time.perf_counter()
     bar.report(0.98, "Dilating")
     lightmaps = []
-    for i, value in zip(baked, values):
+    for i, value, ok in zip(baked, values, valid):
         atlas, grid = maps[i].atlas, maps[i].grid
-        pixels = dilate(value, grid.covered, max(settings.padding, 1))
+        pixels = dilate(value, ok, max(settings.padding, 1))
         lightmaps.append(Lightmap(scene.objects[i].name, grid.width, grid.height, atlas.uv, pixels,
                                   grid.covered, grid.area_m2))
     seconds["dilate"] = time.perf_counter() - start
     bar.report(1.0, "Done")
 
-    stats = BakeStats(photons=tally.photons, ray_segments=tally.segments, seconds=seconds,
-                      photons_per_second=tally.photons / max(seconds["trace"], 1e-9), texels=texels,
-                      workers=min(workers, max(1, -(-settings.photons // settings.batch_photons))))
+    stats = BakeStats(photons=photons.photons, ray_segments=photons.segments, seconds=seconds, rays=rays,
+                      photons_per_second=photons.photons / max(seconds["photons"], 1e-9), texels=texels,
+                      workers=workers)
     return BakeResult(lightmaps, stats)
+
+
+def _weighted_mean(tally) -> tuple[np.ndarray, np.ndarray]:
+    """(texel values (texels + 1, 3), weights (texels + 1,)) of a 4-channel gathering tally: the weighted mean of
+    each texel's points (0 where it has none) and their total weight, m²."""
+    sums = tally.flux
+    weight = sums[:, 3]
+    mean = np.divide(sums[:, :3], weight[:, None], out=np.zeros((len(sums), 3)), where=weight[:, None] > 0)
+    return mean, weight
 
 
 class BakeJob:

@@ -2,10 +2,13 @@
 
 A source has ``flux_w`` (its total emitted flux, RGB W) and ``sample_emission(n, rng)``, which returns photons
 leaving it as an ``EmittedPhotons`` record whose ``power`` is the flux estimate of each photon, Φ·(value / pdf),
-in watts (RGB): averaging it over many photons gives ``flux_w``. Incident-light sampling (a direction from a
-surface point towards the light, with its radiance and pdf) belongs beside each ``sample_emission``.
-``LightSet`` picks sources in proportion to their flux and divides by that probability, so the mean photon power
-over any number of photons is the scene's total emitted flux.
+in watts (RGB): averaging it over many photons gives ``flux_w``. Beside it, ``sample_incident(points, normals,
+u)`` samples the light arriving at surface points: an ``IncidentLight`` record with a unit direction towards the
+light, the distance a shadow ray must stay clear for, and the irradiance estimate E·(value / pdf) it brings to a
+surface facing it (W/m², RGB; the caller multiplies by the cosine at its own surface). Averaging ``value ·
+max(0, cos θ)`` over many samples gives the irradiance that light alone puts on an unshadowed surface.
+``LightSet`` picks sources in proportion to their flux and divides by that probability, for photons and for
+incident samples alike.
 
 Conventions (Cycles'): point and spot I = P·colour/(4π) W/sr; area L = P·colour/(π·A), one-sided towards the
 light's −Z; sun E = strength·colour W/m² on a facing surface; emissive triangles and the world are given as
@@ -31,6 +34,48 @@ class EmittedPhotons:
     origin: np.ndarray  # m
     direction: np.ndarray  # any length (the tracer needs no unit vectors)
     power: np.ndarray  # W: flux estimate per photon, RGB
+
+
+@dataclass(frozen=True)
+class IncidentLight:
+    """Light arriving at n surface points, as float32 arrays: ``direction`` (3, n) unit vectors towards the light,
+    ``distance`` (n,) metres a shadow ray must travel unblocked (inf: to infinity), ``value`` (3, n) W/m² the
+    irradiance estimate on a surface facing the light (0 where the sample carries nothing)."""
+
+    direction: np.ndarray
+    distance: np.ndarray
+    value: np.ndarray
+
+
+def _towards(origin: np.ndarray, target: np.ndarray):
+    """Unit directions (3, n), distances (n,) and squared distances from ``origin`` to ``target`` (both (3, n))."""
+    offset = target - origin
+    squared = np.maximum((offset * offset).sum(axis=0), 1e-20)
+    distance = np.sqrt(squared)
+    return offset / distance, distance, squared
+
+
+def _sphere_cone(centre: np.ndarray, radius: float, points: np.ndarray, u: np.ndarray):
+    """Directions (3, n) uniform in the cone that a sphere (``centre`` (3,), ``radius`` m) subtends from each
+    point, the distance (n,) to its near surface along them, the cone's solid angle (n,) sr and the squared
+    distance to the centre; for points inside the sphere (or radius 0) the direction to the centre (solid angle
+    0)."""
+    to_centre, d_centre, d2 = _towards(points, np.asarray(centre, np.float64)[:, None])
+    sin2 = np.minimum(radius * radius / d2, 1.0)
+    cos_max = np.sqrt(1.0 - sin2)
+    outside = (sin2 < 1.0) & (radius > 0.0)
+    cos_t = 1.0 - u[0] * (1.0 - cos_max)
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
+    phi = u[1] * TWO_PI
+    e1, e2 = orthonormal_basis(to_centre)
+    direction = e1 * (np.cos(phi) * sin_t) + e2 * (np.sin(phi) * sin_t) + to_centre * cos_t
+    direction = np.where(outside, direction, to_centre)
+    # distance to the near intersection with the sphere along the direction
+    b = d_centre * cos_t
+    near = b - np.sqrt(np.maximum(0.0, b * b - (d2 - radius * radius)))
+    distance = np.where(outside, near, np.maximum(d_centre - radius, 0.0))
+    solid_angle = np.where(outside, TWO_PI * (1.0 - cos_max), 0.0)
+    return direction, distance, solid_angle, d2
 
 
 def _constant(rgb: np.ndarray, n: int) -> np.ndarray:
@@ -82,6 +127,24 @@ class PointSource:
         direction = square_to_uniform_sphere(u[0], u[1])
         origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[2], u[3])
         return EmittedPhotons(origin, direction, _constant(self.flux_w, n))
+
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> IncidentLight:
+        """A point light brings I/r²; a sphere light of radiance L = Φ/(4π²r²) is sampled uniformly over the
+        cone it subtends (value L·Ω), which tends to I/d² far away."""
+        return _point_incident(self.light, self.flux_w / (4.0 * np.pi), points, u, None)
+
+
+def _point_incident(light, intensity_w_sr, points, u, mask) -> IncidentLight:
+    """Incident light from a point or sphere light of intensity ``intensity_w_sr`` (3,) W/sr, times ``mask`` (a
+    function of the cosine between the emission direction and the spot axis) when given."""
+    direction, distance, solid_angle, d2 = _sphere_cone(light.position, light.radius_m, points, u)
+    # a sphere's radiance is I/(πr²): value L·Ω; a point (or a point inside the sphere): I/d²
+    disc_m2 = np.pi * light.radius_m**2
+    scale = np.where(solid_angle > 0, solid_angle / max(disc_m2, 1e-300), 1.0 / d2)
+    value = np.asarray(intensity_w_sr, np.float64)[:, None] * scale
+    if mask is not None:
+        value = value * mask(-(light.direction @ direction))
+    return IncidentLight(direction.astype(np.float32), distance.astype(np.float32), value.astype(np.float32))
 
 
 class SpotSource:
@@ -138,6 +201,10 @@ class SpotSource:
         origin = _sphere_surface_origins(self.light.position, self.light.radius_m, direction, u[0], u[1])
         return EmittedPhotons(origin, direction, _constant(self.flux_w, n))
 
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> IncidentLight:
+        """The point (or sphere) light's incident light times the spot mask of the direction it arrives from."""
+        return _point_incident(self.light, self.intensity_w_sr, points, u, self.mask)
+
 
 class AreaSource:
     """Area light: flux Φ = P·colour W from a uniform, cosine-distributed (Lambertian) one-sided shape."""
@@ -159,6 +226,22 @@ class AreaSource:
         origin = light.position.astype(np.float32)[:, None] + x * axis_x + y * axis_y
         direction = square_to_cosine_hemisphere(light.normal, u[2], u[3])
         return EmittedPhotons(origin, direction, _constant(self.flux_w, n))
+
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> IncidentLight:
+        """A point uniform on the shape (pdf 1/A): value L·A·cos θ_light / r², zero behind the light."""
+        light = self.light
+        if light.shape in ("DISK", "ELLIPSE"):
+            x, y = square_to_uniform_disk(u[0], u[1])
+            x, y = 0.5 * x, 0.5 * y
+        else:
+            x, y = u[0] - 0.5, u[1] - 0.5
+        target = (light.position[:, None] + x * (light.axis_x * light.size_x_m)[:, None]
+                  + y * (light.axis_y * light.size_y_m)[:, None])
+        direction, distance, d2 = _towards(points, target)
+        cos_light = np.maximum(-(light.normal @ direction), 0.0)
+        radiance = self.flux_w / (np.pi * light.area_m2)
+        value = radiance[:, None] * (light.area_m2 * cos_light / d2)
+        return IncidentLight(direction.astype(np.float32), distance.astype(np.float32), value.astype(np.float32))
 
 
 class SunSource:
@@ -184,6 +267,17 @@ class SunSource:
             direction, area = np.repeat(axis, n, axis=1), np.repeat(area, n)
         return EmittedPhotons(origin, direction, self.irradiance.astype(np.float32)[:, None] * area)
 
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> IncidentLight:
+        """Directions uniform in the sun's disc (or its one direction), each bringing the full irradiance E."""
+        n = points.shape[1]
+        towards = -self.light.direction
+        if self.cos_half < 1.0:
+            direction = square_to_uniform_cone(towards, self.cos_half, u[0].astype(np.float32),
+                                               u[1].astype(np.float32))
+        else:
+            direction = np.repeat(towards.astype(np.float32)[:, None], n, axis=1)
+        return IncidentLight(direction, np.full(n, np.inf, np.float32), _constant(self.irradiance, n))
+
 
 class WorldSource:
     """Uniform background of radiance L W/(m²·sr): photons from uniformly random directions ω through a
@@ -204,6 +298,16 @@ class WorldSource:
         origin, area = _box_shadow(direction, self.centre, self.half_extent, u[2], u[3])
         return EmittedPhotons(origin, direction, (self.radiance * 4.0 * np.pi).astype(np.float32)[:, None] * area)
 
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> IncidentLight:
+        """Cosine-distributed directions about each normal (pdf cos θ/π): value L·π/cos θ, so that value·cos θ
+        is πL for every ray that escapes."""
+        direction = square_to_cosine_hemisphere(np.asarray(normals, np.float64), u[0], u[1])
+        direction /= np.linalg.norm(direction, axis=0)
+        cos = np.maximum((direction * normals).sum(axis=0), 1e-6)
+        value = (np.pi * self.radiance)[:, None] / cos
+        return IncidentLight(direction.astype(np.float32), np.full(points.shape[1], np.inf, np.float32),
+                             value.astype(np.float32))
+
 
 class EmissiveTriangles:
     """All front faces with emitted radiance L W/(m²·sr): flux π·A·L each, Lambertian; one triangle is picked in
@@ -219,6 +323,7 @@ class EmissiveTriangles:
         normal = cross / np.maximum(2.0 * area, 1e-30)[:, None]
         weight = area * radiance.mean(axis=1)
         self.choice = AliasTable(weight)
+        self.corners, self.normal, self.area, self.radiance = corners, normal, area, radiance
         self.flux_w = np.pi * (area[:, None] * radiance).sum(axis=0)
         power = np.pi * float(weight.sum()) * radiance / radiance.mean(axis=1, keepdims=True)  # π·A·L / p, W
         # one column per triangle: lifted first corner, edges, normal, photon power
@@ -234,6 +339,21 @@ class EmissiveTriangles:
         direction = square_to_uniform_sphere(u[2], u[3])
         direction += col[9:12]
         return EmittedPhotons(origin, direction, col[12:15])
+
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray,
+                        rng: np.random.Generator | None = None) -> IncidentLight:
+        """A triangle picked with probability p ∝ A·mean(L) (``rng`` draws the pick), a point uniform on it:
+        value L·cos θ_light / r² · A/p, zero behind its front face."""
+        n = points.shape[1]
+        tri = self.choice.sample(rng, n)
+        b1, b2 = square_to_uniform_triangle(u[0], u[1])
+        c = self.corners[tri]
+        target = (c[:, 0] + b1[:, None] * (c[:, 1] - c[:, 0]) + b2[:, None] * (c[:, 2] - c[:, 0])).T
+        direction, distance, d2 = _towards(points, target)
+        cos_light = np.maximum(-(self.normal[tri].T * direction).sum(axis=0), 0.0)
+        scale = cos_light / d2 * self.area[tri] / self.choice.pmf[tri]
+        value = self.radiance[tri].T * scale
+        return IncidentLight(direction.astype(np.float32), distance.astype(np.float32), value.astype(np.float32))
 
 
 class LightSet:
@@ -257,6 +377,26 @@ class LightSet:
         power *= np.concatenate([np.full(k, 1.0 / p, np.float32) for p, k in zip(self.pmf, counts) if k > 0])
         return EmittedPhotons(np.concatenate([p.origin for p in parts], axis=1),
                               np.concatenate([p.direction for p in parts], axis=1), power)
+
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, rng: np.random.Generator) -> IncidentLight:
+        """One light sample per point (``points``, ``normals`` (3, n) float64): a source picked with its
+        probability, its ``sample_incident``, the value divided by that probability."""
+        n = points.shape[1]
+        which = (np.zeros(n, np.intp) if len(self.sources) == 1
+                 else np.searchsorted(np.cumsum(self.pmf)[:-1], rng.random(n), side="right"))
+        u = rng.random((2, n))
+        direction = np.empty((3, n), np.float32)
+        distance = np.empty(n, np.float32)
+        value = np.empty((3, n), np.float32)
+        for k, source in enumerate(self.sources):
+            at = np.flatnonzero(which == k)
+            if len(at) == 0:
+                continue
+            extra = {"rng": rng} if isinstance(source, EmissiveTriangles) else {}
+            part = source.sample_incident(points[:, at], normals[:, at], u[:, at], **extra)
+            direction[:, at], distance[at] = part.direction, part.distance
+            value[:, at] = part.value / np.float32(self.pmf[k])
+        return IncidentLight(direction, distance, value)
 
 
 def scene_bounds(objects) -> tuple[np.ndarray, np.ndarray]:

@@ -17,6 +17,11 @@ BYTES_PER_TEXEL = 24 * 3 + 8 + 1 + 12 * 3 + 16
 BYTES_PER_TEXEL_PER_WORKER = 24
 """Bytes per texel that every worker process adds: its own float64 RGB tally."""
 
+BYTES_PER_TEXEL_GATHERED = 24 * 3 + 8 + 4 + 32
+"""Bytes per texel that gathering the light adds: the direct, indirect and summed irradiance (float64 RGB each),
+the sample weights (float64), the irradiance map the final gather reads (float32 RGB, 12, shared by the workers);
+every worker adds its 4-channel float64 tally (32)."""
+
 FREE_FRACTION = 0.8
 """Share of the free memory a bake may plan to use; the rest is left to Blender and the system."""
 
@@ -37,16 +42,20 @@ def available_memory_bytes() -> int | None:
         return None
 
 
-def bytes_needed(texels: int, workers: int) -> int:
-    """Bytes a bake of ``texels`` texels in ``workers`` worker processes needs."""
-    return int(texels) * (BYTES_PER_TEXEL + BYTES_PER_TEXEL_PER_WORKER * max(1, int(workers)))
+def bytes_needed(texels: int, workers: int, gathered: bool = True) -> int:
+    """Bytes a bake of ``texels`` texels in ``workers`` worker processes needs; ``gathered``: with the gathering
+    passes."""
+    per_worker = BYTES_PER_TEXEL_PER_WORKER + (32 if gathered else 0)
+    fixed = BYTES_PER_TEXEL + (BYTES_PER_TEXEL_GATHERED if gathered else 0)
+    return int(texels) * (fixed + per_worker * max(1, int(workers)))
 
 
-def check_memory(texels: int, workers: int, largest: str = "", available: int | None = None) -> None:
+def check_memory(texels: int, workers: int, largest: str = "", available: int | None = None,
+                 gathered: bool = True) -> None:
     """Raise ``BakeError`` when ``texels`` texels do not fit in the free memory (``available`` bytes, measured
     when None). ``largest`` names the biggest map for the message (e.g. "object 'Floor' at 2048×2048 texels")."""
     available = available_memory_bytes() if available is None else available
-    need = bytes_needed(texels, workers)
+    need = bytes_needed(texels, workers, gathered)
     if available is None or need <= FREE_FRACTION * available:
         return
     where = f"; the largest is {largest}" if largest else ""

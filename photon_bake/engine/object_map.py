@@ -39,7 +39,21 @@ class TexelGrid:
 
 @dataclass(frozen=True)
 class ObjectMap:
-    """What the unwrap pass gives one object: its UV layout and the world area inside each of its texels."""
+    """What the unwrap pass gives one object: its UV layout and the world area inside each of its texels.
+    ``per_triangle``: a coarse internal map of one texel per triangle (see ``per_triangle_map``)."""
 
     atlas: Atlas
     grid: TexelGrid
+    per_triangle: bool = False
+
+
+def per_triangle_map(areas_m2: np.ndarray) -> ObjectMap:
+    """A one-row map with one texel per triangle (areas ``areas_m2`` (T,) m²): what the gathering passes keep
+    for objects that get no lightmap, so gather rays that hit them find the light there. Never written out."""
+    count = len(areas_m2)
+    uv = np.zeros((count, 3, 2), np.float32)
+    uv[:, :, 0] = ((np.arange(count) + 0.5) / count)[:, None]
+    uv[:, :, 1] = 0.5
+    area = np.asarray(areas_m2, np.float64).reshape(1, count)
+    return ObjectMap(Atlas(count, 1, uv), TexelGrid(count, 1, area, area > 0, np.arange(count, dtype=np.int32)),
+                     per_triangle=True)

@@ -40,10 +40,14 @@ class TraceRules:
     max_bounces: int = 64
     seed: int = 0
     batch_photons: int = 262144
+    deposit_from_bounce: int = 0
 
     @classmethod
     def from_settings(cls, settings: BakeSettings) -> "TraceRules":
-        return cls(settings.method, settings.survival, settings.max_bounces, settings.seed, settings.batch_photons)
+        """The rules of ``settings``; photons deposit from their second hit on when the direct light is
+        gathered instead (their first hits are the direct light)."""
+        return cls(settings.method, settings.survival, settings.max_bounces, settings.seed, settings.batch_photons,
+                   1 if settings.gathers_direct else 0)
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,8 @@ class TracePlan:
     empty texel. Objects without a lightmap point at the dummy texel ``texel_count``.
     ``covered``: (texel_count + 1,) bool, whether each flat texel has surface area; the dummy texel is True.
     ``surface_offset_m``: how far new rays start off a surface.
+    ``sample_density``: (T + 1,) float64 texel sample points per m² for one point per texel on average over the
+    triangle's map (covered texels / surface area; per triangle for one-texel-per-triangle maps); 0 without a map.
     """
 
     corners: np.ndarray
@@ -66,6 +72,7 @@ class TracePlan:
     lights: SceneLights
     rules: TraceRules
     surface_offset_m: float
+    sample_density: np.ndarray
 
     @classmethod
     def build(cls, scene: scene_types.Scene, maps: list[ObjectMap | None], rules: TraceRules) -> "TracePlan":
@@ -74,6 +81,7 @@ class TracePlan:
         dummy = np.zeros((1, COLUMNS), np.float32)
         dummy[:, MAP].view(np.int32)[:] = (texel_count, 1, 0, 0)
         corners, tables, fallbacks, covered = [], [dummy], [np.array([texel_count])], []
+        densities = [np.zeros(1)]
         first = 0
         for obj, entry in zip(scene.objects, maps):
             c = obj.corners
@@ -86,6 +94,7 @@ class TracePlan:
             if entry is None:
                 ints[:] = (texel_count, 1, 0, 0)
                 fallbacks.append(np.full(len(c), texel_count))
+                densities.append(np.zeros(len(c)))
             else:
                 grid = entry.grid
                 tex = entry.atlas.uv.astype(np.float64) * (grid.width, grid.height)
@@ -96,12 +105,14 @@ class TracePlan:
                 fallbacks.append(first + grid.fallback_texel.astype(np.intp))
                 covered.append(grid.covered.ravel())
                 first += grid.width * grid.height
+                densities.append(_sample_density(entry, obj.triangle_areas()))
             corners.append(c.astype(np.float32))
             tables.append(table)
         covered.append(np.ones(1, bool))
         lights = SceneLights.from_scene(scene)
         return cls(np.concatenate(corners), np.concatenate(tables), np.concatenate(fallbacks).astype(np.intp),
-                   np.concatenate(covered), lights, rules, surface_offset_m=SURFACE_OFFSET * lights.radius_m)
+                   np.concatenate(covered), lights, rules, SURFACE_OFFSET * lights.radius_m,
+                   np.concatenate(densities))
 
     @property
     def texel_count(self) -> int:
@@ -113,6 +124,7 @@ class TracePlan:
                   for light in self.lights.lights]
         meta = {"rules": asdict(self.rules), "lights": lights, "surface_offset_m": self.surface_offset_m}
         np.savez(path, corners=self.corners, table=self.table, fallback_texel=self.fallback_texel,
+                 sample_density=self.sample_density,
                  covered=self.covered, emissive_corners=self.lights.emissive_corners,
                  emissive_radiance=self.lights.emissive_radiance, world_radiance=self.lights.world_radiance,
                  centre=self.lights.centre, half_extent=self.lights.half_extent, meta=np.array(json.dumps(meta)))
@@ -129,7 +141,47 @@ class TracePlan:
             lights = SceneLights(tuple(records), data["emissive_corners"], data["emissive_radiance"],
                                  data["world_radiance"], data["centre"], data["half_extent"])
             return cls(data["corners"], data["table"], data["fallback_texel"], data["covered"], lights,
-                       TraceRules(**meta["rules"]), meta["surface_offset_m"])
+                       TraceRules(**meta["rules"]), meta["surface_offset_m"], data["sample_density"])
+
+
+def _sample_density(entry: ObjectMap, areas_m2: np.ndarray) -> np.ndarray:
+    """Per triangle of one object: sample points per m² for one point per covered texel on average."""
+    grid = entry.grid
+    if entry.per_triangle:
+        return np.divide(1.0, areas_m2, out=np.zeros_like(areas_m2), where=areas_m2 > 0)
+    total = float(areas_m2.sum())
+    return np.full(len(areas_m2), np.count_nonzero(grid.covered) / total if total > 0 else 0.0)
+
+
+def hit_texels(col: np.ndarray, u: np.ndarray, v: np.ndarray, tri: np.ndarray, uncovered: np.ndarray,
+               fallback: np.ndarray) -> np.ndarray:
+    """Flat texel index (n,) of surface points from their triangles' table columns ``col`` (COLUMNS, n) and
+    barycentrics ``u``, ``v`` (of the second and third corner, Embree's convention); points that rounding puts
+    in an ``uncovered`` texel move to their triangle's (``tri``, table rows) ``fallback`` texel, so nothing is
+    lost at chart edges."""
+    first, width, x_max, y_max = col[MAP].view(np.int32)
+    x0, y0 = col[TEXEL_ORIGIN]
+    x1, y1 = col[TEXEL_EDGE1]
+    x2, y2 = col[TEXEL_EDGE2]
+    x = _affine(x0, u, x1, v, x2).astype(np.intp)  # ≥ 0 up to rounding: truncation is floor
+    y = _affine(y0, u, y1, v, y2).astype(np.intp)
+    np.minimum(x, x_max, out=x)
+    np.minimum(y, y_max, out=y)
+    y *= width
+    x += y
+    x += first
+    empty = np.flatnonzero(uncovered.take(x))
+    x[empty] = fallback.take(tri.take(empty))
+    return x
+
+
+def _affine(c: np.ndarray, u: np.ndarray, a: np.ndarray, v: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """c + u·a + v·b with one temporary."""
+    out = u * a
+    out += c
+    tmp = v * b
+    out += tmp
+    return out
 
 
 def batch_sizes(photons: int, batch_photons: int) -> list[int]:

@@ -10,6 +10,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+GATHER_MODES = ("FULL", "DIRECT", "NONE")
+"""What is gathered per texel: FULL, the direct light and one final-gather bounce over the photons' indirect light;
+DIRECT, the direct light, with the indirect light from the photon histogram; NONE, nothing (the pure photon
+histogram)."""
+
 SURVIVAL_RULES = ("AUTO", "MAX", "MEAN")
 """Russian-roulette rules: survival from the MAX or the MEAN of the photon's colour; AUTO lets the method choose."""
 
@@ -32,7 +37,9 @@ class BakeSettings:
     random stream (seed, i), so the maps do not depend on ``workers`` (0: one per core). ``method``: an estimator
     name (``estimators.ESTIMATORS``). ``max_bounces``: surface hits after which a photon stops. ``survival``: one of
     ``SURVIVAL_RULES``. ``texels_per_unit`` (texels per metre), ``max_resolution`` and ``padding`` (texels): the
-    layout, see ``UnwrapSettings``.
+    layout, see ``UnwrapSettings``. ``gather``: one of ``GATHER_MODES`` (PHYSICAL only; PAPER is always the
+    paper's pure histogram). ``direct_samples``: surface points per texel, each with one light sample and its
+    shadow ray; ``gather_samples``: surface points per texel, each casting one final-gather ray.
     """
 
     photons: int = 2_000_000
@@ -45,6 +52,19 @@ class BakeSettings:
     survival: str = "AUTO"
     padding: int = 2
     batch_photons: int = 262144
+    gather: str = "FULL"
+    direct_samples: int = 16
+    gather_samples: int = 128
+
+    @property
+    def gathers_direct(self) -> bool:
+        """Whether the direct light is gathered per texel (instead of taken from the photons' first hits)."""
+        return self.method == "PHYSICAL" and self.gather in ("FULL", "DIRECT")
+
+    @property
+    def gathers_final(self) -> bool:
+        """Whether the indirect light is final-gathered per texel."""
+        return self.method == "PHYSICAL" and self.gather == "FULL"
 
     @property
     def unwrap(self) -> UnwrapSettings:

@@ -1,4 +1,5 @@
-"""The photon tally: flux deposited per texel, summed in float64, and the .npy file a worker hands it back in."""
+"""The texel tally: what the photons (or the gathering passes) deposit per texel, summed in float64, and the .npy
+file a worker hands it back in."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import numpy as np
 class FluxTally:
     """Flux deposited per texel, summed in float64.
 
-    ``flux``: (texel_count + 1, 3) the sum of deposited photon powers (W·photons: divide by ``photons``); the
-    last row is the dummy texel of objects without a lightmap. It is stored as one row per channel. Deposits are
+    ``flux``: (texel_count + 1, channels) the sum of deposited photon powers (W·photons: divide by ``photons``;
+    the gathering passes sum weighted irradiance samples and their weights the same way); the last row is the
+    dummy texel of objects without a lightmap. It is stored as one row per channel. Deposits are
     buffered (in float64, the sums' type) and added per channel when the buffer fills: with one ``bincount`` when
     there are at least as many deposits as texels, else with ``np.add.at``, whose cost does not grow with the
     texel count (measured at 3.4 M texels, per channel: 7 ms per million random deposits, 12–15 ms per million of
@@ -18,19 +20,19 @@ class FluxTally:
 
     _BUFFER_DEPOSITS = 1 << 18  # 8 MiB of buffer
 
-    def __init__(self, texel_count: int):
-        self._flux = np.zeros((3, texel_count + 1))  # float64 texel sums, one row per channel
+    def __init__(self, texel_count: int, channels: int = 3):
+        self._flux = np.zeros((channels, texel_count + 1))  # float64 texel sums, one row per channel
         self.photons = 0
         self.segments = 0
         self._texel = self._rgb = None  # deposit buffer, allocated by the first deposit
         self._pending = 0
 
     def add(self, texel: np.ndarray, rgb: np.ndarray, where: np.ndarray) -> None:
-        """Deposit ``rgb`` (3, n) W into flat texels ``texel`` (n,) where ``where`` (n,) is true."""
+        """Deposit ``rgb`` (channels, n) into flat texels ``texel`` (n,) where ``where`` (n,) is true."""
         n = len(texel)
         if self._texel is None:
             self._texel = np.empty(self._BUFFER_DEPOSITS, np.intp)
-            self._rgb = np.empty((3, self._BUFFER_DEPOSITS), np.float64)
+            self._rgb = np.empty((len(self._flux), self._BUFFER_DEPOSITS), np.float64)
         if n > self._BUFFER_DEPOSITS:
             raise ValueError(f"at most {self._BUFFER_DEPOSITS} deposits at once, not {n}")
         if self._pending + n > self._BUFFER_DEPOSITS:
@@ -45,7 +47,7 @@ class FluxTally:
         if count == 0:
             return
         texel = self._texel[:count]
-        for c in range(3):
+        for c in range(len(self._flux)):
             weights = self._rgb[c, :count]
             if count >= texels:
                 self._flux[c] += np.bincount(texel, weights=weights, minlength=texels)

@@ -12,7 +12,7 @@ import numpy as np
 
 from . import plan as columns
 from .estimators import estimator
-from .plan import TracePlan
+from .plan import TracePlan, hit_texels
 from .sampling import random_generator, square_to_uniform_sphere, uniform
 from .tally import FluxTally
 
@@ -72,24 +72,6 @@ class PhotonTracer:
         into.power[:, start:end] = self.estimator.carried(emitted.power)
         into.bounces[start:end] = 0
 
-    def _texels(self, col: np.ndarray, u: np.ndarray, v: np.ndarray, tri: np.ndarray) -> np.ndarray:
-        """Flat texel index (n,) of each hit from its barycentrics, the uncovered ones moved to their
-        triangle's fallback texel (so no flux is lost to rounding at chart edges)."""
-        first, width, x_max, y_max = col[columns.MAP].view(np.int32)
-        x0, y0 = col[columns.TEXEL_ORIGIN]
-        x1, y1 = col[columns.TEXEL_EDGE1]
-        x2, y2 = col[columns.TEXEL_EDGE2]
-        x = _affine(x0, u, x1, v, x2).astype(np.intp)  # ≥ 0 up to rounding: truncation is floor
-        y = _affine(y0, u, y1, v, y2).astype(np.intp)
-        np.minimum(x, x_max, out=x)
-        np.minimum(y, y_max, out=y)
-        y *= width
-        x += y
-        x += first
-        empty = np.flatnonzero(self.uncovered.take(x))
-        x[empty] = self.fallback.take(tri.take(empty))
-        return x
-
     def trace_batch(self, batch_index: int, photons: int, tally: FluxTally) -> None:
         """Trace ``photons`` photons drawn from the random stream (seed, ``batch_index``) into ``tally``.
 
@@ -129,9 +111,12 @@ class PhotonTracer:
             normal = col[columns.NORMAL]
             d_dot_n = _dot(direction, normal)
             front = d_dot_n < 0.0
-            texel = self._texels(col, u, v, tri)
+            texel = hit_texels(col, u, v, tri, self.uncovered, self.fallback)
             reflected = power * col[columns.ALBEDO]
-            tally.add(texel, method.deposit(power, reflected), front)  # back faces add 0
+            deposits = front  # back faces add 0; with gathered direct light, the first hits add 0 too
+            if self.rules.deposit_from_bounce:
+                deposits = front & (bounces >= self.rules.deposit_from_bounce)
+            tally.add(texel, method.deposit(power, reflected), deposits)
 
             # Russian roulette (and the bounce limit)
             cos_in = np.abs(d_dot_n) / np.sqrt(_dot(direction, direction)) if method.uses_cosine else None
@@ -162,14 +147,5 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     tmp = a[1] * b[1]
     out += tmp
     np.multiply(a[2], b[2], out=tmp)
-    out += tmp
-    return out
-
-
-def _affine(c: np.ndarray, u: np.ndarray, a: np.ndarray, v: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """c + u·a + v·b with one temporary."""
-    out = u * a
-    out += c
-    tmp = v * b
     out += tmp
     return out

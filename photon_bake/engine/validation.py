@@ -12,7 +12,7 @@ import numpy as np
 from .errors import BakeError
 from .estimators import ESTIMATORS
 from .scene import MeshObject, Scene
-from .settings import SURVIVAL_RULES, BakeSettings
+from .settings import GATHER_MODES, SURVIVAL_RULES, BakeSettings
 
 MIN_RESOLUTION = 4
 """Smallest lightmap width or height in texels."""
@@ -44,6 +44,10 @@ def validate_settings(settings: BakeSettings) -> None:
         raise BakeError(f"Unknown method {settings.method!r}: use one of {', '.join(ESTIMATORS)}.")
     if settings.survival not in SURVIVAL_RULES:
         raise BakeError(f"Unknown survival rule {settings.survival!r}: use one of {', '.join(SURVIVAL_RULES)}.")
+    if settings.gather not in GATHER_MODES:
+        raise BakeError(f"Unknown gather mode {settings.gather!r}: use one of {', '.join(GATHER_MODES)}.")
+    if settings.direct_samples < 1 or settings.gather_samples < 1:
+        raise BakeError("The direct and gather samples per texel must be at least 1.")
     if settings.photons < 1:
         raise BakeError("The photon count must be at least 1.")
     if settings.batch_photons < 1:

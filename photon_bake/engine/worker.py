@@ -4,8 +4,10 @@ Started by ``workers`` as ``python -I -c <boot> <paths> TASK ARGS...``:
 
 * ``unwrap meshes.npz OUT_DIR i,j,...``: unwrap and rasterize objects i, j, ... (``unwrap_job.save_meshes``
   wrote the file), writing ``OUT_DIR/map_<i>.npz`` each;
-* ``trace plan.npz tally.npy PHOTONS``: trace the batches of a saved ``TracePlan`` whose indices arrive on stdin,
-  one per line, until stdin closes; then write the tally.
+* ``trace plan.npz PHOTONS tally.npy``: trace the batches of a saved ``TracePlan`` whose indices arrive on stdin,
+  one per line, until stdin closes; then write the tally;
+* ``gather plan.npz KIND PER_TEXEL irradiance.npy|- tally.npy``: run the gathering pass KIND (``gather.PASSES``)
+  on the chunks of texel sample points whose indices arrive on stdin; then write the 4-channel tally.
 
 Progress goes to stdout as one JSON object per line; any failure ends the process with a non-zero exit code and a
 traceback on stderr.
@@ -52,7 +54,7 @@ def unwrap_task(meshes_path: str, out_dir: str, objects: str) -> None:
                 print(json.dumps({"object": j}), flush=True)
 
 
-def trace_task(plan_path: str, tally_path: str, photons: str) -> None:
+def trace_task(plan_path: str, photons: str, tally_path: str) -> None:
     """Trace the batches named on stdin (the parent hands them out as workers finish their previous ones, so a
     slower core gets fewer) and write the sum of their tallies."""
     from .transport import PhotonTracer
@@ -70,7 +72,26 @@ def trace_task(plan_path: str, tally_path: str, photons: str) -> None:
     tally.save(tally_path)
 
 
-TASKS = {"unwrap": unwrap_task, "trace": trace_task}
+def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str, tally_path: str) -> None:
+    """Gather the chunks of texel sample points named on stdin and write the sum of their tallies."""
+    import numpy as np
+
+    from .gather import TexelGatherer
+    from .texel_samples import chunk_bounds
+
+    plan = TracePlan.load(plan_path)
+    irradiance = None if irradiance_path == "-" else np.load(irradiance_path, mmap_mode="r", allow_pickle=False)
+    gatherer = TexelGatherer(plan, kind, int(per_texel), irradiance)
+    bounds = chunk_bounds(gatherer.counts)
+    tally = FluxTally(plan.texel_count, 4)
+    for line in sys.stdin:
+        chunk = int(line)
+        points = gatherer.run_chunk(chunk, int(bounds[chunk]), int(bounds[chunk + 1]), tally)
+        print(json.dumps({"chunk": chunk, "segments": points}), flush=True)
+    tally.save(tally_path)
+
+
+TASKS = {"unwrap": unwrap_task, "trace": trace_task, "gather": gather_task}
 
 
 def main(argv: list[str]) -> int:

@@ -24,6 +24,8 @@ import threading
 from collections import deque
 from typing import Callable
 
+import numpy as np
+
 from .errors import BakeCancelled, BakeError, WorkerError
 from .plan import TracePlan, batch_sizes
 from .object_map import ObjectMap
@@ -216,6 +218,34 @@ def unwrap_in_workers(objects: list[MeshObject], settings: UnwrapSettings, worke
     return [load_object_map(os.path.join(job_dir, f"map_{i}.npz")) for i in range(len(objects))]
 
 
+def _tally_pass(worker_args: list[list[str]], job_dir: str, items: int, texels: int, channels: int,
+                on_event: Callable[[int, dict], None], cancel: Callable[[], bool] | None) -> tuple[FluxTally, list]:
+    """Run workers that take item indices 0 … ``items`` − 1 from stdin as they finish the previous ones and end
+    by writing a tally to the path that ends their argument list; returns the merged tally and each worker's
+    counts (its events' "photons" and "segments" summed)."""
+    counted = [[0, 0] for _ in worker_args]
+
+    def counting(worker: int, event: dict) -> None:
+        counted[worker][0] += event.get("photons", 0)
+        counted[worker][1] += event.get("segments", 0)
+        on_event(worker, event)
+
+    queue_ = iter(range(items))
+
+    def next_item() -> str | None:
+        item = next(queue_, None)
+        return None if item is None else str(item)
+
+    _run_pool(worker_args, job_dir, counting, cancel, next_item)
+    tally = FluxTally(texels, channels)
+    for k, args in enumerate(worker_args):
+        try:
+            tally.merge_saved(args[-1], *counted[k])
+        except (OSError, ValueError) as error:
+            raise WorkerError(f"photon worker {k} ended without writing its result: {error}") from error
+    return tally, counted
+
+
 def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
                      progress: Callable[[int, int], None] | None = None,
                      cancel: Callable[[], bool] | None = None) -> FluxTally:
@@ -227,26 +257,45 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
     workers = max(1, min(workers, len(sizes)))
     plan_path = os.path.join(job_dir, "plan.npz")
     plan.save(plan_path)
-    traced = [[0, 0] for _ in range(workers)]  # photons and segments per worker
+    done = [0]
 
     def on_event(worker: int, event: dict) -> None:
-        traced[worker][0] += event["photons"]
-        traced[worker][1] += event["segments"]
+        done[0] += event["photons"]
         if progress is not None:
-            progress(sum(t[0] for t in traced), photons)
+            progress(done[0], photons)
 
-    batches = iter(range(len(sizes)))
+    args = [["trace", plan_path, photons, os.path.join(job_dir, f"tally_{k}.npy")] for k in range(workers)]
+    return _tally_pass(args, job_dir, len(sizes), plan.texel_count, 3, on_event, cancel)[0]
 
-    def next_batch() -> str | None:
-        batch = next(batches, None)
-        return None if batch is None else str(batch)
 
-    tally_paths = [os.path.join(job_dir, f"tally_{k}.npy") for k in range(workers)]
-    _run_pool([["trace", plan_path, path, photons] for path in tally_paths], job_dir, on_event, cancel, next_batch)
-    tally = FluxTally(plan.texel_count)
-    for k, path in enumerate(tally_paths):
-        try:
-            tally.merge_saved(path, *traced[k])
-        except (OSError, ValueError) as error:
-            raise WorkerError(f"photon worker {k} ended without writing its result: {error}") from error
-    return tally
+def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, workers: int, job_dir: str,
+                      progress: Callable[[int, int], None] | None = None,
+                      cancel: Callable[[], bool] | None = None) -> tuple[FluxTally, int]:
+    """Run the gathering pass ``kind`` (``gather.PASSES``) with ``per_texel`` points per texel in ``workers``
+    processes; ``irradiance`` (texel_count + 1, 3) W/m² is what the final gather looks up. Returns the 4-channel
+    tally (weighted RGB sums, weight sums) and the number of rays cast. The plan is read from ``job_dir``'s
+    plan.npz (``trace_in_workers`` wrote it) or written there first."""
+    from .texel_samples import chunk_bounds, triangle_counts
+
+    counts = triangle_counts(plan, per_texel)
+    chunks = len(chunk_bounds(counts)) - 1
+    total = int(counts.sum())
+    workers = max(1, min(workers, chunks))
+    plan_path = os.path.join(job_dir, "plan.npz")
+    if not os.path.exists(plan_path):
+        plan.save(plan_path)
+    energy = "-"
+    if irradiance is not None:
+        energy = os.path.join(job_dir, "irradiance.npy")
+        np.save(energy, np.asarray(irradiance, np.float32))
+    done = [0]
+
+    def on_event(worker: int, event: dict) -> None:
+        done[0] += event["segments"]
+        if progress is not None:
+            progress(done[0], total)
+
+    args = [["gather", plan_path, kind, per_texel, energy, os.path.join(job_dir, f"{kind}_{k}.npy")]
+            for k in range(workers)]
+    tally, counted = _tally_pass(args, job_dir, chunks, plan.texel_count, 4, on_event, cancel)
+    return tally, sum(c[1] for c in counted)

@@ -1,4 +1,5 @@
-"""The Blender side of photon_bake: settings, extraction, operators, panel, assignment, CLI command.
+"""The Blender side of photon_bake: the settings, the extract stage (scene → engine records), the assign stage
+(result → scene, and Clear), the operators, the panels and the CLI command.
 
 All ``bpy`` code of the extension lives in this package; ``photon_bake.engine`` stays bpy-free.
 """

@@ -48,8 +48,7 @@ def main(argv) -> int:
 
     import bpy
 
-    from ..engine.errors import BakeCancelled, BakeError
-    from . import extract, operators
+    from . import operators
 
     path = os.path.abspath(args.blend)
     if not os.path.isfile(path):
@@ -71,11 +70,12 @@ def main(argv) -> int:
     if args.output is not None:
         s.output_dir = args.output if args.output.startswith("//") else os.path.abspath(args.output) + os.sep
     print(f"Photon Bake: baking {path}", flush=True)
+    BakeCancelled, user_errors = operators.error_types()
     try:
         msg, warnings = operators.run_bake(bpy.context, progress=operators.StdoutProgress())
     except BakeCancelled:
         return _fail("bake cancelled")
-    except (extract.PrepareError, BakeError) as exc:
+    except user_errors as exc:
         return _fail(str(exc))
     except Exception as exc:  # an engine bug: traceback on stderr, non-zero exit
         import traceback

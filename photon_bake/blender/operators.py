@@ -1,7 +1,7 @@
 """Operators: ``photon_bake.bake`` (modal from the UI, synchronous from scripts and in background mode),
 ``photon_bake.cancel`` and ``photon_bake.clear``.
 
-``run_bake`` is the whole synchronous pipeline (prepare → engine bake → apply → stats) and is what scripts, the
+``run_bake`` is the whole synchronous pipeline (extract → engine bake → assign → stats) and is what scripts, the
 CLI and tests call through the operator. The modal path starts the same engine bake as a ``BakeJob`` and polls it
 from a window-manager timer; the scene is only written after the job succeeded, so Esc / Cancel / errors leave it
 exactly as it was.
@@ -15,19 +15,13 @@ import traceback
 
 import bpy
 
-from . import assign, extract
+from .assign import assign
+from .assign.clear import clear
+from .assign.stats import store_stats
+from .extract import extract
+from .records import AssignError, ExtractError
 
 _state = {"cancel_requested": False, "running": None}
-
-
-def engine_settings(kwargs: dict):
-    """``BakeSettings`` from the keyword arguments ``prepare`` built (only the fields this engine has)."""
-    import dataclasses
-
-    from ..engine.bake import BakeSettings
-
-    names = {f.name for f in dataclasses.fields(BakeSettings)}
-    return BakeSettings(**{k: v for k, v in kwargs.items() if k in names})
 
 
 class StdoutProgress:
@@ -44,33 +38,35 @@ class StdoutProgress:
             print(f"Photon Bake: {fraction * 100:5.1f}%  {message}", file=self.stream, flush=True)
 
 
-def finish(context, prepared, result, started: float):
-    """Write a successful result into the scene and fill the statistics."""
+def finish(context, extracted, result, started: float):
+    """Assign a successful result to the scene and fill the statistics. Returns (message, assign warnings)."""
     t0 = time.perf_counter()
-    prepared.warnings.extend(assign.apply(context, prepared, result))
-    assign.store_stats(context.scene, result, time.perf_counter() - t0, len(prepared.targets))
+    warnings = assign(context, extracted, result)
+    store_stats(context.scene, result.stats, time.perf_counter() - t0, len(extracted.targets))
     total = time.perf_counter() - started
-    msg = (f"Baked {len(prepared.targets)} lightmap(s), {result.stats.photons:,} photons in {total:.1f} s")
+    msg = f"Baked {len(extracted.targets)} lightmap(s), {result.stats.photons:,} photons in {total:.1f} s"
     context.scene.photon_bake.last_message = msg
-    return msg
+    return msg, warnings
 
 
 def run_bake(context, progress=None, cancel=None):
-    """Synchronous bake of the current scene. Returns (message, warnings). Raises ``PrepareError`` /
-    ``BakeError`` with a clear message, ``BakeCancelled`` when ``cancel()`` turned True; the scene is then
-    unchanged."""
+    """Synchronous bake of the current scene. Returns (message, warnings). Raises ``ExtractError``,
+    ``AssignError`` or ``BakeError`` with a clear message, ``BakeCancelled`` when ``cancel()`` turned True; the
+    scene is then unchanged."""
     from ..engine.bake import bake
 
     started = time.perf_counter()
-    prepared = extract.prepare(context)
-    result = bake(prepared.engine_scene, engine_settings(prepared.settings), progress=progress, cancel=cancel)
-    return finish(context, prepared, result, started), prepared.warnings
+    extracted = extract(context)
+    result = bake(extracted.scene, extracted.settings, progress=progress, cancel=cancel)
+    msg, warnings = finish(context, extracted, result, started)
+    return msg, [*extracted.warnings, *warnings]
 
 
-def _errors():
+def error_types():
+    """(the cancel exception, the errors whose message is for the user)."""
     from ..engine.errors import BakeCancelled, BakeError
 
-    return BakeCancelled, BakeError
+    return BakeCancelled, (ExtractError, AssignError, BakeError)
 
 
 def _redraw(context):
@@ -90,7 +86,7 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
 
     _job = None
     _timer = None
-    _prepared = None
+    _extracted = None
     _started = 0.0
 
     @classmethod
@@ -103,13 +99,13 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
             print(f"Photon Bake: warning: {w}", flush=True)
 
     def execute(self, context):
-        BakeCancelled, BakeError = _errors()
+        BakeCancelled, user_errors = error_types()
         try:
             msg, warnings = run_bake(context, progress=StdoutProgress())
         except BakeCancelled:
             self.report({'WARNING'}, "Bake cancelled; nothing was changed")
             return {'CANCELLED'}
-        except (extract.PrepareError, BakeError) as exc:
+        except user_errors as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
         except Exception as exc:  # an engine bug: say so, with the traceback on stderr, scene unchanged
@@ -127,12 +123,12 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
         from ..engine.bake import BakeJob
 
         try:
-            self._prepared = extract.prepare(context)
-            self._job = BakeJob(self._prepared.engine_scene, engine_settings(self._prepared.settings))
-        except (extract.PrepareError, _errors()[1]) as exc:
+            self._extracted = extract(context)
+            self._job = BakeJob(self._extracted.scene, self._extracted.settings)
+        except error_types()[1] as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
-        self._report_warnings(self._prepared.warnings)
+        self._report_warnings(self._extracted.warnings)
         self._started = time.perf_counter()
         _state["cancel_requested"] = False
         _state["running"] = self._job
@@ -168,17 +164,17 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
         _redraw(context)
         if not job.done:
             return {'PASS_THROUGH'}
-        BakeCancelled, BakeError = _errors()
+        BakeCancelled, user_errors = error_types()
         try:
             result = job.result()
-            msg = finish(context, self._prepared, result, self._started)
+            msg, warnings = finish(context, self._extracted, result, self._started)
         except BakeCancelled:
             wm.photon_bake_status = "Cancelled; nothing was changed"
             self.report({'WARNING'}, "Bake cancelled; nothing was changed")
             self._end(context)
             return {'CANCELLED'}
         except Exception as exc:
-            if not isinstance(exc, (extract.PrepareError, BakeError)):
+            if not isinstance(exc, user_errors):
                 traceback.print_exc()
             wm.photon_bake_status = f"Failed: {exc}"
             self.report({'ERROR'}, str(exc))
@@ -186,6 +182,7 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
             return {'CANCELLED'}
         wm.photon_bake_status = msg
         wm.photon_bake_progress = 1.0
+        self._report_warnings(warnings)
         self.report({'INFO'}, msg)
         self._end(context)
         return {'FINISHED'}
@@ -234,7 +231,7 @@ class PHOTONBAKE_OT_clear(bpy.types.Operator):
 
     def execute(self, context):
         objects = context.selected_objects if self.selected_only else None
-        n = assign.clear(objects)
+        n = clear(objects)
         if n == 0 or objects is None:
             context.scene.photon_bake.has_stats = False if objects is None else context.scene.photon_bake.has_stats
         self.report({'INFO'}, f"Cleared {n} lightmap(s)")

@@ -133,6 +133,16 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
 
 STAGES = ("unwrap", "trace", "normalize", "dilate")  # the engine's passes, as in BakeStats.seconds
 
+
+def bake_settings(props: PhotonBakeSceneSettings):
+    """The engine's ``BakeSettings`` from the scene's settings: the same names, one for one."""
+    from ..engine.settings import BakeSettings
+
+    return BakeSettings(photons=int(props.photons), seed=int(props.seed), workers=int(props.workers),
+                        texels_per_unit=float(props.texels_per_unit), max_resolution=int(props.max_resolution),
+                        method=props.method, max_bounces=int(props.max_bounces), survival=props.survival,
+                        padding=int(props.padding))
+
 classes = (PhotonBakeSlotRecord, PhotonBakeObjectSettings, PhotonBakeSceneSettings)
 
 

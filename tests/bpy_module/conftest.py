@@ -1,4 +1,6 @@
-"""Fixtures for the bpy-module tests of the Blender glue (``photon_bake.blender``).
+"""Fixtures for the bpy-module tests of the Blender glue (``photon_bake.blender``): the add-on and an empty scene
+with small settings. Shared helpers (scene builders, snapshots, hand-made results) are in ``pb_scenes.py`` and
+``pb_helpers.py``.
 
 ``BLENDER_USER_RESOURCES`` is pointed at a temporary folder before ``bpy`` is imported, so the tests never touch
 the user's Blender configuration. The add-on is enabled from the repository with ``addon_utils.enable`` and the
@@ -22,8 +24,6 @@ import addon_utils  # noqa: E402
 REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
-
-
 
 
 @pytest.fixture(scope="session")

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 import pb_scenes as S
-from photon_bake.blender import assign, cli, extract, operators
-from test_blender_glue import snapshot
+from pb_helpers import snapshot
+from photon_bake.blender import cli, operators
+from photon_bake.blender.extract import extract
 
 pytestmark = pytest.mark.blender
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -170,14 +171,15 @@ def test_shared_mesh_and_material(empty):
     assert "PhotonBake" not in a.data.uv_layers and snapshot() != before
 
 
-def _drive_modal(job, prepared, first_event):
+def _drive_modal(job, extracted, first_event):
     """Run the operator's modal() the way Blender's event loop would (the bpy module never calls invoke())."""
     import time
     import types
 
     op_cls = operators.PHOTONBAKE_OT_bake
-    fake = types.SimpleNamespace(_job=job, _prepared=prepared, _started=time.perf_counter(), _timer=None,
+    fake = types.SimpleNamespace(_job=job, _extracted=extracted, _started=time.perf_counter(), _timer=None,
                                  reports=[])
+    fake._report_warnings = lambda warnings: op_cls._report_warnings(fake, warnings)
     fake.report = lambda kind, msg: fake.reports.append((set(kind), msg))
     fake._end = lambda ctx: op_cls._end(fake, ctx)
     operators._state["running"] = job
@@ -199,17 +201,17 @@ def test_modal_progress_cancel_and_finish(empty):
     small_scene()
     bpy.context.scene.photon_bake.photons = 400_000
     before = snapshot()
-    prepared = extract.prepare(bpy.context)
-    job = BakeJob(prepared.engine_scene, operators.engine_settings(prepared.settings))
-    res, reports = _drive_modal(job, prepared, 'ESC')
+    extracted = extract(bpy.context)
+    job = BakeJob(extracted.scene, extracted.settings)
+    res, reports = _drive_modal(job, extracted, 'ESC')
     assert res == {'CANCELLED'} and any("cancelled" in m for _k, m in reports)
     assert snapshot() == before and operators._state["running"] is None
     wm = bpy.context.window_manager
     assert not wm.photon_bake_running and "Cancelled" in wm.photon_bake_status
 
-    prepared = extract.prepare(bpy.context)
-    job = BakeJob(prepared.engine_scene, operators.engine_settings(prepared.settings))
-    res, reports = _drive_modal(job, prepared, 'TIMER')
+    extracted = extract(bpy.context)
+    job = BakeJob(extracted.scene, extracted.settings)
+    res, reports = _drive_modal(job, extracted, 'TIMER')
     assert res == {'FINISHED'}, reports
     assert wm.photon_bake_progress == 1.0 and "Baked 2 lightmap(s)" in wm.photon_bake_status
     assert bpy.data.objects["Floor"].photon_bake.image is not None
@@ -242,3 +244,4 @@ def test_paper_method(empty):
             img.pixels.foreach_get(px)
             peak.append(px.reshape(-1, 4)[:, :3].max(axis=0))
     assert np.allclose(np.max(peak, axis=0), 1.0, atol=1e-5)  # brightest texel = 1 per channel, over all maps
+

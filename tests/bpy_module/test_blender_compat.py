@@ -144,7 +144,7 @@ def test_workers_run_under_the_interpreter_and_numpy_of_blender(empty, tmp_path,
 def test_lightmaps_are_tagged_with_the_working_space(empty, tmp_path):
     """5.x files can work in Linear Rec.2020 or ACEScg: a lightmap tagged with that space is saved and read back
     unchanged (tagged Linear Rec.709 there, saving would convert it). 4.x: always Linear Rec.709."""
-    from photon_bake.blender import assign
+    from photon_bake.blender.assign import images
 
     has_spaces = hasattr(bpy.ops.wm, "set_working_color_space") and hasattr(bpy.data, "colorspace")
     spaces = ['Linear Rec.709', 'Linear Rec.2020', 'ACEScg'] if has_spaces else ['Linear Rec.709']
@@ -154,10 +154,10 @@ def test_lightmaps_are_tagged_with_the_working_space(empty, tmp_path):
             if has_spaces and bpy.data.colorspace.working_space != space:
                 assert bpy.ops.wm.set_working_color_space(working_space=space, convert_colors=False) == {'FINISHED'}
             assert compat.scene_linear_colorspace() == space
-            img = assign.make_image(f"LM {space}", rgb)
+            img = images.make_image(f"LM {space}", rgb)
             assert img.colorspace_settings.name == space
             path = str(tmp_path / f"{space}.exr")
-            assign.save_exr_exact(img, path)
+            images.save_exr_exact(img, path)
             for im in (img, bpy.data.images.load(path, check_existing=False)):
                 px = np.empty(4 * 6 * 4, np.float32)
                 im.pixels.foreach_get(px)

@@ -28,7 +28,8 @@ import numpy as np
 import pytest
 
 import pb_scenes as S
-from photon_bake.blender import assign, extract, operators
+from photon_bake.blender.assign import assign
+from photon_bake.blender.extract import extract
 
 pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
@@ -55,11 +56,11 @@ def photon_maps(seed):
 
     s = bpy.context.scene.photon_bake
     s.seed = seed
-    prepared = extract.prepare(bpy.context)
-    result = bake(prepared.engine_scene, operators.engine_settings(prepared.settings))
+    extracted = extract(bpy.context)
+    result = bake(extracted.scene, extracted.settings)
     if seed == 0:  # writes the lightmap UV layer that the other bakes reuse
         s.apply_materials = False
-        assign.apply(bpy.context, prepared, result)
+        assign(bpy.context, extracted, result)
         s.unwrap = 'EXISTING'
     return {lm.name: (np.asarray(lm.pixels, np.float64), np.asarray(lm.covered)) for lm in result.lightmaps}
 
@@ -174,8 +175,8 @@ def test_two_sided_emissive_mesh(empty):
     lamp.rotation_euler = (math.radians(60), 0, 0)
     lamp.location = (0.0, 0.4, 0.0)
     lamp.photon_bake.include = False
-    prepared = extract.prepare(bpy.context)
-    assert prepared.engine_scene.objects[-1].emission_two_sided.all()
+    extracted = extract(bpy.context)
+    assert extracted.scene.objects[-1].emission_two_sided.all()
     compare(objects)
 
 
@@ -183,7 +184,7 @@ def test_emissive_mesh(empty):
     objects = room()
     lamp = S.plane("Lamp", 0.4, z=1.4, flip=True, mat=S.one_sided_emitter("LampMat", (1.0, 0.9, 0.7), 25.0))
     lamp.photon_bake.include = False
-    prepared = extract.prepare(bpy.context)
-    assert not any("front face only" in w for w in prepared.warnings)  # the one-sided idiom is understood
-    assert np.allclose(prepared.engine_scene.objects[-1].emission, np.array([1.0, 0.9, 0.7]) * 25.0)
+    extracted = extract(bpy.context)
+    assert not any("front face only" in w for w in extracted.warnings)  # the one-sided idiom is understood
+    assert np.allclose(extracted.scene.objects[-1].emission, np.array([1.0, 0.9, 0.7]) * 25.0)
     compare(objects)

@@ -7,61 +7,21 @@ from __future__ import annotations
 
 import math
 import os
-import types
 
 import bpy
 import numpy as np
 import pytest
 
 import pb_scenes as S
-from photon_bake.blender import assign, cli, compat, extract
+import photon_bake.blender.assign as assign_stage
+from pb_helpers import fake_bake, fake_result, snapshot
+from photon_bake.blender import cli, compat
+from photon_bake.blender.assign import assign
+from photon_bake.blender.assign.clear import clear
+from photon_bake.blender.extract import extract
+from photon_bake.blender.records import AssignError, ExtractError
 
 pytestmark = pytest.mark.blender
-
-
-def snapshot():
-    """Everything a bake may change, as plain data."""
-    obs = {}
-    for ob in bpy.data.objects:
-        entry = {"type": ob.type}
-        if ob.type == 'MESH':
-            me = ob.data
-            entry["slots"] = [(sl.link, sl.material.name if sl.material else None) for sl in ob.material_slots]
-            entry["mesh_materials"] = [m.name if m else None for m in me.materials]
-            entry["uv"] = [(l.name, l.active, l.active_render) for l in me.uv_layers]
-            entry["image"] = ob.photon_bake.image.name if ob.photon_bake.image else None
-        obs[ob.name] = entry
-    mats = {m.name: len(m.node_tree.nodes) if m.node_tree else 0 for m in bpy.data.materials}
-    return {"objects": obs, "materials": mats, "images": sorted(i.name for i in bpy.data.images),
-            "meshes": sorted(m.name for m in bpy.data.meshes)}
-
-
-def fake_result(prepared, value=(0.25, 0.5, 1.0), size=8, marker=True):
-    """A BakeResult-like object: UVs derived from loop indices (no conflicts), constant pixels (but for one
-    marker texel with values > 1 and small values when ``marker``)."""
-    lms = []
-    for t in prepared.targets:
-        mo = prepared.engine_scene.objects[t.index]
-        n_loops = t.topology[3]
-        loop_uv = np.stack([(np.arange(n_loops) % 7) / 7.0, (np.arange(n_loops) // 7 % 7) / 7.0], axis=1)
-        uv = loop_uv[t.tri_loops].astype(np.float32)
-        px = np.empty((size, size, 3), np.float32)
-        px[:] = value
-        if marker:
-            px[0, 0] = (10.0, 0.1, 3.5)  # > 1 and small values must survive the EXR round trip
-        lms.append(types.SimpleNamespace(name=mo.name, width=size, height=size, uv=uv, pixels=px,
-                                         covered=np.ones((size, size), bool)))
-    stats = types.SimpleNamespace(photons=1000, ray_segments=2500, seconds={"trace": 0.5, "unwrap": 0.1},
-                                  photons_per_second=2000.0, texels=size * size * len(lms), workers=1)
-    return types.SimpleNamespace(lightmaps=lms, stats=stats)
-
-
-def fake_bake(context, **kw):
-    prepared = extract.prepare(context)
-    result = fake_result(prepared, **kw)
-    assign.apply(context, prepared, result)
-    assign.store_stats(context.scene, result, 0.01, len(prepared.targets))
-    return prepared, result
 
 
 # ------------------------------------------------------------------------------------------- registration
@@ -87,8 +47,8 @@ def test_light_conversion(empty):
     area = S.light("AREA", 40.0, shape='RECTANGLE', size=2.0, size_y=0.5)
     area.scale = (2.0, 1.0, 1.0)
     sun = S.light("SUN", 3.0, rotation=(math.radians(60), 0, 0), angle=0.1)
-    p = extract.prepare(bpy.context)
-    lights = {type(l).__name__: l for l in p.engine_scene.lights}
+    p = extract(bpy.context)
+    lights = {type(l).__name__: l for l in p.scene.lights}
     exp = 2.0 if hasattr(pt.data, "exposure") else 1.0
     assert lights["PointLight"].power_w == pytest.approx(100.0 * exp)
     assert lights["PointLight"].radius_m == pytest.approx(0.2)
@@ -103,8 +63,8 @@ def test_light_conversion(empty):
     assert ar.power_w == pytest.approx(40.0)
     if hasattr(area.data, "normalize"):
         area.data.normalize = False
-        p = extract.prepare(bpy.context)
-        ar2 = [l for l in p.engine_scene.lights if type(l).__name__ == "AreaLight"][0]
+        p = extract(bpy.context)
+        ar2 = [l for l in p.scene.lights if type(l).__name__ == "AreaLight"][0]
         assert ar2.power_w == pytest.approx(40.0 * 4.0 * 0.5)  # L = P/π: flux scales with the area
     su = lights["SunLight"]
     assert su.irradiance_w_m2 == pytest.approx(3.0) and su.angle_rad == pytest.approx(0.1)
@@ -115,7 +75,7 @@ def test_unsupported_lights_warn(empty):
     S.plane("Floor")
     S.light("SPOT", 50.0, use_square=True)
     S.light("AREA", 50.0, spread=math.radians(90))
-    p = extract.prepare(bpy.context)
+    p = extract(bpy.context)
     text = " | ".join(p.warnings)
     assert "square spots" in text and "spread 90°" in text and "spot_light" in text
 
@@ -128,13 +88,13 @@ def test_world(empty):
     bg = world.node_tree.nodes["Background"]
     bg.inputs["Color"].default_value = (0.5, 0.25, 1.0, 1.0)
     bg.inputs["Strength"].default_value = 2.0
-    p = extract.prepare(bpy.context)  # the world is the only light: no error
-    assert np.allclose(p.engine_scene.world_radiance, (1.0, 0.5, 2.0))
+    p = extract(bpy.context)  # the world is the only light: no error
+    assert np.allclose(p.scene.world_radiance, (1.0, 0.5, 2.0))
     sky = world.node_tree.nodes.new("ShaderNodeTexSky")
     world.node_tree.links.new(sky.outputs[0], bg.inputs["Color"])
     S.light("POINT", 10.0)
-    p = extract.prepare(bpy.context)
-    assert np.allclose(p.engine_scene.world_radiance, 0) and any("World 'W'" in w for w in p.warnings)
+    p = extract(bpy.context)
+    assert np.allclose(p.scene.world_radiance, 0) and any("World 'W'" in w for w in p.warnings)
 
 
 def test_materials(empty):
@@ -151,8 +111,8 @@ def test_materials(empty):
     tex.image = img
     tmat.node_tree.links.new(tex.outputs["Color"], tmat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
     S.plane("E", mat=tmat, location=(12, 0, 0))
-    p = extract.prepare(bpy.context)
-    objs = {o.name: o for o in p.engine_scene.objects}
+    p = extract(bpy.context)
+    objs = {o.name: o for o in p.scene.objects}
     assert np.allclose(objs["A"].albedo, (0.2, 0.4, 0.6)) and np.allclose(objs["A"].emission, (3, 1.5, 0))
     assert np.allclose(objs["B"].albedo, (0.3, 0.3, 0.1)) and np.allclose(objs["B"].emission, 0)
     assert np.allclose(objs["C"].albedo, 0) and np.allclose(objs["C"].emission, 5)
@@ -166,8 +126,8 @@ def test_material_per_triangle(empty):
     ob = S.plane("Two", subdiv=1, mat=S.material("Red", (1, 0, 0)))
     ob.data.materials.append(S.material("Blue", (0, 0, 1)))
     ob.data.polygons[1].material_index = 1
-    p = extract.prepare(bpy.context)
-    alb = p.engine_scene.objects[0].albedo
+    p = extract(bpy.context)
+    alb = p.scene.objects[0].albedo
     assert np.allclose(alb[0], (1, 0, 0)) and np.allclose(alb[1], (0, 0, 1))
 
 
@@ -177,8 +137,8 @@ def test_hidden_and_selection(empty):
     hidden = S.plane("Hidden", location=(6, 0, 0))
     hidden.hide_render = True
     b.photon_bake.include = False
-    p = extract.prepare(bpy.context)
-    assert [(o.name, o.bake) for o in p.engine_scene.objects] == [("A", True), ("B", False)]
+    p = extract(bpy.context)
+    assert [(o.name, o.bake) for o in p.scene.objects] == [("A", True), ("B", False)]
     off = S.box("Disabled", location=(9, 0, 0))
     off.hide_viewport = True  # not evaluated: its transform and modifiers are unknown, so it is left out
     coll = bpy.data.collections.new("Props")
@@ -188,9 +148,9 @@ def test_hidden_and_selection(empty):
     empty.collection.objects.link(inst)
     eye = S.box("EyeHidden", location=(0, 6, 0))
     eye.hide_set(True)  # hidden in the viewport only: still renders, still baked
-    p = extract.prepare(bpy.context)
-    assert [o.name for o in p.engine_scene.objects] == ["A", "EyeHidden", "B"]  # baked ones first
-    assert np.allclose(p.engine_scene.objects[1].positions.mean(axis=0), (0, 6, 0))
+    p = extract(bpy.context)
+    assert [o.name for o in p.scene.objects] == ["A", "EyeHidden", "B"]  # baked ones first
+    assert np.allclose(p.scene.objects[1].positions.mean(axis=0), (0, 6, 0))
     assert any("'Disabled' is disabled in viewports" in w for w in p.warnings)
     assert any("'Instancer' instances collection 'Props'" in w for w in p.warnings)
     for ob in (off, inst, eye):
@@ -199,16 +159,16 @@ def test_hidden_and_selection(empty):
     b.photon_bake.include = True
     a.select_set(False)
     b.select_set(True)
-    p = extract.prepare(bpy.context)
-    assert {o.name: o.bake for o in p.engine_scene.objects} == {"A": False, "B": True}
+    p = extract(bpy.context)
+    assert {o.name: o.bake for o in p.scene.objects} == {"A": False, "B": True}
 
 
 # ------------------------------------------------------------------------------------------- bad input
 
 def expect_error(match):
     before = snapshot()
-    with pytest.raises(extract.PrepareError, match=match):
-        extract.prepare(bpy.context)
+    with pytest.raises(ExtractError, match=match):
+        extract(bpy.context)
     assert snapshot() == before
 
 
@@ -226,7 +186,7 @@ def test_nan_faces(empty):
     S.light("POINT", 10.0)
     ob = S.plane("Broken")
     ob.data.vertices[0].co = (float("nan"), 0, 0)
-    expect_error("Object 'Broken' has 1 vertices with NaN")
+    expect_error("Object 'Broken' has vertices with NaN")
 
 
 def test_zero_area_faces(empty):
@@ -242,8 +202,8 @@ def test_topology_modifier(empty):
     expect_error("Object 'Smooth': its modifiers \\(Subdivision\\) change the mesh topology")
     ob.photon_bake.include = False  # as an occluder it is fine
     S.plane("Floor", location=(0, 0, -1))
-    p = extract.prepare(bpy.context)
-    assert len(p.engine_scene.objects[1].triangles) > 12
+    p = extract(bpy.context)
+    assert len(p.scene.objects[1].triangles) > 12
 
 
 def test_existing_uv_missing(empty):
@@ -260,8 +220,8 @@ def test_existing_uv_used(empty):
     uv = np.array([(0, 0), (1, 0), (1, 1), (0, 1), (0.5, 0.5), (0.25, 0.75)], np.float32)[: len(ob.data.loops)]
     layer.uv.foreach_set("vector", uv.ravel())
     empty.photon_bake.unwrap = 'EXISTING'
-    p = extract.prepare(bpy.context)
-    mo = p.engine_scene.objects[0]
+    p = extract(bpy.context)
+    mo = p.scene.objects[0]
     tl = p.targets[0].tri_loops
     assert np.allclose(mo.lightmap_uv, uv[tl])
 
@@ -281,7 +241,7 @@ def test_relative_output_unsaved(empty):
     empty.photon_bake.output_dir = "lightmaps"
     expect_error("relative but the .blend file is unsaved")
     empty.photon_bake.output_dir = "//lightmaps/"  # '//' in an unsaved file: packed, with a message
-    p = extract.prepare(bpy.context)
+    p = extract(bpy.context)
     assert p.output_dir is None and any("packed" in w for w in p.warnings)
 
 
@@ -289,7 +249,9 @@ def test_resolution_too_large(empty, monkeypatch):
     S.light("POINT", 10.0)
     ob = S.plane("Huge")
     ob.photon_bake.resolution = 16384
-    monkeypatch.setattr(extract, "available_memory", lambda: 4 * 2**30)
+    from photon_bake.engine import memory
+
+    monkeypatch.setattr(memory, "available_memory_bytes", lambda: 4 * 2**30)
     expect_error("largest is object 'Huge' at 16384×16384")
 
 
@@ -306,14 +268,14 @@ def test_assign_and_clear(empty):
     for ob in (a, b):  # the user's own UV maps must stay active
         ob.data.uv_layers.new(name="UVMap")
     before = snapshot()
-    prepared, result = fake_bake(bpy.context)
+    extracted, result, _w = fake_bake(bpy.context)
     # images: one per object, float, Linear Rec.709, packed (unsaved file)
     imgs = [ob.photon_bake.image for ob in (a, b, c)]
     assert len({i.name for i in imgs}) == 3
     for img in imgs:
         assert img.is_float and img.colorspace_settings.name == 'Linear Rec.709' and img.packed_file
     # UVs by loop index; the user's UV map stays active and active for render
-    for t, lm in zip(prepared.targets, result.lightmaps):
+    for t, lm in zip(extracted.targets, result.lightmaps):
         me = bpy.data.objects[t.object_name].data
         layer = me.uv_layers["PhotonBake"]
         got = np.empty(len(me.loops) * 2, np.float32)
@@ -331,8 +293,8 @@ def test_assign_and_clear(empty):
     assert len(shared_mat.node_tree.nodes) == before["materials"]["Shared"]
     assert empty.photon_bake.has_stats and empty.photon_bake.stat_photons == 1000
     # the extension's own nodes are never read back as emission: a re-bake sees the original material
-    p2 = extract.prepare(bpy.context)
-    assert all(np.allclose(o.emission, 0) and np.allclose(o.albedo, 0.5) for o in p2.engine_scene.objects)
+    p2 = extract(bpy.context)
+    assert all(np.allclose(o.emission, 0) and np.allclose(o.albedo, 0.5) for o in p2.scene.objects)
     # re-bake replaces cleanly (no leftover images or material copies)
     fake_bake(bpy.context, value=(1, 1, 1))
     after_rebake = snapshot()
@@ -350,11 +312,11 @@ def test_clear_restores_object_links(empty):
     ob.material_slots[0].material = obj_mat
     bare = S.box("Bare", location=(3, 0, 0))  # no material slots at all
     before = snapshot()
-    p = extract.prepare(bpy.context)
-    assert np.allclose(p.engine_scene.objects[0].albedo, (0.1, 0.9, 0.1))
+    p = extract(bpy.context)
+    assert np.allclose(p.scene.objects[0].albedo, (0.1, 0.9, 0.1))
     fake_bake(bpy.context)
     assert len(bare.material_slots) == 1 and bare.material_slots[0].material is not None
-    assign.clear()
+    clear()
     assert snapshot() == before
 
 
@@ -363,7 +325,7 @@ def test_exr_exact(empty, tmp_path):
     ob = S.plane("Floor")
     path = tmp_path / "scene.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    prepared, result = fake_bake(bpy.context)
+    extracted, result, _w = fake_bake(bpy.context)
     img = bpy.data.objects["Floor"].photon_bake.image
     expect = np.asarray(result.lightmaps[0].pixels)
     assert img.source == 'FILE' and img.filepath.startswith("//lightmaps/")
@@ -393,27 +355,36 @@ def test_ngon_split_is_triangulated_and_restored(empty):
     user_uv = ob.data.uv_layers.new(name="UVMap")
     user_uv.uv.foreach_set("vector", np.arange(len(ob.data.loops) * 2, dtype=np.float32) / 16)
     before = snapshot()
-    prepared = extract.prepare(bpy.context)
-    result = fake_result(prepared)
-    t = prepared.targets[0]
+    extracted = extract(bpy.context)
+    result = fake_result(extracted)
+    t = extracted.targets[0]
     cut = int(np.nonzero(t.tri_poly == 1)[0][0])
     result.lightmaps[0].uv[cut] += 0.125  # one triangle of polygon 1 in a chart of its own: a diagonal cut
-    warnings = assign.apply(bpy.context, prepared, result)
+    warnings = assign(bpy.context, extracted, result)
     assert any("1 n-gon(s)" in w and "'Quads'" in w for w in warnings)
     me = ob.data
     assert me.name == "Quads" and len(me.polygons) == 3  # polygon 1 split in two triangles, polygon 0 kept
     assert sorted(p.material_index for p in me.polygons) == [0, 1, 1]
-    # every baked corner now reads its own UV from the layer
+    # every baked corner now reads its own UV from the layer: each engine triangle lies in a polygon whose
+    # loops at its three vertices hold its three UVs
     loop_uv = np.empty(len(me.loops) * 2, np.float32)
     me.uv_layers["PhotonBake"].uv.foreach_get("vector", loop_uv)
-    assert np.allclose(loop_uv.reshape(-1, 2)[t.tri_loops], result.lightmaps[0].uv)
+    loop_uv = loop_uv.reshape(-1, 2)
+    tri_verts = extracted.scene.objects[0].triangles
+    for verts, uv in zip(tri_verts, result.lightmaps[0].uv):
+        found = False
+        for poly in me.polygons:
+            by_vert = {me.loops[i].vertex_index: i for i in poly.loop_indices}
+            if all(int(v) in by_vert for v in verts):
+                found |= np.allclose(loop_uv[[by_vert[int(v)] for v in verts]], uv)
+        assert found, (verts, uv)
     # the user's UVs travelled with the corners
     user = np.empty(len(me.loops) * 2, np.float32)
     me.uv_layers["UVMap"].uv.foreach_get("vector", user)
     assert set(np.round(user, 5)) <= set(np.round(np.arange(8 * 2, dtype=np.float32) / 16, 5))
     # a re-bake on the split mesh keeps the backup; clear restores the original quads
     fake_bake(bpy.context)
-    assign.clear()
+    clear()
     assert snapshot() == before and len(bpy.data.objects["Quads"].data.polygons) == 2
     got = np.empty(8 * 2, np.float32)
     bpy.data.objects["Quads"].data.uv_layers["UVMap"].uv.foreach_get("vector", got)
@@ -444,10 +415,10 @@ def test_failed_write_is_undone(empty, tmp_path, monkeypatch):
     S.box("B", mat=S.material("MB"), location=(3, 0, 0))
     empty.photon_bake.output_dir = str(tmp_path / "maps")
     before = snapshot()
-    prepared = extract.prepare(bpy.context)
-    result = fake_result(prepared)
+    extracted = extract(bpy.context)
+    result = fake_result(extracted)
     calls = []
-    real = assign.save_exr_exact
+    real = assign_stage.save_exr_exact
 
     def flaky(img, path):
         calls.append(path)
@@ -455,9 +426,9 @@ def test_failed_write_is_undone(empty, tmp_path, monkeypatch):
             raise OSError(28, "No space left on device")
         real(img, path)
 
-    monkeypatch.setattr(assign, "save_exr_exact", flaky)
-    with pytest.raises(assign.ApplyError, match="No space left on device"):
-        assign.apply(bpy.context, prepared, result)
+    monkeypatch.setattr(assign_stage, "save_exr_exact", flaky)
+    with pytest.raises(AssignError, match="No space left on device"):
+        assign(bpy.context, extracted, result)
     assert snapshot() == before
 
 
@@ -469,9 +440,9 @@ def test_partial_clear_keeps_shared_uv_layer(empty):
     empty.collection.objects.link(b)
     before = snapshot()
     fake_bake(bpy.context)
-    assign.clear([a])
+    clear([a])
     assert "PhotonBake" in a.data.uv_layers and b.photon_bake.baked and b.photon_bake.image is not None
-    assign.clear([b])
+    clear([b])
     assert snapshot() == before
 
 
@@ -512,9 +483,9 @@ def test_shown_radiance_per_method(empty, tmp_path, method):
     albedo, value = np.array([0.5, 0.25, 1.0]), np.array([0.4, 0.6, 0.8])
     ob = S.plane("Floor", 4.0, mat=S.material("Albedo", tuple(albedo)))
     empty.photon_bake.method = method
-    prepared = extract.prepare(bpy.context)
-    result = fake_result(prepared, value=tuple(value), marker=False)
-    assign.apply(bpy.context, prepared, result)
+    extracted = extract(bpy.context)
+    result = fake_result(extracted, value=tuple(value), marker=False)
+    assign(bpy.context, extracted, result)
     nodes = ob.material_slots[0].material.node_tree.nodes
     multiply = nodes.get("PhotonBake Albedo")
     tex, em = nodes["PhotonBake Lightmap"], nodes["PhotonBake Shader"]

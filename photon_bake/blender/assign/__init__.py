@@ -1,0 +1,153 @@
+"""The assign stage: a finished bake → the scene (lightmap UV map, images, material copies), replacing any
+previous bake of the same objects; undone by ``assign.clear``.
+
+``assign`` first checks that the whole result can be written (``AssignError`` otherwise, nothing changed), then
+writes object by object; a failure part-way (a full disk) undoes what this bake wrote. What was changed is
+recorded on ``Object.photon_bake`` for Clear.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from ..extract.materials import MaterialReader
+from ..extract.meshes import topology_of
+from ..records import SOURCE_KEY, AssignError, Extracted, Target
+from .clear import clear_object, is_baked
+from .images import make_image, probe_output_dir, save_exr_exact, unique_file
+from .materials import shows_albedo_times_map, wire_materials
+from .meshes import backup_mesh, split_polygons
+from .uv import LoopUVs, loop_uvs, write_uv_layer
+
+
+@dataclass(frozen=True)
+class Item:
+    """One object to write: its target, its lightmap and its per-loop UVs (None: baked into the user's UV map)."""
+
+    ob: object
+    target: Target
+    lightmap: object
+    loop_uv: LoopUVs | None
+
+
+@dataclass
+class AssignContext:
+    """What writing one bake shares between its objects."""
+
+    output_dir: str | None
+    show_in_materials: bool
+    multiply_albedo: bool
+    reader: MaterialReader = field(default_factory=lambda: MaterialReader([]))
+    split_meshes: dict = field(default_factory=dict)  # mesh name -> (pre-split backup or None, new tri_loops)
+    written_meshes: dict = field(default_factory=dict)  # mesh name -> whether the bake added its UV map
+    used_files: set = field(default_factory=set)  # EXR file names handed out (lower case)
+    warnings: list = field(default_factory=list)
+
+
+def assign(context, extracted: Extracted, result) -> list[str]:
+    """Write a finished bake into the scene. Returns the warnings of this stage."""
+    items = check(extracted, result)
+    if extracted.output_dir is not None:
+        probe_output_dir(extracted.output_dir)
+    ctx = AssignContext(output_dir=extracted.output_dir,
+                        show_in_materials=bool(context.scene.photon_bake.apply_materials),
+                        multiply_albedo=shows_albedo_times_map(extracted.settings.method))
+    for item in items:  # a re-bake: undo the previous one, but keep a split mesh (this result was baked on
+        if is_baked(item.ob):  # it) with its backup
+            clear_object(item.ob, keep_mesh=True)
+    done = []
+    try:
+        for item in items:
+            done.append(item.ob)
+            _assign_object(ctx, item)
+    except Exception as exc:  # e.g. a full disk: undo what this bake wrote, so the scene is consistent
+        for ob in done:
+            try:
+                clear_object(ob)
+            except Exception:
+                pass
+        raise AssignError(f"Writing the lightmaps failed and was undone ({type(exc).__name__}: {exc}); "
+                          "earlier lightmaps of these objects were removed") from exc
+    return ctx.warnings
+
+
+def check(extracted: Extracted, result) -> list[Item]:
+    """The objects to write, after checking that they are still there, unedited, and that objects sharing a
+    mesh got the same UVs. Raises ``AssignError``; changes nothing."""
+    lightmaps = list(result.lightmaps)
+    if len(lightmaps) != len(extracted.targets):
+        raise AssignError(f"The engine returned {len(lightmaps)} lightmaps for {len(extracted.targets)} objects")
+    items, per_mesh = [], {}
+    for target, lm in zip(extracted.targets, lightmaps):
+        ob = bpy.data.objects.get(target.object_name)
+        if ob is None or ob.type != 'MESH' or ob.data.name != target.mesh_name:
+            raise AssignError(f"Object '{target.object_name}' was removed or changed during the bake; bake again")
+        if topology_of(ob.data) != target.topology:
+            raise AssignError(f"Object '{target.object_name}' was edited during the bake; bake again")
+        loop_uv = None
+        if not target.existing_uv:
+            loop_uv = loop_uvs(target.object_name, target.tri_loops, target.tri_poly, lm.uv, target.topology[3])
+            if len(loop_uv.split_polygons) and ob.data.library is not None:
+                raise AssignError(
+                    f"Object '{target.object_name}': xatlas split {len(loop_uv.split_polygons)} n-gon(s) along a "
+                    "diagonal, and its linked mesh cannot be triangulated here: triangulate it in its library "
+                    "file or bake into your own UV map (Unwrap: Existing UV map)")
+            _check_shared_uvs(per_mesh, target, loop_uv)
+        items.append(Item(ob, target, lm, loop_uv))
+    return items
+
+
+def _check_shared_uvs(per_mesh: dict, target: Target, loop_uv: LoopUVs):
+    prev = per_mesh.setdefault(target.mesh_name, (target.object_name, loop_uv))
+    name, other = prev
+    same = (np.array_equal(other.split_polygons, loop_uv.split_polygons)
+            and (len(loop_uv.split_polygons) > 0 or np.allclose(other.uv, loop_uv.uv, atol=1e-5)))
+    if not same:
+        raise AssignError(f"Objects '{name}' and '{target.object_name}' share mesh '{target.mesh_name}' but got "
+                          "different lightmap UVs; make them single user (Object ▸ Relations ▸ Make Single User) "
+                          "or bake into an existing UV map")
+
+
+def _assign_object(ctx: AssignContext, item: Item):
+    ob, target, lm = item.ob, item.target, item.lightmap
+    pb = ob.photon_bake
+    pb.baked = True  # from here on clear_object can undo whatever part was written
+    me = ob.data
+    loop_uv = item.loop_uv
+    if loop_uv is not None and len(loop_uv.split_polygons):
+        tri_loops = _split(ctx, ob, target, loop_uv)
+        loop_uv = loop_uvs(ob.name, tri_loops, target.tri_poly, lm.uv, len(me.loops))
+    if loop_uv is not None:
+        if me.name not in ctx.written_meshes:
+            ctx.written_meshes[me.name] = write_uv_layer(me, target.uv_layer, loop_uv.uv)
+        if ctx.written_meshes[me.name]:  # every object on this mesh shares the layer the bake added
+            pb.uv_layer = target.uv_layer
+    img = make_image(f"{ob.name}_PhotonBake", np.asarray(lm.pixels, dtype=np.float32))
+    img[SOURCE_KEY] = ob.name
+    pb.image = img
+    if ctx.output_dir is not None:
+        save_exr_exact(img, unique_file(ctx.output_dir, f"{ob.name}_PhotonBake", ctx.used_files))
+    else:
+        img.pack()
+    if ctx.show_in_materials:
+        wire_materials(ob, img, target.uv_layer, ctx.multiply_albedo, ctx.reader)
+
+
+def _split(ctx: AssignContext, ob, target: Target, loop_uv: LoopUVs) -> np.ndarray:
+    """Split the polygons xatlas cut along a diagonal (once per mesh); returns the new (T, 3) corner loops."""
+    pb = ob.photon_bake
+    me = ob.data
+    if me.name not in ctx.split_meshes:
+        if pb.mesh_backup is None:
+            pb.mesh_backup = backup_mesh(me)
+        tri_loops = split_polygons(me, target.tri_loops, target.tri_poly, loop_uv.split_polygons)
+        ctx.split_meshes[me.name] = (pb.mesh_backup, tri_loops)
+        ctx.warnings.append(f"Object '{ob.name}': {len(loop_uv.split_polygons)} n-gon(s) that xatlas cut along a "
+                            "diagonal were split into triangles so every corner keeps its lightmap UV (Clear "
+                            "restores them)")
+    backup, tri_loops = ctx.split_meshes[me.name]
+    pb.mesh_backup = backup
+    return tri_loops

@@ -1,0 +1,73 @@
+"""Lightmap pixels → float images in the scene-linear space, saved as exact 32-bit OpenEXR files (one per
+object, never overwriting another's) or packed into an unsaved .blend.
+"""
+
+from __future__ import annotations
+
+import os
+
+import bpy
+import numpy as np
+
+from .. import compat
+from ..records import AssignError
+
+
+def unique_file(folder: str, stem: str, used: set) -> str:
+    """A path ``folder/<stem>.exr`` not yet handed out in this bake (case-insensitively)."""
+    base = bpy.path.clean_name(stem) or "lightmap"
+    name, i = base, 1
+    while name.lower() in used:
+        i += 1
+        name = f"{base}_{i}"
+    used.add(name.lower())
+    return os.path.join(folder, name + ".exr")
+
+
+def save_exr_exact(img, path: str):
+    """Save a float image as 32-bit OpenEXR with its values unchanged, then point the image at the file.
+
+    ``Image.save()`` of a float image writes sRGB-encoded values, so this writes through ``save_render`` with a
+    temporary scene whose image settings say EXR (no view transform is applied to EXR).
+    """
+    tmp = bpy.data.scenes.new("__photon_bake_save")
+    try:
+        st = tmp.render.image_settings
+        st.file_format = 'OPEN_EXR'
+        st.color_depth = '32'
+        st.exr_codec = 'ZIP'
+        st.color_mode = 'RGBA'
+        img.save_render(path, scene=tmp)
+    finally:
+        bpy.data.scenes.remove(tmp)
+    img.filepath_raw = bpy.path.relpath(path) if bpy.data.filepath else path
+    img.source = 'FILE'
+    img.reload()
+
+
+def make_image(name: str, pixels_rgb: np.ndarray):
+    """A new float image in the scene-linear space (Linear Rec.709; 5.x: the file's working space) holding
+    ``pixels_rgb`` (H, W, 3), row 0 = bottom."""
+    h, w = pixels_rgb.shape[:2]
+    img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
+    space = compat.scene_linear_colorspace()
+    if img.colorspace_settings.name != space:
+        img.colorspace_settings.name = space  # before writing pixels: changing it wipes them
+    rgba = np.ones((h, w, 4), np.float32)
+    rgba[..., :3] = pixels_rgb
+    img.pixels.foreach_set(rgba.ravel())
+    img.update()
+    return img
+
+
+def probe_output_dir(folder: str):
+    """Create ``folder`` and write a probe file there, so a read-only or full disk fails before the scene is
+    touched."""
+    try:
+        os.makedirs(folder, exist_ok=True)
+        probe = os.path.join(folder, ".photon_bake_probe")
+        with open(probe, "wb") as f:
+            f.write(b"ok")
+        os.remove(probe)
+    except OSError as exc:
+        raise AssignError(f"The output folder '{folder}' cannot be written: {exc.strerror or exc}") from None

@@ -131,7 +131,14 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     last_message: StringProperty(name="Last Bake")
 
 
-STAGES = ("unwrap", "trace", "normalize", "dilate")  # the engine's passes, as in BakeStats.seconds
+STAGES = {
+    "unwrap": ("unwrap",),
+    "trace": ("direct", "photons", "final"),
+    "normalize": ("normalize",),
+    "dilate": ("dilate",),
+}
+"""The stages shown under Last Bake (``stat_seconds_<stage>``) and the engine passes (``BakeStats.seconds``) each
+one adds up: trace is the light transport, the direct-light gather, the photons and the final gather."""
 
 
 def bake_settings(props: PhotonBakeSceneSettings):

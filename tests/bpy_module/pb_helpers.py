@@ -47,7 +47,7 @@ def fake_result(extracted, value=(0.25, 0.5, 1.0), size=8, marker=True):
             px[0, 0] = (10.0, 0.1, 3.5)  # > 1 and small values must survive the EXR round trip
         lms.append(types.SimpleNamespace(name=t.object_name, width=size, height=size, uv=uv, pixels=px,
                                          covered=np.ones((size, size), bool)))
-    stats = types.SimpleNamespace(photons=1000, ray_segments=2500, seconds={"trace": 0.5, "unwrap": 0.1},
+    stats = types.SimpleNamespace(photons=1000, ray_segments=2500, seconds={"unwrap": 0.1, "photons": 0.5},
                                   photons_per_second=2000.0, texels=size * size * len(lms), workers=1)
     return types.SimpleNamespace(lightmaps=lms, stats=stats)
 

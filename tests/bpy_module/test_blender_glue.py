@@ -292,6 +292,7 @@ def test_assign_and_clear(empty):
         assert uvn[0].uv_map == "PhotonBake"
     assert len(shared_mat.node_tree.nodes) == before["materials"]["Shared"]
     assert empty.photon_bake.has_stats and empty.photon_bake.stat_photons == 1000
+    assert empty.photon_bake.stat_seconds_trace == pytest.approx(0.5)  # the photon pass is part of trace
     # the extension's own nodes are never read back as emission: a re-bake sees the original material
     p2 = extract(bpy.context)
     assert all(np.allclose(o.emission, 0) and np.allclose(o.albedo, 0.5) for o in p2.scene.objects)

@@ -15,8 +15,8 @@ def store_stats(scene, stats, assign_seconds: float, n_objects: int):
     s.stat_texels = float(stats.texels)
     s.stat_workers = int(stats.workers)
     s.stat_objects = n_objects
-    for stage in STAGES:
-        setattr(s, f"stat_seconds_{stage}", float(seconds.get(stage, 0.0)))
+    for stage, passes in STAGES.items():
+        setattr(s, f"stat_seconds_{stage}", float(sum(seconds.get(name, 0.0) for name in passes)))
     s.stat_seconds_assign = assign_seconds
     s.stat_seconds_total = float(sum(seconds.values())) + assign_seconds
     s.has_stats = True

@@ -1,6 +1,6 @@
-"""Fixtures for the bpy-module tests of the Blender glue (``photon_bake.blender``): the add-on and an empty scene
-with small settings. Shared helpers (scene builders, snapshots, hand-made results) are in ``pb_scenes.py`` and
-``pb_helpers.py``.
+"""Fixtures for the bpy-module tests of the Blender glue (``photon_bake.blender``): the add-on, an empty scene
+with small settings, and a seeded random generator. Shared helpers (scene builders, snapshots, hand-made
+results) are in ``pb_scenes.py`` and ``pb_helpers.py``.
 
 ``BLENDER_USER_RESOURCES`` is pointed at a temporary folder before ``bpy`` is imported, so the tests never touch
 the user's Blender configuration. The add-on is enabled from the repository with ``addon_utils.enable`` and the
@@ -24,6 +24,17 @@ import addon_utils  # noqa: E402
 REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
+
+SEED = 20251217
+"""The one seed of the tests' random inputs."""
+
+
+@pytest.fixture
+def rng():
+    """A seeded generator, fresh for every test, so each test's random inputs are the same on every run."""
+    import numpy as np
+
+    return np.random.default_rng(SEED)
 
 
 @pytest.fixture(scope="session")

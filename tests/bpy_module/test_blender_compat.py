@@ -66,8 +66,8 @@ def test_light_fields_match_the_rna(empty, strict):
         assert compat.light_normalize(light) is False
     if "use_temperature" in props:
         light.use_temperature, light.temperature = True, 3000.0
-        colour = compat.light_color(light)
-        assert colour[0] > colour[2]  # warm: the blackbody colour is applied
+        color = compat.light_color(light)
+        assert color[0] > color[2]  # warm: the blackbody colour is applied
 
 
 def test_path_property_options_register(strict):
@@ -141,14 +141,14 @@ def test_workers_run_under_the_interpreter_and_numpy_of_blender(empty, tmp_path,
     assert any(env["modules"]["embreex"] for env in reports) and any(env["modules"]["xatlas"] for env in reports)
 
 
-def test_lightmaps_are_tagged_with_the_working_space(empty, tmp_path):
+def test_lightmaps_are_tagged_with_the_working_space(empty, tmp_path, rng):
     """5.x files can work in Linear Rec.2020 or ACEScg: a lightmap tagged with that space is saved and read back
     unchanged (tagged Linear Rec.709 there, saving would convert it). 4.x: always Linear Rec.709."""
     from photon_bake.blender.assign import images
 
     has_spaces = hasattr(bpy.ops.wm, "set_working_color_space") and hasattr(bpy.data, "colorspace")
     spaces = ['Linear Rec.709', 'Linear Rec.2020', 'ACEScg'] if has_spaces else ['Linear Rec.709']
-    rgb = np.random.default_rng(0).uniform(0.0, 5.0, (4, 6, 3)).astype(np.float32)
+    rgb = rng.uniform(0.0, 5.0, (4, 6, 3)).astype(np.float32)
     try:
         for space in spaces:
             if has_spaces and bpy.data.colorspace.working_space != space:

@@ -185,6 +185,7 @@ def test_emissive_mesh(empty):
     lamp = S.plane("Lamp", 0.4, z=1.4, flip=True, mat=S.one_sided_emitter("LampMat", (1.0, 0.9, 0.7), 25.0))
     lamp.photon_bake.include = False
     extracted = extract(bpy.context)
-    assert not any("front face only" in w for w in extracted.warnings)  # the one-sided idiom is understood
-    assert np.allclose(extracted.scene.objects[-1].emission, np.array([1.0, 0.9, 0.7]) * 25.0)
+    lamp_obj = extracted.scene.objects[-1]
+    assert not lamp_obj.emission_two_sided.any()  # the one-sided idiom is understood: front face only
+    assert np.allclose(lamp_obj.emission, np.array([1.0, 0.9, 0.7]) * 25.0)
     compare(objects)

@@ -1,10 +1,44 @@
-"""Meshes for the analytic tests: planes, boxes and spheres with known orientation (no bpy)."""
+"""What the engine tests share: meshes with known orientation (planes, boxes, spheres), a test material, planar
+lightmap UVs, the seed, and the bound that turns a count of Monte Carlo checks into a band (no bpy)."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from photon_bake.engine.scene import MeshObject
+
+SEED = 20261217
+"""The seed of every test's random draws and bakes (see the ``seed``, ``rng`` and ``streams`` fixtures)."""
+
+FALSE_ALARM = 1e-6
+"""Chance that one Monte Carlo test fails although the code is right. Each band is sized as if the seed were
+random, so a test that passes does so for a reason and not for a lucky seed."""
+
+MATERIAL = {"albedo": 0.5, "emission": 0.0}
+"""A grey, non-emissive material for meshes whose shading does not matter."""
+
+
+def planar_uv(mesh: MeshObject, half_size: float) -> np.ndarray:
+    """Existing lightmap UVs (T, 3, 2) mapping the square [−half, half]² of the xy plane onto [0, 1]²."""
+    return ((mesh.corners[:, :, :2] + half_size) / (2 * half_size)).astype(np.float32)
+
+
+def texel_centres(resolution: int, half_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """World x, y of texel centres for ``planar_uv`` at ``resolution``² (row 0 = low y)."""
+    c = (np.arange(resolution) + 0.5) / resolution * 2 * half_size - half_size
+    return np.meshgrid(c, c)
+
+
+def normal_bound(tests: int = 1, false_alarm: float = FALSE_ALARM) -> float:
+    """z such that ``tests`` standard normal variables all lie within ±z with probability 1 − ``false_alarm``
+    (two-sided, Bonferroni): 4.89 for one, 6.11 for a thousand, 6.47 for ten thousand at 1e-6."""
+    lo, hi = 0.0, 40.0
+    for _ in range(100):  # bisection on P(|Z| > z) = erfc(z/√2)
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if tests * math.erfc(mid / math.sqrt(2.0)) > false_alarm else (lo, mid)
+    return hi
 
 
 def quad_mesh(name: str, centre, half_x: float, half_y: float, facing_up: bool = True, **kwargs) -> MeshObject:

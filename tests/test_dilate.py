@@ -14,8 +14,7 @@ def chebyshev_distance_to(covered: np.ndarray) -> np.ndarray:
     return np.max(np.abs(np.stack([gy[..., None] - ys, gx[..., None] - xs])), axis=0).min(axis=-1)
 
 
-def test_fills_exactly_the_rings_within_the_radius():
-    rng = np.random.default_rng(2)
+def test_fills_exactly_the_rings_within_the_radius(rng):
     covered = rng.random((40, 50)) < 0.01
     values = np.where(covered[..., None], rng.random((40, 50, 3)), -7.0).astype(np.float32)
     distance = chebyshev_distance_to(covered)

@@ -6,14 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from analytic_scenes import box_mesh, quad_mesh
+from analytic_scenes import MATERIAL, box_mesh, quad_mesh
 from photon_bake.engine import rasterize as rasterize_module
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import MeshObject
 from photon_bake.engine.unwrap import Atlas
-
-MATERIAL = {"albedo": 0.5, "emission": 0.0}
-
 
 def soup(corners: np.ndarray, name: str = "soup") -> MeshObject:
     """Unshared triangles from (T, 3, 3) corner positions."""
@@ -125,8 +122,7 @@ def test_unit_quad_area_sum(resolution):
         assert grid.covered.sum() == 36
 
 
-def test_matches_polygon_clipping_reference():
-    rng = np.random.default_rng(7)
+def test_matches_polygon_clipping_reference(rng):
     mesh = soup(rng.random((12, 3, 3)))
     uv = rng.random((12, 3, 2))
     uv[:3] = texel_uv([[[0, 0], [3, 1], [1, 4]], [[5, 0], [8, 4], [2, 2]], [[1, 3], [7, 3], [4, 1]]], 8, 4)
@@ -135,8 +131,7 @@ def test_matches_polygon_clipping_reference():
                                atol=1e-12)
 
 
-def test_random_soup_invariant_and_fallbacks():
-    rng = np.random.default_rng(3)
+def test_random_soup_invariant_and_fallbacks(rng):
     mesh = soup(rng.random((3000, 3, 3)) * 2.0)
     centre = rng.random((3000, 1, 2)) * 0.9 + 0.05
     uv = np.clip(centre + rng.normal(0.0, 0.02, (3000, 3, 2)), 0.0, 1.0)
@@ -190,8 +185,7 @@ def test_big_triangles_use_interior_runs():
     np.testing.assert_allclose(grid.area_m2, 16.0 / 512**2, rtol=1e-9)
 
 
-def test_small_batches_give_the_same_areas(monkeypatch):
-    rng = np.random.default_rng(5)
+def test_small_batches_give_the_same_areas(monkeypatch, rng):
     corners = rng.random((200, 3, 3))
     uv = np.clip(rng.random((200, 1, 2)) + rng.normal(0, 0.05, (200, 3, 2)), 0, 1)
     uv[0] = [[0.0, 0.0], [1.0, 0.02], [0.3, 1.0]]                             # one triangle spanning the map

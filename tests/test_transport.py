@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from analytic_scenes import box_mesh, icosphere, quad_mesh
+from analytic_scenes import box_mesh, icosphere, normal_bound, planar_uv, quad_mesh, texel_centres
 from photon_bake.engine.bake import bake
 from photon_bake.engine.lights import scene_bounds
 from photon_bake.engine.object_map import ObjectMap
@@ -26,17 +26,6 @@ from photon_bake.engine.settings import BakeSettings, UnwrapSettings
 from photon_bake.engine.tally import FluxTally
 from photon_bake.engine.transport import PhotonTracer
 from photon_bake.engine.unwrap import unwrap
-
-
-def planar_uv(mesh, half_size):
-    """Existing lightmap UVs mapping the square [−half, half]² of the xy plane onto [0, 1]²."""
-    return ((mesh.corners[:, :, :2] + half_size) / (2 * half_size)).astype(np.float32)
-
-
-def texel_centres(resolution, half_size):
-    """World x, y of texel centres for ``planar_uv`` at ``resolution``² (row 0 = low y)."""
-    c = (np.arange(resolution) + 0.5) / resolution * 2 * half_size - half_size
-    return np.meshgrid(c, c)
 
 
 def batch_totals(scene, rules, photons, maps):
@@ -67,13 +56,13 @@ def assert_poisson(measured, exact, expected_counts):
     assert np.abs(z).max() < 6.0, np.abs(z).max()
 
 
-def test_point_light_over_plane_matches_inverse_square_law():
+def test_point_light_over_plane_matches_inverse_square_law(seed):
     half, res, height, power = 4.0, 64, 1.0, 1000.0
     plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
     plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     photons = 2_000_000
     scene = Scene([plane], [PointLight((0, 0, height), power)])
-    result = bake(scene, BakeSettings(photons=photons, seed=1, workers=1, gather="NONE"))
+    result = bake(scene, BakeSettings(photons=photons, seed=seed, workers=1, gather="NONE"))
     e_over_pi = result.lightmaps[0].pixels[..., 0].astype(np.float64)
     # exact texel average of E = I·h/(h² + r²)^{3/2}, by 8×8 sub-sampling of every texel
     sub = (np.arange(8) + 0.5) / 8
@@ -90,14 +79,14 @@ def test_point_light_over_plane_matches_inverse_square_law():
     assert_poisson(np.pi * e_over_pi[inside], exact[inside], counts[inside])
 
 
-def test_sun_casts_a_sharp_shadow_behind_a_blocker():
+def test_sun_casts_a_sharp_shadow_behind_a_blocker(seed):
     half, res, irradiance = 2.0, 128, 3.0
     floor = quad_mesh("floor", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
     floor = replace(floor, lightmap_uv=planar_uv(floor, half))
     blocker = quad_mesh("blocker", (0, 0, 1.0), 0.515625, 0.515625, albedo=0.0, emission=0.0, bake=False)
     photons = 3_000_000
     scene = Scene([floor, blocker], [SunLight((0, 0, -1), irradiance)])
-    result = bake(scene, BakeSettings(photons=photons, seed=2, workers=1, gather="NONE"))
+    result = bake(scene, BakeSettings(photons=photons, seed=seed, workers=1, gather="NONE"))
     e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)
     x, y = texel_centres(res, half)
     texel = 2 * half / res
@@ -119,12 +108,12 @@ def test_sun_casts_a_sharp_shadow_behind_a_blocker():
     # a blurred edge would fail the Poisson check on those half-lit texels
 
 
-def test_point_light_in_closed_sphere_gives_flux_over_one_minus_albedo():
+def test_point_light_in_closed_sphere_gives_flux_over_one_minus_albedo(seed):
     radius, albedo, power = 1.0, 0.5, 100.0
     sphere = icosphere("sphere", radius, 3, albedo=albedo, emission=0.0)
     scene = Scene([sphere], [PointLight((0, 0, 0), power)])
     photons = 1_000_000
-    result = bake(scene, BakeSettings(photons=photons, seed=3, workers=1, texels_per_unit=12, gather="NONE"))
+    result = bake(scene, BakeSettings(photons=photons, seed=seed, workers=1, texels_per_unit=12, gather="NONE"))
     lm = result.lightmaps[0]
     e = np.pi * lm.pixels[..., 0].astype(np.float64)[lm.covered]
     area = lm.texel_area_m2[lm.covered]
@@ -140,20 +129,20 @@ def test_point_light_in_closed_sphere_gives_flux_over_one_minus_albedo():
 
 
 @pytest.mark.parametrize("survival", ["MAX", "MEAN"])
-def test_closed_box_energy_balance(survival):
+def test_closed_box_energy_balance(seed, survival):
     albedo = np.array([0.7, 0.5, 0.3])
     box = box_mesh("box", 1.0, albedo=albedo, emission=0.0)
     power, colour = 50.0, np.array([1.0, 0.8, 0.6])
     scene = Scene([box], [PointLight((0.2, 0.1, -0.3), power, colour)])
     atlas = unwrap(box, UnwrapSettings(8, 256))
     maps = [ObjectMap(atlas, rasterize(box, atlas))]
-    rules = TraceRules(survival=survival, seed=4, batch_photons=16384)
+    rules = TraceRules(survival=survival, seed=seed, batch_photons=16384)
     totals = batch_totals(scene, rules, 40 * 16384, maps)
     # every photon ends on a wall, each wall reflects ρ of what reaches it: Σ flux = Φ / (1 − ρ) per channel
     assert_mean_within(totals, power * colour / (1 - albedo))
 
 
-def test_roulette_rule_does_not_change_physical_means():
+def test_roulette_rule_does_not_change_physical_means(seed):
     albedo = np.array([0.9, 0.2, 0.5])
     box = box_mesh("box", 1.0, albedo=albedo, emission=0.0)
     scene = Scene([box], [PointLight((0, 0, 0.5), 10.0)])
@@ -161,16 +150,16 @@ def test_roulette_rule_does_not_change_physical_means():
     maps = [ObjectMap(atlas, rasterize(box, atlas))]
     means = []
     for survival in ("MAX", "MEAN"):
-        totals = batch_totals(scene, TraceRules(survival=survival, seed=5, batch_photons=16384), 30 * 16384, maps)
+        totals = batch_totals(scene, TraceRules(survival=survival, seed=seed, batch_photons=16384), 30 * 16384, maps)
         means.append((totals.mean(axis=0), totals.std(axis=0, ddof=1) / np.sqrt(len(totals))))
     (m1, s1), (m2, s2) = means
     assert np.all(np.abs(m1 - m2) < 5 * np.hypot(s1, s2)), (m1, m2)
     # and the paper's rule without reweighting would not: it loses energy at every bounce
-    paper = batch_totals(scene, TraceRules(method="PAPER", seed=5, batch_photons=16384), 4 * 16384, maps)
+    paper = batch_totals(scene, TraceRules(method="PAPER", seed=seed, batch_photons=16384), 4 * 16384, maps)
     assert paper.mean(axis=0)[0] < 0.5 * m1[0] / 10.0
 
 
-def test_flux_is_conserved_from_deposit_to_tally():
+def test_flux_is_conserved_from_deposit_to_tally(seed):
     """Black surfaces inside a closed box: every photon deposits its power (exactly Φ, a float32-exact 10 W)
     once, on a front face, so the tally must hold exactly photons · Φ; nothing may be lost at chart edges."""
     box = box_mesh("box", 1.0, albedo=0.0, emission=0.0)
@@ -178,7 +167,7 @@ def test_flux_is_conserved_from_deposit_to_tally():
     power, photons = 10.0, 100_000
     scene = Scene([box, inside], [PointLight((0, 0, 0.2), power)])
     atlas = unwrap(box, UnwrapSettings(16, 256))
-    plan = TracePlan.build(scene, [ObjectMap(atlas, rasterize(box, atlas)), None], TraceRules(seed=6))
+    plan = TracePlan.build(scene, [ObjectMap(atlas, rasterize(box, atlas)), None], TraceRules(seed=seed))
     tally = FluxTally(plan.texel_count)
     PhotonTracer(plan).trace_batch(0, photons, tally)
     np.testing.assert_allclose(tally.flux.sum(axis=0), photons * power, rtol=1e-9)
@@ -186,11 +175,11 @@ def test_flux_is_conserved_from_deposit_to_tally():
     assert np.all(tally.flux[:-1][~plan.covered[:-1]] == 0), "flux landed in texels without surface"
 
 
-def test_paper_mode_brightest_texel_is_one_per_channel():
+def test_paper_mode_brightest_texel_is_one_per_channel(seed):
     box = box_mesh("box", 1.0, albedo=(0.8, 0.4, 0.2), emission=0.0)
     floor = quad_mesh("floor", (0, 0, -0.9), 0.5, 0.5, albedo=(0.2, 0.9, 0.4), emission=0.0)
     scene = Scene([box, floor], [PointLight((0, 0, 0.5), 10.0, (1.0, 0.9, 0.7))])
-    result = bake(scene, BakeSettings(photons=200_000, seed=7, workers=1, method="PAPER", texels_per_unit=8))
+    result = bake(scene, BakeSettings(photons=200_000, seed=seed, workers=1, method="PAPER", texels_per_unit=8))
     peak = np.max([lm.pixels[lm.covered].max(axis=0) for lm in result.lightmaps], axis=0)
     np.testing.assert_array_equal(peak, np.ones(3, np.float32))
 
@@ -216,7 +205,7 @@ def paper_two_plane_deposits(rho_floor, rho_ceiling, hits=40):
     return floor, ceiling
 
 
-def test_paper_mode_follows_the_papers_decay_rule_between_two_planes():
+def test_paper_mode_follows_the_papers_decay_rule_between_two_planes(seed):
     rho_floor, rho_ceiling, gap = 0.8, 0.6, 0.1
     floor = quad_mesh("floor", (0, 0, 0), 20.0, 20.0, albedo=rho_floor, emission=0.0, resolution=64)
     ceiling = quad_mesh("ceiling", (0, 0, gap), 20.0, 20.0, facing_up=False, albedo=rho_ceiling, emission=0.0,
@@ -225,7 +214,7 @@ def test_paper_mode_follows_the_papers_decay_rule_between_two_planes():
     beam = SpotLight((0, 0, gap * 0.99), (0, 0, -1), 1.0, cone_angle_rad=np.radians(0.5), blend=0.0)
     photons = 400_000
     result = bake(Scene([floor, ceiling], [beam]),
-                  BakeSettings(photons=photons, seed=8, workers=1, method="PAPER"))
+                  BakeSettings(photons=photons, seed=seed, workers=1, method="PAPER"))
     flux = [(lm.pixels[..., 0].astype(np.float64) * lm.texel_area_m2).sum() for lm in result.lightmaps]
     expected_floor, expected_ceiling = paper_two_plane_deposits(rho_floor, rho_ceiling)
     # the ratio survives the per-channel normalization; σ from the photon count (≈ binomial survival of the

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from analytic_scenes import box_mesh, grid_plane, icosphere, quad_mesh
+from analytic_scenes import MATERIAL, box_mesh, grid_plane, icosphere, quad_mesh
 from photon_bake.engine.dilate import dilate
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import MeshObject
@@ -19,9 +19,6 @@ from photon_bake.engine.object_map import Atlas
 from photon_bake.engine.settings import UnwrapSettings
 from photon_bake.engine.unwrap import unwrap, wait_until_asleep
 from photon_bake.engine.validation import MIN_RESOLUTION
-
-MATERIAL = {"albedo": 0.5, "emission": 0.0}
-
 
 def cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
@@ -166,8 +163,7 @@ def test_existing_uvs_are_used_and_sized_by_density():
     assert (unwrap(forced, UnwrapSettings(32, 64)).width, unwrap(forced, UnwrapSettings(32, 64)).height) == (100, 100)
 
 
-def test_too_many_charts_for_a_forced_size_is_an_error():
-    rng = np.random.default_rng(0)
+def test_too_many_charts_for_a_forced_size_is_an_error(rng):
     corners = rng.random((300, 3, 3))
     mesh = MeshObject("Debris", corners.reshape(-1, 3), np.arange(900).reshape(-1, 3), resolution=16, **MATERIAL)
     with pytest.raises(ValueError, match="Debris.*charts do not fit"):

@@ -8,14 +8,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from analytic_scenes import quad_mesh
+from analytic_scenes import MATERIAL, quad_mesh
 from photon_bake.engine.errors import BakeError
 from photon_bake.engine.scene import MeshObject, PointLight, Scene
 from photon_bake.engine.settings import BakeSettings
 from photon_bake.engine.unwrap import unwrap
 from photon_bake.engine.validation import UV_TOLERANCE, validate
 
-MATERIAL = dict(albedo=0.5, emission=0.0)
 LAMP = PointLight((0, 0, 2), 10.0)
 
 

@@ -26,17 +26,17 @@ def small_scene():
     return Scene([box], [PointLight((0.1, 0.2, 0.3), 20.0)])
 
 
-def test_same_seed_gives_the_same_maps_with_one_and_two_workers():
-    settings = dict(photons=150_000, seed=11, texels_per_unit=8, batch_photons=16384)
+def test_same_seed_gives_the_same_maps_with_one_and_two_workers(seed):
+    settings = dict(photons=150_000, seed=seed, texels_per_unit=8, batch_photons=16384)
     one = bake(small_scene(), BakeSettings(workers=1, **settings)).lightmaps[0].pixels
     two = bake(small_scene(), BakeSettings(workers=2, **settings)).lightmaps[0].pixels
     np.testing.assert_allclose(one, two, rtol=1e-5, atol=1e-7)
 
 
-def test_different_seeds_give_different_noise():
+def test_different_seeds_give_different_noise(seed):
     settings = dict(photons=100_000, texels_per_unit=8, workers=1, batch_photons=16384)
-    a = bake(small_scene(), BakeSettings(seed=1, **settings)).lightmaps[0]
-    b = bake(small_scene(), BakeSettings(seed=2, **settings)).lightmaps[0]
+    a = bake(small_scene(), BakeSettings(seed=seed, **settings)).lightmaps[0]
+    b = bake(small_scene(), BakeSettings(seed=seed + 1, **settings)).lightmaps[0]
     assert np.abs(a.pixels - b.pixels)[a.covered].max() > 0
     # ... but the same estimate: the mean difference of two independent bakes over n texels has a standard
     # error of about sqrt(Σ (a − b)²) / n at this photon count; the means must agree within 5 of them

@@ -1,0 +1,157 @@
+"""The gathering passes (``gather='FULL'``, the PHYSICAL default): direct light per texel against closed forms,
+the final gather's one bounce against a closed form, and the three gather modes against each other.
+
+A gathered texel is the weighted mean of its sample points' estimates, so where each point's estimate is exact
+(an unshadowed point light, the world over an open plane) the texel lies between the smallest and the largest
+value of the exact irradiance over the texel's square: that range, computed from the geometry, is the band.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analytic_scenes import normal_bound, planar_uv, quad_mesh, texel_centres
+from photon_bake.engine.bake import bake
+from photon_bake.engine.object_map import per_triangle_map
+from photon_bake.engine.plan import TracePlan, TraceRules
+from photon_bake.engine.scene import AreaLight, PointLight, Scene, SunLight
+from photon_bake.engine.settings import BakeSettings
+from photon_bake.engine.tally import FluxTally
+from photon_bake.engine.transport import PhotonTracer
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+from cornell_box import cornell_box_scene  # noqa: E402
+
+
+def black_plane(half, res, **kwargs):
+    plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res, **kwargs)
+    return replace(plane, lightmap_uv=planar_uv(plane, half))
+
+
+def test_point_light_over_a_plane_is_exact_up_to_the_texel_footprint(seed):
+    half, res, height, power = 2.0, 32, 1.0, 1000.0
+    result = bake(Scene([black_plane(half, res)], [PointLight((0, 0, height), power)]),
+                  BakeSettings(photons=1000, seed=seed, workers=1))
+    e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)
+    x, y = texel_centres(res, half)
+    texel = 2 * half / res
+    r_near = np.hypot(np.maximum(np.abs(x) - texel / 2, 0), np.maximum(np.abs(y) - texel / 2, 0))
+    r_far = np.hypot(np.abs(x) + texel / 2, np.abs(y) + texel / 2)
+    intensity = power / (4 * np.pi)
+    high = intensity * height / (height**2 + r_near**2) ** 1.5  # E = I·h/(h² + r²)^{3/2} is monotone in r
+    low = intensity * height / (height**2 + r_far**2) ** 1.5
+    tol = 1e-5 * high  # float32 storage
+    assert np.all((e >= low - tol) & (e <= high + tol))
+
+
+def test_uniform_world_over_an_open_plane_is_pi_radiance(seed):
+    radiance = np.array([0.5, 1.0, 2.0])
+    result = bake(Scene([black_plane(1.0, 8)], world_radiance=radiance),
+                  BakeSettings(photons=1000, seed=seed, workers=1))
+    # every cosine ray escapes and brings exactly πL: E/π = L in every texel, up to float32
+    np.testing.assert_allclose(result.lightmaps[0].pixels, np.broadcast_to(radiance, (8, 8, 3)), rtol=1e-5)
+
+
+def test_disk_light_on_its_axis(seed):
+    """A disk light 1 m above a black plane: texels within 3 cm of the axis show πL·R²/(R² + h²) (which varies
+    by < 0.2 % over that distance); each point's estimate is a random area sample, so the band is the standard
+    error of their mean, measured from the texels themselves."""
+    radius, height, radiance, half, res = 0.5, 1.0, 10.0, 1.0, 64
+    power = radiance * np.pi * (np.pi * radius**2)
+    scene = Scene([black_plane(half, res)], [AreaLight((0, 0, height), (1, 0, 0), (0, 1, 0), power, "DISK",
+                                                        2 * radius)])
+    result = bake(scene, BakeSettings(photons=1000, seed=seed, workers=1))
+    x, y = texel_centres(res, half)
+    near = np.hypot(x, y) < 0.03
+    e = np.pi * result.lightmaps[0].pixels[..., 0][near].astype(np.float64)
+    expected = np.pi * radiance * radius**2 / (radius**2 + height**2)
+    stderr = e.std(ddof=1) / math.sqrt(len(e))
+    assert abs(e.mean() - expected) < normal_bound() * stderr + 2e-3 * expected, (e.mean(), expected, stderr)
+
+
+def test_sun_shadow_edge_is_sharp_and_in_place(seed):
+    """A black blocker at 1 m, a sun straight down: texels wholly outside the shadow get E, wholly inside 0, and
+    the one texel column the edge crosses (at 16.5 texels from the centre) lies in between: a 0 → E rise
+    within one texel."""
+    half, res, irradiance, edge = 2.0, 128, 3.0, 0.515625
+    blocker = quad_mesh("blocker", (0, 0, 1.0), edge, edge, albedo=0.0, emission=0.0, bake=False)
+    result = bake(Scene([black_plane(half, res), blocker], [SunLight((0, 0, -1), irradiance)]),
+                  BakeSettings(photons=1000, seed=seed, workers=1))
+    e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)
+    x, y = texel_centres(res, half)
+    texel = 2 * half / res
+    inside = (np.abs(x) + texel / 2 < edge) & (np.abs(y) + texel / 2 < edge)
+    outside = (np.abs(x) - texel / 2 > edge) | (np.abs(y) - texel / 2 > edge)
+    np.testing.assert_allclose(e[outside], irradiance, rtol=1e-5)
+    np.testing.assert_allclose(e[inside], 0.0, atol=1e-6)
+    crossing = ~inside & ~outside & (np.abs(y) < edge - texel)  # the edge column along x, away from corners
+    assert np.all((e[crossing] > 0.3 * irradiance) & (e[crossing] < 0.7 * irradiance))
+
+
+@pytest.mark.parametrize("floor_baked", [True, False], ids=["floor with lightmap", "floor without lightmap"])
+def test_final_gather_one_bounce_from_a_sunlit_floor(seed, floor_baked):
+    """A black plate facing down at 1 m over a 100 m floor of albedo ρ, a sun 60° from the zenith: the floor's
+    radiance is ρ·E·cos 60°/π, so the plate's irradiance is ρ·E·cos 60° (closed form, an infinite floor).
+    Bias bounds: the floor beyond 50 m sends 1/(1 + 50²) = 4e-4 of it; the plate's 2 cm² shadow, 1.7 m away,
+    about 2e-4. The floor is seen through its own lightmap, or (not baked) through the one-texel-per-triangle map
+    the final gather keeps for objects without one."""
+    rho, irradiance, height = 0.6, 2.0, 1.0
+    floor = quad_mesh("floor", (0, 0, 0), 50.0, 50.0, albedo=rho, emission=0.0, bake=floor_baked)
+    plate = quad_mesh("plate", (0, 0, height), 0.05, 0.05, facing_up=False, albedo=0.0, emission=0.0,
+                      resolution=8)
+    plate = replace(plate, lightmap_uv=planar_uv(plate, 0.05))
+    sun = SunLight((math.sin(math.radians(60)), 0, -math.cos(math.radians(60))), irradiance)
+    result = bake(Scene([floor, plate], [sun]), BakeSettings(photons=200_000, seed=seed, workers=1,
+                                                              texels_per_unit=0.2))
+    e = np.pi * result.lightmaps[-1].pixels[..., 0].astype(np.float64)
+    expected = rho * irradiance * 0.5
+    # per ray the value is constant (ρ·E_floor) unless the ray leaves the floor, so the texels' spread is the
+    # Monte Carlo part of the band
+    stderr = e.std(ddof=1) / math.sqrt(e.size)
+    assert abs(e.mean() - expected) < normal_bound() * stderr + 1e-3 * expected, (e.mean(), expected)
+
+
+def object_means(result) -> np.ndarray:
+    """Area-weighted mean E/π (RGB) per lightmap."""
+    return np.array([(lm.pixels * lm.texel_area_m2[..., None]).sum(axis=(0, 1)) / lm.texel_area_m2.sum()
+                     for lm in result.lightmaps])
+
+
+def test_the_three_gather_modes_agree_on_the_cornell_box(streams):
+    """FULL, DIRECT and NONE estimate the same irradiance: their per-object means agree within their combined
+    noise, measured from three independent seeds per mode (Student's t with 2 degrees of freedom would need
+    ~1000σ at 1e-6, so the band is 5 combined standard errors plus 0.5 %: each mode's own seed-to-seed spread
+    stays below 0.3 % here, and a 2 % bias of any mode fails)."""
+    scene = cornell_box_scene()
+    seeds = [int(g.integers(1 << 30)) for g in streams(3)]
+    means = {}
+    for mode in ("FULL", "DIRECT", "NONE"):
+        means[mode] = np.array([object_means(bake(scene, BakeSettings(photons=600_000, seed=s, gather=mode,
+                                                                       texels_per_unit=30)))
+                                for s in seeds])
+    full = means["FULL"].mean(axis=0)
+    for mode in ("DIRECT", "NONE"):
+        other = means[mode].mean(axis=0)
+        stderr = np.sqrt(means["FULL"].var(axis=0, ddof=1) / 3 + means[mode].var(axis=0, ddof=1) / 3)
+        assert np.all(np.abs(full - other) < 5 * stderr + 5e-3 * full), (mode, full, other)
+
+
+def test_photons_deposit_nothing_at_their_first_hit_when_the_direct_light_is_gathered(seed):
+    """An instrumented count: a sun on a black floor, where every photon dies at its first hit. Depositing from
+    the first hit, the tally holds the sun's flux; from the second hit on, exactly nothing."""
+    floor = quad_mesh("floor", (0, 0, 0), 1.0, 1.0, albedo=0.0, emission=0.0)
+    scene = Scene([floor], [SunLight((0, 0, -1), 1.0)])
+    totals = []
+    for first in (0, 1):
+        plan = TracePlan.build(scene, [per_triangle_map(floor.triangle_areas())],
+                               TraceRules(seed=seed, deposit_from_bounce=first))
+        tally = FluxTally(plan.texel_count)
+        PhotonTracer(plan).trace_batch(0, 20_000, tally)
+        totals.append(tally.flux[:-1].sum())
+    assert totals[0] > 0 and totals[1] == 0.0

@@ -245,3 +245,25 @@ def test_paper_method(empty):
             peak.append(px.reshape(-1, 4)[:, :3].max(axis=0))
     assert np.allclose(np.max(peak, axis=0), 1.0, atol=1e-5)  # brightest texel = 1 per channel, over all maps
 
+
+def test_degenerate_faces_and_empty_meshes_bake(empty):
+    """What real scenes hold bakes as it is: a floor with a zero-area face and an empty mesh object lying in the
+    scene; Clear puts everything back."""
+    S.light("POINT", 200.0, location=(0.5, -0.5, 2.5))
+    floor = S.mesh_object("Floor", [(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0), (0, -2, 0)],
+                          [(0, 1, 2), (0, 2, 3), (0, 4, 1)], S.material("FloorMat", (0.7, 0.7, 0.7)))
+    cube = S.box("Cube", 1.0, mat=S.material("CubeMat", (0.8, 0.2, 0.2)), location=(0, 0, 0.5))
+    S.mesh_object("Nothing", [(0, 0, 0)], [])
+    for ob in (floor, cube):
+        ob.photon_bake.resolution = 32
+    before = snapshot()
+    msg, warnings = operators.run_bake(bpy.context)
+    assert any("1 zero-area faces in 1 object were skipped" in w for w in warnings), warnings
+    assert any("'Nothing' has no faces" in w for w in warnings), warnings
+    for ob in (floor, cube):
+        img = ob.photon_bake.image
+        px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
+        img.pixels.foreach_get(px)
+        assert np.isfinite(px).all() and px.reshape(-1, 4)[:, :3].mean() > 0, ob.name
+    assert bpy.ops.photon_bake.clear() == {'FINISHED'}
+    assert snapshot() == before

@@ -189,10 +189,29 @@ def test_nan_faces(empty):
     expect_error("Object 'Broken' has vertices with NaN")
 
 
-def test_zero_area_faces(empty):
+def test_zero_area_faces_are_reported_once(empty):
+    """Zero-area faces are baked around, reported in one warning for the whole bake, worst objects first; an
+    object with only zero-area faces, and one with no faces, get no map and one warning line each."""
     S.light("POINT", 10.0)
-    S.mesh_object("Flat", [(0, 0, 0), (1, 0, 0), (2, 0, 0), (0, 1, 0)], [(0, 1, 2), (0, 1, 3)])
-    expect_error("Object 'Flat' has 1 zero-area faces")
+    flat = [(0, 0, 0), (1, 0, 0), (2, 0, 0), (0, 1, 0), (3, 0, 0)]
+    S.mesh_object("Flat", flat, [(0, 1, 2), (0, 1, 3), (1, 2, 4)])  # two collinear triangles
+    S.mesh_object("Sliver", flat, [(0, 1, 2), (0, 1, 3)], location=(0, 3, 0))
+    S.mesh_object("Dust", flat, [(0, 1, 2)], location=(0, 6, 0))
+    S.mesh_object("Empty", flat, [], location=(0, 9, 0))
+    before = snapshot()
+    extracted, _result, _w = fake_bake(bpy.context)
+    assert [t.object_name for t in extracted.targets] == ["Flat", "Sliver"]
+    flat_ob = extracted.scene.objects[extracted.targets[0].index]
+    assert len(flat_ob.triangles) == 3  # kept: their corners need UVs, the engine gives them no texels
+    skipped = [w for w in extracted.warnings if "zero-area faces" in w]
+    assert skipped == ["3 zero-area faces in 2 objects were skipped: they get no texels and take their "
+                       "neighbours' lightmap UVs (most in 'Flat' (2), 'Sliver' (1))"]
+    assert sum("'Dust'" in w for w in extracted.warnings) == 1
+    assert any("'Dust': every face has zero area, so it gets no lightmap" in w for w in extracted.warnings)
+    assert any("'Empty' has no faces and gets no lightmap" in w for w in extracted.warnings)
+    assert bpy.data.objects["Dust"].photon_bake.image is None
+    clear()
+    assert snapshot() == before
 
 
 def test_topology_modifier(empty):

@@ -20,6 +20,9 @@ from .objects import choose_objects
 from .output import resolve_output_dir
 from .world import world_radiance
 
+WORST_NAMED = 3
+"""How many objects the zero-area-faces warning names."""
+
 def extract(context) -> Extracted:
     """Read the scene for a bake. Changes nothing; raises ``ExtractError``."""
     from ...engine.errors import BakeError
@@ -62,6 +65,7 @@ def _mesh_objects(chosen, depsgraph, props, uv_name, reader, warnings):
 
     existing = props.unwrap == 'EXISTING'
     reads = []  # (object, gets a map, MeshRead, kept triangles or None for all)
+    skipped: dict[str, int] = {}
     for ob in chosen.baked + chosen.occluders:
         wants_map = ob in chosen.baked
         read = read_mesh(ob, depsgraph, uv_name if wants_map and existing else None)
@@ -72,16 +76,22 @@ def _mesh_objects(chosen, depsgraph, props, uv_name, reader, warnings):
                                "or untick Object ▸ Photon Bake ▸ Bake Lightmap (it then only casts shadows)")
         if not len(read.tri_verts):
             if wants_map:
-                raise ExtractError(f"Object '{ob.name}' has no faces to bake")
+                warnings.append(f"Object '{ob.name}' has no faces and gets no lightmap")
             continue
         degenerate = read.degenerate()
-        if wants_map and degenerate.any():
-            raise ExtractError(f"Object '{ob.name}' has {int(degenerate.sum())} zero-area faces: remove them (Mesh ▸ "
-                               "Clean Up ▸ Degenerate Dissolve, or Merge by Distance) or untick Object ▸ Photon "
-                               "Bake ▸ Bake Lightmap")
         if degenerate.all():
+            if wants_map:
+                warnings.append(f"Object '{ob.name}': every face has zero area, so it gets no lightmap")
             continue
-        reads.append((ob, wants_map, read, None if wants_map else ~degenerate))
+        if wants_map:
+            # the engine keeps zero-area triangles out of the charts and the texel areas; they keep a UV
+            if degenerate.any():
+                skipped[ob.name] = int(degenerate.sum())
+            reads.append((ob, True, read, None))
+        else:
+            reads.append((ob, False, read, ~degenerate))
+    if skipped:
+        warnings.append(_skipped_warning(skipped))
 
     unwrap_like = {} if existing else _shared_unwraps(reads)
     objects, targets = [], []
@@ -100,6 +110,16 @@ def _mesh_objects(chosen, depsgraph, props, uv_name, reader, warnings):
                                   resolution=resolution, uv_layer=uv_name, existing_uv=existing,
                                   area_m2=float(read.triangle_areas().sum())))
     return objects, targets
+
+
+def _skipped_warning(skipped: dict[str, int]) -> str:
+    worst = sorted(skipped.items(), key=lambda kv: (-kv[1], kv[0]))
+    named = ", ".join(f"'{name}' ({n})" for name, n in worst[:WORST_NAMED])
+    more = f" and {len(worst) - WORST_NAMED} more" if len(worst) > WORST_NAMED else ""
+    total = sum(skipped.values())
+    objects = "object" if len(skipped) == 1 else "objects"
+    return (f"{total} zero-area faces in {len(skipped)} {objects} were skipped: they get no texels and take "
+            f"their neighbours' lightmap UVs (most in {named}{more})")
 
 
 def _shared_unwraps(reads) -> dict[int, int]:

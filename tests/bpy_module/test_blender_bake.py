@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import pb_scenes as S
-from pb_helpers import snapshot
+from pb_helpers import flux, snapshot
 from photon_bake.blender import cli, operators
 from photon_bake.blender.extract import extract
 
@@ -244,6 +244,29 @@ def test_paper_method(empty):
             img.pixels.foreach_get(px)
             peak.append(px.reshape(-1, 4)[:, :3].max(axis=0))
     assert np.allclose(np.max(peak, axis=0), 1.0, atol=1e-5)  # brightest texel = 1 per channel, over all maps
+
+
+def test_mirrored_plane_bakes_like_its_twin(empty):
+    """A plane with scale (−1, 1, 1) gets the light its unmirrored twin gets (it baked black when the reversed
+    winding made its lit side the back face). The planes only receive direct photons (they face up and are
+    coplanar), so each holds n_i = F_i·N/Φ photons and its flux F_i has the binomial noise F_i/√n_i."""
+    from photon_bake.engine.bake import bake
+
+    lamp_w = 100.0
+    S.light("POINT", lamp_w, location=(0, 0, 1.5))
+    plain = S.plane("Plain", 1.0, location=(-0.75, 0, 0), subdiv=2)
+    mirrored = S.plane("Mirrored", 1.0, location=(0.75, 0, 0), subdiv=2)
+    mirrored.scale = (-1.0, 1.0, 1.0)
+    for ob in (plain, mirrored):
+        ob.photon_bake.resolution = 16
+    bpy.context.scene.photon_bake.photons = photons = 200_000
+    extracted = extract(bpy.context)
+    result = bake(extracted.scene, extracted.settings)
+    f = {lm.name: flux(lm)[0] for lm in result.lightmaps}
+    hits = {name: value * photons / lamp_w for name, value in f.items()}
+    assert min(hits.values()) > 1000, f
+    band = 4 * np.sqrt(sum(f[n] ** 2 / hits[n] for n in f))
+    assert abs(f["Plain"] - f["Mirrored"]) <= band, (f, band)
 
 
 def test_degenerate_faces_and_empty_meshes_bake(empty):

@@ -214,6 +214,26 @@ def test_zero_area_faces_are_reported_once(empty):
     assert snapshot() == before
 
 
+def test_mirrored_object_keeps_its_rendered_front_face(empty):
+    """A negative scale reverses the world-space winding; the corners are reversed so that the engine's front
+    face (counter-clockwise) is the face Blender renders as the front, and the loops follow the corners."""
+    S.light("POINT", 10.0)
+    plain = S.plane("Plain", subdiv=2)
+    mirrored = S.plane("Mirrored", subdiv=2, location=(3, 0, 0))
+    mirrored.scale = (-1.0, 1.0, 1.0)
+    extracted = extract(bpy.context)
+    for target in extracted.targets:
+        obj = extracted.scene.objects[target.index]
+        c = obj.corners
+        normals = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+        assert np.all(normals[:, 2] > 0), target.object_name  # both planes face up, as Blender renders them
+        me = bpy.data.objects[target.object_name].data
+        loop_vert = np.array([loop.vertex_index for loop in me.loops])
+        assert np.array_equal(loop_vert[target.tri_loops], obj.triangles)  # each corner's loop is its vertex
+    assert [o.name for o in extracted.scene.objects] == [plain.name, mirrored.name]
+    assert np.allclose(extracted.scene.objects[1].positions.mean(axis=0), (3, 0, 0))
+
+
 def test_topology_modifier(empty):
     S.light("POINT", 10.0)
     ob = S.box("Smooth")

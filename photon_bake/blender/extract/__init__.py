@@ -138,7 +138,7 @@ def _shared_unwraps(reads) -> dict[int, int]:
         lead_ob, _, lead, _ = reads[first[mesh]]
         if not np.array_equal(read.tri_loops, lead.tri_loops):
             raise ExtractError(f"Objects '{lead_ob.name}' and '{ob.name}' share mesh '{mesh}' but their modifiers "
-                               "triangulate it differently; make them single user "
+                               "triangulate it differently (or one of them is mirrored); make them single user "
                                "(Object ▸ Relations ▸ Make Single User)")
         like[index] = first[mesh]
     return like

@@ -1,6 +1,6 @@
 """Mesh objects → world-space triangles of their evaluated mesh (modifiers, shape keys and armatures applied), with
 the loop, polygon and material slot of every triangle, the user's lightmap UVs where they are used, and what the
-bake must know about the mesh: topology changed by modifiers, zero-area faces.
+bake must know about the mesh: mirrored, topology changed by modifiers, zero-area faces.
 """
 
 from __future__ import annotations
@@ -22,9 +22,10 @@ the unwrap leaves it out of the charts and it gets no texels."""
 class MeshRead:
     """One object's evaluated mesh as the bake needs it.
 
-    ``positions``: (V, 3) float64 world space, metres. ``tri_verts``: (T, 3) int32 vertex of each corner.
-    ``tri_loops``: (T, 3) int32 loop of each corner in the evaluated mesh. ``tri_poly``, ``tri_material``: (T,)
-    int32 polygon and material slot. ``materials``: the user's material per slot. ``lightmap_uv``: (T, 3, 2)
+    ``positions``: (V, 3) float64 world space, metres. ``tri_verts``: (T, 3) int32 vertex of each corner, wound so
+    that the rendered front face is counter-clockwise (reversed for mirrored objects). ``tri_loops``: (T, 3) int32
+    loop of each corner in the evaluated mesh, in the same order. ``tri_poly``, ``tri_material``: (T,) int32
+    polygon and material slot. ``materials``: the user's material per slot. ``lightmap_uv``: (T, 3, 2)
     float32 per-corner UVs of the user's UV map, or None. ``topology``: (vertices, edges, polygons, loops) of the
     evaluated mesh. ``changes_topology``: the evaluated mesh is not the object's own mesh corner for corner.
     """
@@ -38,6 +39,7 @@ class MeshRead:
     lightmap_uv: np.ndarray | None
     topology: tuple[int, int, int, int]
     changes_topology: bool
+    mirrored: bool
 
     def triangle_areas(self) -> np.ndarray:
         """(T,) float64 world areas in m²."""
@@ -81,6 +83,12 @@ def read_mesh(ob, depsgraph, uv_name: str | None = None) -> MeshRead:
         tri_loops = _triangle_field(me, "loops", 3)
         tri_material = _triangle_field(me, "material_index", 1)
         tri_poly = compat.loop_triangle_polygons(me)
+        # A negative scale reverses the world-space winding; Blender and Cycles keep the rendered front face, so
+        # the corners are reversed to keep it counter-clockwise (loops with them, so UVs stay per corner).
+        mirrored = bool(np.linalg.det(m[:3, :3]) < 0)
+        if mirrored:
+            tri_verts = np.ascontiguousarray(tri_verts[:, ::-1])
+            tri_loops = np.ascontiguousarray(tri_loops[:, ::-1])
         uv = None
         if uv_name is not None:
             layer = me.uv_layers.get(uv_name)
@@ -98,4 +106,4 @@ def read_mesh(ob, depsgraph, uv_name: str | None = None) -> MeshRead:
         ob_eval.to_mesh_clear()
     return MeshRead(positions=positions, tri_verts=tri_verts, tri_loops=tri_loops, tri_poly=tri_poly,
                     tri_material=tri_material, materials=materials, lightmap_uv=uv, topology=topology,
-                    changes_topology=changes)
+                    changes_topology=changes, mirrored=mirrored)

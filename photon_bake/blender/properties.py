@@ -77,6 +77,10 @@ class PhotonBakeObjectSettings(bpy.types.PropertyGroup):
     slots: CollectionProperty(type=PhotonBakeSlotRecord, options={'HIDDEN'})
     # the mesh as it was before the bake triangulated n-gons that xatlas split (restored by photon_bake.clear)
     mesh_backup: PointerProperty(type=bpy.types.Mesh, options={'HIDDEN'})
+    # the object's own mesh while it shows a baked copy of its evaluated mesh, and the modifiers turned off
+    # meanwhile as "name<TAB>show_viewport<TAB>show_render" lines (both restored by photon_bake.clear)
+    original_mesh: PointerProperty(type=bpy.types.Mesh, options={'HIDDEN'})
+    disabled_modifiers: StringProperty(options={'HIDDEN'})
 
 
 class PhotonBakeSceneSettings(bpy.types.PropertyGroup):

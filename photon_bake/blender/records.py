@@ -14,7 +14,7 @@ if TYPE_CHECKING:
     from ..engine.settings import BakeSettings
 
 SOURCE_KEY = "photon_bake_source"
-"""Custom property on the data-blocks the bake adds (material copies, images, mesh backups): the name of what it
+"""Custom property on the data-blocks the bake adds (material copies, images, mesh copies): the name of what it
 was made from. Extract reads through it, so a re-bake sees the user's material, never the bake's copy."""
 
 
@@ -32,10 +32,13 @@ class Target:
     """One object that gets a lightmap, and how the engine's triangles map back to its mesh.
 
     ``index``: the object's position in ``Extracted.scene.objects``. ``tri_loops``: (T, 3) int32 loop of each
-    triangle corner in the object's mesh, in the engine's corner order. ``tri_poly``: (T,) int32 polygon of each
-    triangle. ``topology``: (vertices, edges, polygons, loops) of the object's mesh, checked again before
-    assigning. ``existing_uv``: the map is baked into the user's own UV map ``uv_layer``. ``area_m2``: world
-    surface area.
+    triangle corner in the mesh the map is written to (the evaluated mesh when ``evaluated``), in the engine's
+    corner order (reversed for mirrored objects). ``tri_poly``: (T,) int32 polygon of each triangle.
+    ``topology``: (vertices, edges, polygons, loops) of the object's own mesh, checked again before assigning.
+    ``bake_topology``: the same of the mesh the map is written to. ``evaluated``: the render modifiers change the
+    topology, so the evaluated mesh is baked into a copy that replaces the object's mesh until Clear;
+    ``modifiers`` names them. ``existing_uv``: the map is baked into the user's own UV map ``uv_layer``.
+    ``area_m2``: world surface area.
     """
 
     object_name: str
@@ -44,10 +47,13 @@ class Target:
     tri_loops: np.ndarray
     tri_poly: np.ndarray
     topology: tuple[int, int, int, int]
+    bake_topology: tuple[int, int, int, int]
     resolution: int
     uv_layer: str
     existing_uv: bool
     area_m2: float
+    evaluated: bool = False
+    modifiers: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

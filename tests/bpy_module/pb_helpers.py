@@ -38,7 +38,7 @@ def fake_result(extracted, value=(0.25, 0.5, 1.0), size=8, marker=True):
     marker texel with values > 1 and small values when ``marker``)."""
     lms = []
     for t in extracted.targets:
-        n_loops = t.topology[3]
+        n_loops = t.bake_topology[3]
         loop_uv = np.stack([(np.arange(n_loops) % 7) / 7.0, (np.arange(n_loops) // 7 % 7) / 7.0], axis=1)
         uv = loop_uv[t.tri_loops].astype(np.float32)
         px = np.empty((size, size, 3), np.float32)

@@ -269,13 +269,14 @@ def test_mirrored_plane_bakes_like_its_twin(empty):
     assert abs(f["Plain"] - f["Mirrored"]) <= band, (f, band)
 
 
-def test_degenerate_faces_and_empty_meshes_bake(empty):
-    """What real scenes hold bakes as it is: a floor with a zero-area face and an empty mesh object lying in the
-    scene; Clear puts everything back."""
+def test_degenerate_faces_modifiers_and_empty_meshes_bake(empty):
+    """What real scenes hold bakes as it is: a floor with a zero-area face, a subdivided cube (its evaluated mesh
+    baked into a copy) and an empty mesh object; Clear puts everything back."""
     S.light("POINT", 200.0, location=(0.5, -0.5, 2.5))
     floor = S.mesh_object("Floor", [(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0), (0, -2, 0)],
                           [(0, 1, 2), (0, 2, 3), (0, 4, 1)], S.material("FloorMat", (0.7, 0.7, 0.7)))
     cube = S.box("Cube", 1.0, mat=S.material("CubeMat", (0.8, 0.2, 0.2)), location=(0, 0, 0.5))
+    cube.modifiers.new("Subdivision", 'SUBSURF')
     S.mesh_object("Nothing", [(0, 0, 0)], [])
     for ob in (floor, cube):
         ob.photon_bake.resolution = 32
@@ -283,10 +284,12 @@ def test_degenerate_faces_and_empty_meshes_bake(empty):
     msg, warnings = operators.run_bake(bpy.context)
     assert any("1 zero-area faces in 1 object were skipped" in w for w in warnings), warnings
     assert any("'Nothing' has no faces" in w for w in warnings), warnings
+    assert any("'Cube': its modifiers (Subdivision)" in w for w in warnings), warnings
     for ob in (floor, cube):
         img = ob.photon_bake.image
         px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
         img.pixels.foreach_get(px)
         assert np.isfinite(px).all() and px.reshape(-1, 4)[:, :3].mean() > 0, ob.name
+    assert len(cube.data.polygons) > 12 and not cube.modifiers["Subdivision"].show_render
     assert bpy.ops.photon_bake.clear() == {'FINISHED'}
     assert snapshot() == before

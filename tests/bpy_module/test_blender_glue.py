@@ -234,15 +234,41 @@ def test_mirrored_object_keeps_its_rendered_front_face(empty):
     assert np.allclose(extracted.scene.objects[1].positions.mean(axis=0), (3, 0, 0))
 
 
-def test_topology_modifier(empty):
+@pytest.mark.parametrize("kind", ["SUBSURF", "MIRROR"])
+def test_topology_modifiers_bake_into_a_restorable_copy(empty, kind):
+    """A modifier that changes the topology: the evaluated mesh is baked into a copy that replaces the object's
+    mesh with the modifiers turned off (they would apply twice), with a warning; Clear restores the mesh and the
+    modifier stack exactly. As an occluder the object is traced with its evaluated geometry."""
     S.light("POINT", 10.0)
-    ob = S.box("Smooth")
-    ob.modifiers.new("Subdivision", 'SUBSURF')
-    expect_error("Object 'Smooth': its modifiers \\(Subdivision\\) change the mesh topology")
-    ob.photon_bake.include = False  # as an occluder it is fine
+    ob = S.box("Modelled", mat=S.material("M"))
+    md = ob.modifiers.new("Change", kind)
+    if kind == 'MIRROR':
+        md.use_mirror_merge = False  # keep the mirrored half's vertices: the topology doubles
+    me = ob.data
+    before = snapshot()
+    extracted = extract(bpy.context)
+    target = extracted.targets[0]
+    assert target.evaluated and target.modifiers == ("Change",)
+    assert target.bake_topology != target.topology
+    assert len(extracted.scene.objects[0].triangles) > 12
+    assert any("'Modelled': its modifiers (Change) change the mesh topology" in w for w in extracted.warnings)
+    result = fake_result(extracted)
+    assign(bpy.context, extracted, result)
+    assert ob.data is not me and ob.data.name == "Modelled [PhotonBake Modelled]"
+    assert len(ob.data.polygons) == target.bake_topology[2] and len(me.polygons) == 12
+    assert not md.show_viewport and not md.show_render
+    got = np.empty(len(ob.data.loops) * 2, np.float32)
+    ob.data.uv_layers["PhotonBake"].uv.foreach_get("vector", got)
+    assert np.allclose(got.reshape(-1, 2)[target.tri_loops], result.lightmaps[0].uv)
+    assert "PhotonBake" not in me.uv_layers  # the user's mesh is untouched
+    fake_bake(bpy.context)  # a re-bake sees the copy (modifiers off) and keeps the original's records
+    assert ob.data.name == "Modelled [PhotonBake Modelled]" and ob.photon_bake.original_mesh == me
+    clear()
+    assert snapshot() == before and ob.data == me and md.show_viewport and md.show_render
+    ob.photon_bake.include = False
     S.plane("Floor", location=(0, 0, -1))
-    p = extract(bpy.context)
-    assert len(p.scene.objects[1].triangles) > 12
+    occluder = extract(bpy.context).scene.objects[1]
+    assert occluder.name == "Modelled" and len(occluder.triangles) > 12
 
 
 def test_existing_uv_missing(empty):

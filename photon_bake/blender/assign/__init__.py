@@ -19,7 +19,7 @@ from ..records import SOURCE_KEY, AssignError, Extracted, Target
 from .clear import clear_object, is_baked
 from .images import make_image, probe_output_dir, save_exr_exact, unique_file
 from .materials import shows_albedo_times_map, wire_materials
-from .meshes import backup_mesh, split_polygons
+from .meshes import backup_mesh, split_polygons, use_evaluated_copy
 from .uv import LoopUVs, loop_uvs, write_uv_layer
 
 
@@ -55,8 +55,8 @@ def assign(context, extracted: Extracted, result) -> list[str]:
     ctx = AssignContext(output_dir=extracted.output_dir,
                         show_in_materials=bool(context.scene.photon_bake.apply_materials),
                         multiply_albedo=shows_albedo_times_map(extracted.settings.method))
-    for item in items:  # a re-bake: undo the previous one, but keep a split mesh (this result was baked on
-        if is_baked(item.ob):  # it) with its backup
+    for item in items:  # a re-bake: undo the previous one, but keep a split or copied mesh (this result was
+        if is_baked(item.ob):  # baked on it) with its records
             clear_object(item.ob, keep_mesh=True)
     done = []
     try:
@@ -89,13 +89,15 @@ def check(extracted: Extracted, result) -> list[Item]:
             raise AssignError(f"Object '{target.object_name}' was edited during the bake; bake again")
         loop_uv = None
         if not target.existing_uv:
-            loop_uv = loop_uvs(target.object_name, target.tri_loops, target.tri_poly, lm.uv, target.topology[3])
-            if len(loop_uv.split_polygons) and ob.data.library is not None:
+            loop_uv = loop_uvs(target.object_name, target.tri_loops, target.tri_poly, lm.uv,
+                               target.bake_topology[3])
+            if len(loop_uv.split_polygons) and not target.evaluated and ob.data.library is not None:
                 raise AssignError(
                     f"Object '{target.object_name}': xatlas split {len(loop_uv.split_polygons)} n-gon(s) along a "
                     "diagonal, and its linked mesh cannot be triangulated here: triangulate it in its library "
                     "file or bake into your own UV map (Unwrap: Existing UV map)")
-            _check_shared_uvs(per_mesh, target, loop_uv)
+            if not target.evaluated:
+                _check_shared_uvs(per_mesh, target, loop_uv)
         items.append(Item(ob, target, lm, loop_uv))
     return items
 
@@ -115,6 +117,10 @@ def _assign_object(ctx: AssignContext, item: Item):
     ob, target, lm = item.ob, item.target, item.lightmap
     pb = ob.photon_bake
     pb.baked = True  # from here on clear_object can undo whatever part was written
+    if target.evaluated:
+        use_evaluated_copy(ob, target.modifiers)
+        if topology_of(ob.data) != target.bake_topology:
+            raise AssignError(f"Object '{ob.name}': its modifiers gave a different mesh than the one baked")
     me = ob.data
     loop_uv = item.loop_uv
     if loop_uv is not None and len(loop_uv.split_polygons):
@@ -141,7 +147,8 @@ def _split(ctx: AssignContext, ob, target: Target, loop_uv: LoopUVs) -> np.ndarr
     pb = ob.photon_bake
     me = ob.data
     if me.name not in ctx.split_meshes:
-        if pb.mesh_backup is None:
+        owned = pb.original_mesh is not None  # the bake's own copy of the evaluated mesh needs no backup
+        if pb.mesh_backup is None and not owned:
             pb.mesh_backup = backup_mesh(me)
         tri_loops = split_polygons(me, target.tri_loops, target.tri_poly, loop_uv.split_polygons)
         ctx.split_meshes[me.name] = (pb.mesh_backup, tri_loops)

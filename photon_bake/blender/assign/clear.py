@@ -1,5 +1,5 @@
 """Clear: undo what a bake wrote into the scene (material copies and slot links, added slots, the image, the UV
-map it added, split meshes), from the records on ``Object.photon_bake``.
+map it added, split or copied meshes and the modifiers it turned off), from the records on ``Object.photon_bake``.
 """
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from __future__ import annotations
 import bpy
 
 from ..records import SOURCE_KEY
-from .meshes import restore_mesh
+from .meshes import restore_evaluated_copy, restore_mesh
 from .uv import remove_uv_layer
 
 
@@ -60,8 +60,8 @@ def _restore_split_mesh(ob):
 
 
 def clear_object(ob, keep_mesh: bool = False):
-    """Undo one object's bake. ``keep_mesh`` keeps a split mesh (with its backup) for a re-bake, whose result was
-    baked on it."""
+    """Undo one object's bake. ``keep_mesh`` keeps a split mesh or an evaluated copy (with its records) for a
+    re-bake, whose result was baked on it."""
     pb = ob.photon_bake
     _restore_slots(ob)
     img = pb.image
@@ -72,8 +72,12 @@ def clear_object(ob, keep_mesh: bool = False):
         _remove_uv_layer(ob)
     pb.uv_layer = ""
     pb.baked = False
-    if pb.mesh_backup is not None and not keep_mesh:
+    if keep_mesh:
+        return
+    if pb.mesh_backup is not None:
         _restore_split_mesh(ob)
+    if pb.original_mesh is not None or pb.disabled_modifiers:
+        restore_evaluated_copy(ob)
 
 
 def clear(objects=None) -> int:

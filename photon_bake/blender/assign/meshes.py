@@ -1,5 +1,6 @@
-"""The mesh change a bake may need, restorable: n-gons split into the triangles the engine baked (with a backup
-of the mesh), and putting the original back.
+"""The mesh changes a bake may need, each restorable: the evaluated mesh baked into a copy that replaces the
+object's mesh (modifiers that change the topology, turned off meanwhile), n-gons split into the triangles the
+engine baked, and putting the originals back.
 """
 
 from __future__ import annotations
@@ -8,6 +9,47 @@ import bpy
 import numpy as np
 
 from ..records import SOURCE_KEY, AssignError
+
+_FIELD = "\t"
+
+
+def use_evaluated_copy(ob, modifiers) -> None:
+    """Give ``ob`` a copy of its evaluated mesh with ``modifiers`` applied, and turn those modifiers off for the
+    viewport and render; the object's own mesh and the modifiers' switches are recorded on ``ob.photon_bake``."""
+    pb = ob.photon_bake
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    copy = bpy.data.meshes.new_from_object(ob.evaluated_get(depsgraph), preserve_all_data_layers=True,
+                                           depsgraph=depsgraph)
+    copy.name = f"{ob.data.name} [PhotonBake {ob.name}]"
+    copy[SOURCE_KEY] = ob.data.name
+    pb.original_mesh = ob.data
+    lines = []
+    for name in modifiers:
+        md = ob.modifiers[name]
+        lines.append(_FIELD.join((name, str(int(md.show_viewport)), str(int(md.show_render)))))
+        md.show_viewport = md.show_render = False
+    pb.disabled_modifiers = "\n".join(lines)
+    ob.data = copy
+
+
+def restore_evaluated_copy(ob) -> None:
+    """Undo ``use_evaluated_copy``: the object's own mesh and its modifiers' switches back, the copy removed."""
+    pb = ob.photon_bake
+    original = pb.original_mesh
+    for line in filter(None, pb.disabled_modifiers.split("\n")):
+        name, viewport, render = line.split(_FIELD)
+        md = ob.modifiers.get(name)
+        if md is not None:
+            md.show_viewport, md.show_render = viewport == "1", render == "1"
+    pb.disabled_modifiers = ""
+    pb.original_mesh = None
+    if original is None:
+        return
+    copy = ob.data
+    ob.data = original
+    if copy is not None and copy is not original and copy.get(SOURCE_KEY) is not None and copy.users == 0:
+        bpy.data.meshes.remove(copy)
+
 
 def backup_mesh(me):
     """A fake-user copy of ``me`` from before a split, tagged with the mesh's name."""

@@ -15,13 +15,14 @@ from ..properties import bake_settings
 from ..records import ExtractError, Extracted, Target
 from .lights import convert_light
 from .materials import MaterialReader, triangle_materials
-from .meshes import read_mesh, topology_of
+from .meshes import read_mesh, render_modifiers, topology_of
 from .objects import choose_objects
 from .output import resolve_output_dir
 from .world import world_radiance
 
 WORST_NAMED = 3
 """How many objects the zero-area-faces warning names."""
+
 
 def extract(context) -> Extracted:
     """Read the scene for a bake. Changes nothing; raises ``ExtractError``."""
@@ -69,11 +70,6 @@ def _mesh_objects(chosen, depsgraph, props, uv_name, reader, warnings):
     for ob in chosen.baked + chosen.occluders:
         wants_map = ob in chosen.baked
         read = read_mesh(ob, depsgraph, uv_name if wants_map and existing else None)
-        if wants_map and read.changes_topology:
-            mods = ", ".join(md.name for md in ob.modifiers if md.show_render) or "modifiers"
-            raise ExtractError(f"Object '{ob.name}': its modifiers ({mods}) change the mesh topology, so lightmap "
-                               "UVs cannot be written to the mesh. Apply the modifiers, disable them for render, "
-                               "or untick Object ▸ Photon Bake ▸ Bake Lightmap (it then only casts shadows)")
         if not len(read.tri_verts):
             if wants_map:
                 warnings.append(f"Object '{ob.name}' has no faces and gets no lightmap")
@@ -104,11 +100,20 @@ def _mesh_objects(chosen, depsgraph, props, uv_name, reader, warnings):
                                   albedo=albedo, emission=emission, bake=wants_map, resolution=resolution,
                                   lightmap_uv=read.lightmap_uv, emission_two_sided=two_sided,
                                   unwrap_like=unwrap_like.get(index)))
-        if wants_map:
-            targets.append(Target(object_name=ob.name, mesh_name=ob.data.name, index=index,
-                                  tri_loops=read.tri_loops, tri_poly=read.tri_poly, topology=topology_of(ob.data),
-                                  resolution=resolution, uv_layer=uv_name, existing_uv=existing,
-                                  area_m2=float(read.triangle_areas().sum())))
+        if not wants_map:
+            continue
+        # the user's own UV map travels through the modifiers at render time; generated UVs need a mesh copy
+        evaluated = read.changes_topology and not existing
+        modifiers = render_modifiers(ob) if evaluated else ()
+        if evaluated:
+            warnings.append(f"Object '{ob.name}': its modifiers ({', '.join(modifiers)}) change the mesh "
+                            "topology, so the evaluated mesh is baked into a copy with them applied, which "
+                            "replaces the object's mesh and turns the modifiers off (Clear restores both)")
+        targets.append(Target(object_name=ob.name, mesh_name=ob.data.name, index=index, tri_loops=read.tri_loops,
+                              tri_poly=read.tri_poly, topology=topology_of(ob.data), bake_topology=read.topology,
+                              resolution=resolution, uv_layer=uv_name, existing_uv=existing,
+                              area_m2=float(read.triangle_areas().sum()), evaluated=evaluated,
+                              modifiers=modifiers))
     return objects, targets
 
 
@@ -125,11 +130,12 @@ def _skipped_warning(skipped: dict[str, int]) -> str:
 def _shared_unwraps(reads) -> dict[int, int]:
     """Objects sharing one mesh share its lightmap UV map, so they must share one unwrap: the first baked object
     of each such mesh unwraps and the others reuse its layout (index → index of the first), each with its own
-    map. Instances may be rotated or scaled, which xatlas would chart differently."""
+    map. Instances may be rotated or scaled, which xatlas would chart differently. Objects whose modifiers
+    change the topology get their own mesh copy and unwrap on their own."""
     first: dict[str, int] = {}
     like: dict[int, int] = {}
     for index, (ob, wants_map, read, _keep) in enumerate(reads):
-        if not wants_map:
+        if not wants_map or read.changes_topology:
             continue
         mesh = ob.data.name
         if mesh not in first:

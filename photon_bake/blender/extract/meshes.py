@@ -25,8 +25,8 @@ class MeshRead:
     ``positions``: (V, 3) float64 world space, metres. ``tri_verts``: (T, 3) int32 vertex of each corner, wound so
     that the rendered front face is counter-clockwise (reversed for mirrored objects). ``tri_loops``: (T, 3) int32
     loop of each corner in the evaluated mesh, in the same order. ``tri_poly``, ``tri_material``: (T,) int32
-    polygon and material slot. ``materials``: the user's material per slot. ``lightmap_uv``: (T, 3, 2)
-    float32 per-corner UVs of the user's UV map, or None. ``topology``: (vertices, edges, polygons, loops) of the
+    polygon and material slot. ``materials``: the user's material per slot. ``lightmap_uv``: (T, 3, 2) float32
+    per-corner UVs of the user's UV map, or None. ``topology``: (vertices, edges, polygons, loops) of the
     evaluated mesh. ``changes_topology``: the evaluated mesh is not the object's own mesh corner for corner.
     """
 
@@ -107,3 +107,8 @@ def read_mesh(ob, depsgraph, uv_name: str | None = None) -> MeshRead:
     return MeshRead(positions=positions, tri_verts=tri_verts, tri_loops=tri_loops, tri_poly=tri_poly,
                     tri_material=tri_material, materials=materials, lightmap_uv=uv, topology=topology,
                     changes_topology=changes, mirrored=mirrored)
+
+
+def render_modifiers(ob) -> tuple[str, ...]:
+    """Names of the modifiers that take part in the evaluated mesh."""
+    return tuple(md.name for md in ob.modifiers if md.show_viewport)

@@ -234,6 +234,27 @@ def test_mirrored_object_keeps_its_rendered_front_face(empty):
     assert np.allclose(extracted.scene.objects[1].positions.mean(axis=0), (3, 0, 0))
 
 
+def test_shape_key_moves_the_baked_face(empty):
+    """The evaluated mesh is baked: a shape key that lifts one face is where the bake sees that face, and the
+    lightmap UVs still go to the object's own mesh (same topology)."""
+    S.light("POINT", 10.0)
+    ob = S.plane("Keyed", subdiv=2)
+    ob.shape_key_add(name="Basis")
+    lift = ob.shape_key_add(name="Lift")
+    for v in (0, 1, 3, 4):  # the corners of the first quad
+        lift.data[v].co.z = 0.5
+    lift.value = 1.0
+    extracted = extract(bpy.context)
+    obj, target = extracted.scene.objects[0], extracted.targets[0]
+    assert not target.evaluated
+    assert sorted(np.round(obj.positions[:, 2], 6)) == [0.0] * 5 + [0.5] * 4
+    before = snapshot()
+    fake_bake(bpy.context)
+    assert "PhotonBake" in ob.data.uv_layers and ob.data.shape_keys is not None
+    clear()
+    assert snapshot() == before
+
+
 @pytest.mark.parametrize("kind", ["SUBSURF", "MIRROR"])
 def test_topology_modifiers_bake_into_a_restorable_copy(empty, kind):
     """A modifier that changes the topology: the evaluated mesh is baked into a copy that replaces the object's

@@ -4,9 +4,10 @@
   blender -b --python tests/real_blender/bl_tier.py -- scenes OUT_DIR PHOTONS TEXELS_PER_METRE
       writes OUT_DIR/cornell.blend (the demo's Cornell box, tools/demo.py) and OUT_DIR/nolight.blend
   blender -b FILE --python tests/real_blender/bl_tier.py -- inspect JSON
-      writes what a bake left in FILE (images and their pixels, UV maps, materials, statistics) as JSON
+      writes what a bake left in FILE (images and their pixels, UV maps, materials, statistics) as JSON, and each
+      map's RGB pixels (raw float32, little-endian, bottom row first) as JSON_STEM_maps/OBJECT.f32
   python tests/real_blender/bl_tier.py reference FILE JSON        (the bpy module, .venv)
-      bakes FILE with the repository's add-on (imported directly) and writes the same JSON
+      bakes FILE with the repository's add-on (imported directly) and writes the same JSON and pixels
 
 The scene builder needs the extension enabled (it sets ``Object.photon_bake``); it borrows ``build_cornell_box``
 from tools/demo.py, which reads the published geometry from tools/cornell_box.py and imports the repository's
@@ -15,7 +16,6 @@ from tools/demo.py, which reads the published geometry from tools/cornell_box.py
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import json
 import os
@@ -123,8 +123,14 @@ def snapshot():
             "images": sorted(i.name for i in bpy.data.images), "has_stats": bpy.context.scene.photon_bake.has_stats}
 
 
-def inspect():
-    """What the bake left in the open file, as plain data."""
+def maps_dir(json_path: str) -> str:
+    """The folder beside ``json_path`` that ``write_inspection`` puts the maps' pixels in."""
+    return os.path.splitext(json_path)[0] + "_maps"
+
+
+def inspect(pixels_dir: str | None = None):
+    """What the bake left in the open file, as plain data; with ``pixels_dir``, each map's RGB pixels also go to
+    ``pixels_dir/<object>.f32`` (float32, little-endian), for comparing two bakes texel by texel."""
     import bpy
     import numpy as np
 
@@ -154,8 +160,10 @@ def inspect():
                 "finite": bool(np.isfinite(px).all()), "min": float(rgb.min()), "max": float(rgb.max()),
                 "mean_rgb": [float(v) for v in rgb.reshape(-1, 3).mean(axis=0)],
                 "sum": float(rgb.astype(np.float64).sum()),
-                "sha256": hashlib.sha256(px.tobytes()).hexdigest(),  # of the float32 RGBA pixels, bit for bit
             }
+            if pixels_dir:
+                os.makedirs(pixels_dir, exist_ok=True)
+                np.ascontiguousarray(rgb, "<f4").tofile(os.path.join(pixels_dir, f"{name}.f32"))
             if uv_name in ob.data.uv_layers:
                 entry["surface_mean_rgb"] = [float(v) for v in surface_mean(ob, img, uv_name)]
         slots = []
@@ -177,9 +185,12 @@ def inspect():
     return out
 
 
-def _write_json(path, data):
-    with open(path, "w") as f:
+def write_inspection(json_path):
+    """``inspect()`` of the open file into ``json_path``, the pixels into ``maps_dir(json_path)``."""
+    data = inspect(maps_dir(json_path))
+    with open(json_path, "w") as f:
         json.dump(data, f, indent=1, sort_keys=True)
+    return data
 
 
 def reference(blend: str, json_path: str):
@@ -195,8 +206,7 @@ def reference(blend: str, json_path: str):
     bpy.ops.wm.open_mainfile(filepath=blend)
     bpy.ops.photon_bake.bake()
     bpy.ops.wm.save_mainfile()
-    data = inspect()
-    _write_json(json_path, data)
+    data = write_inspection(json_path)
     print(f"TIER reference: {data['last_message']}", flush=True)
 
 
@@ -205,7 +215,7 @@ def main(argv):
     if cmd == "scenes":
         make_scenes(argv[1], int(argv[2]), float(argv[3]))
     elif cmd == "inspect":
-        _write_json(argv[1], inspect())
+        write_inspection(argv[1])
     elif cmd == "reference":
         reference(os.path.abspath(argv[1]), argv[2])
     else:

@@ -11,6 +11,7 @@ OUT_DIR/results_<part>.json; the exit code is 1 when any check failed. Work file
 
 from __future__ import annotations
 
+import array
 import json
 import os
 import re
@@ -19,24 +20,30 @@ import subprocess
 import sys
 import time
 
+from bl_tier import BAKED, maps_dir  # this folder is sys.path[0]; bl_tier imports bpy only inside Blender
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 BL_TIER = os.path.join(HERE, "bl_tier.py")
 BL_UI = os.path.join(HERE, "bl_ui.py")
-BAKED = ("floor", "ceiling", "back_wall", "left_wall", "right_wall", "short_block", "tall_block")
 
 PHOTONS = int(os.environ.get("PHOTON_BAKE_TIER_PHOTONS", "500000"))  # headless and CLI bakes
 UI_PHOTONS = int(os.environ.get("PHOTON_BAKE_TIER_UI_PHOTONS", "5000000"))  # long enough to watch and cancel
 TEXELS = 128.0  # texels per metre: about 72 x 72 texels per wall
-# Two bakes of one file with the same seed and settings on this machine give bit-identical maps, whichever of the
-# two Blenders bakes it (real 4.3.2: Python 3.13, numpy 2.2.4; the bpy module 4.5.4: Python 3.11, numpy 1.26.4;
-# measured identical), so the tier compares the maps' SHA-256 and allows no band:
-# - batch i of the photons draws random stream (seed, i), SFC64, whose bits are the same in every numpy version;
-# - both bake with one worker per core of this machine; the engine hands every worker its first two batches at the
-#   start, so with at most 2 batches per worker (the default 500,000 photons are 2 batches of 262,144) which worker
-#   sums which batch into its float32 tally is fixed (later batches go to whichever worker finishes first, and a
-#   different grouping changes the last bit of some texels);
+# Two bakes of one file with the same seed and settings on this machine compute the same maps, whichever of the
+# two Blenders bakes it (real 4.3.2: Python 3.13, numpy 2.2.4; the bpy module 4.5.4: Python 3.11, numpy 1.26.4):
+# - batch or chunk i of every pass draws random stream (seed, i) from SFC64, whose bits every numpy version keeps,
+#   and both bakes run one worker per core of this machine;
 # - embreex 4.4.0 and xatlas 0.0.11 are the same releases in both (their cp311 and cp313 wheels).
-# A difference therefore means the Blenders read the scene differently, or a result depends on the interpreter.
+# Only float rounding may differ. Batches and chunks go to whichever worker is free, and each worker rounds the sum
+# of what it traced to float32 once, when it hands its tally over. The summed terms are never negative, so a merged
+# sum is within U = 2^-24 (float32's unit roundoff) of the exact sum, relative, however the work was grouped. On its
+# longest path a texel's value goes through 6 such roundings: the direct light's weighted sum and its weight sum,
+# the float32 irradiance that the final gather reads, the final gather's weighted sum and weight sum, and the
+# float32 map (the float64 arithmetic between them adds about 1e-16). So two bakes agree within 2 x 6 U per texel,
+# relative; a real difference is far larger (one photon landing in another texel moves it by 1e-3 or more) and
+# means the Blenders read the scene differently or a result depends on the interpreter.
+UNIT_ROUNDOFF = 2.0 ** -24
+MAP_ROUNDING = 2 * 6 * UNIT_ROUNDOFF
 
 RESULTS: list[dict] = []
 WORK = "/tmp/photon_bake_tier"
@@ -686,44 +693,72 @@ def finish(out_dir, part, seconds):
     return 1 if failed else 0
 
 
-def identical_maps(name: str, a: dict, b: dict, what: str) -> bool:
-    """Check that two inspected bakes hold bit-identical maps (same SHA-256 of the float32 pixels, see the
-    comment at the top); on a difference, say which maps differ and by how much their surface means do."""
-    digest = {ob: [((d["objects"].get(ob) or {}).get("image") or {}).get("sha256") for d in (a, b)] for ob in BAKED}
-    differ = [ob for ob, (u, v) in digest.items() if u is None or u != v]
+def load_bake(json_path):
+    """An inspected bake (``bl_tier.py inspect``), with the folder of its maps' pixels."""
+    data = load_json(json_path)
+    data["maps_dir"] = maps_dir(json_path)
+    return data
+
+
+def map_pixels(data, ob):
+    """The RGB pixels of ``ob``'s map, as ``bl_tier.inspect`` wrote them (float32, little-endian); None if absent."""
+    path = os.path.join(data["maps_dir"], f"{ob}.f32")
+    if not os.path.isfile(path):
+        return None
+    values = array.array("f")
+    with open(path, "rb") as f:
+        values.frombytes(f.read())
+    if sys.byteorder != "little":
+        values.byteswap()
+    return values
+
+
+def same_maps(name: str, a: dict, b: dict, what: str) -> bool:
+    """Check that two inspected bakes hold the same 7 maps: texel by texel within MAP_ROUNDING (see the comment at
+    the top), and say how many texel values are bit-identical and how far apart the others are, in units of U."""
+    problems, texels, identical, worst = [], 0, 0, 0.0
+    for ob in BAKED:
+        pa, pb = map_pixels(a, ob), map_pixels(b, ob)
+        if pa is None or pb is None or len(pa) != len(pb):
+            problems.append(f"{ob}: pixels missing or of another size")
+            continue
+        texels += len(pa)
+        identical += sum(u == v for u, v in zip(pa, pb))
+        apart = max((abs(u - v) / max(abs(u), abs(v)) for u, v in zip(pa, pb) if u != v), default=0.0)
+        worst = max(worst, apart)
+        if apart > MAP_ROUNDING:
+            sa, sb = (d["objects"][ob].get("surface_mean_rgb") or [0.0] * 3 for d in (a, b))
+            mean_apart = max(abs(u / v - 1) if v > 0 else float("inf") for u, v in zip(sa, sb))
+            problems.append(f"{ob}: texels up to {apart:.2e} apart, relative (surface mean {mean_apart:.2e})")
     workers = f"{a.get('stat_workers', 0):.0f} and {b.get('stat_workers', 0):.0f} workers"
-    if not differ:
-        fl = a["objects"]["floor"]["surface_mean_rgb"]
-        return check(name, True, f"all 7 maps bit-identical (SHA-256 of the float32 pixels), {what}; "
-                     f"{a.get('stat_photons', 0):,.0f} photons, {workers}; floor surface mean E/pi = "
-                     f"({fl[0]:.4f}, {fl[1]:.4f}, {fl[2]:.4f})")
-    details = []
-    for ob in differ:
-        sa, sb = (((d["objects"].get(ob) or {}).get("surface_mean_rgb")) for d in (a, b))
-        rel = max(abs(u / v - 1) if v > 0 else float("inf") for u, v in zip(sa, sb)) if sa and sb else None
-        details.append(f"{ob} (surface mean {rel * 100:.4f} % apart)" if rel is not None else f"{ob} (missing)")
-    return check(name, False, f"{len(differ)} of 7 maps differ, {what}: {', '.join(details)}; {workers}")
+    if problems:
+        return check(name, False, f"{what}: {'; '.join(problems)}; bound {MAP_ROUNDING:.2e}; {workers}")
+    fl = a["objects"]["floor"]["surface_mean_rgb"]
+    return check(name, True, f"{what}: all 7 maps the same, {identical:,} of {texels:,} texel values bit-identical, "
+                 f"the rest at most {worst / UNIT_ROUNDOFF:.1f} U apart, relative (bound "
+                 f"{MAP_ROUNDING / UNIT_ROUNDOFF:.0f} U, U = 2^-24); {a.get('stat_photons', 0):,.0f} photons, "
+                 f"{workers}; floor surface mean E/pi = ({fl[0]:.4f}, {fl[1]:.4f}, {fl[2]:.4f})")
 
 
 def step_operator_vs_cli(out_dir):
-    """The operator and the CLI bake the same file in the same Blender: their maps must be identical."""
+    """The operator and the CLI bake the same file in the same Blender: their maps must be the same."""
     paths = [os.path.join(out_dir, f"{n}.json") for n in ("operator", "cli")]
     missing = [p for p in paths if not os.path.isfile(p)]
     if missing:
         return check("operator vs CLI", False, f"{', '.join(missing)} missing")
-    return identical_maps("operator vs CLI", *map(load_json, paths), "operator and CLI bakes of one file")
+    return same_maps("operator vs CLI", *map(load_bake, paths), "operator and CLI bakes of one file")
 
 
 def cmd_compare(out_dir, ref_json):
     """Real Blender's operator and CLI bakes against the bpy-module bake of the same file."""
-    ref = load_json(ref_json)
+    ref = load_bake(ref_json)
     for name in ("operator", "cli"):
         path = os.path.join(out_dir, f"{name}.json")
         if not os.path.isfile(path):
             check(f"{name} vs bpy module", False, f"{path} missing")
             continue
-        got = load_json(path)
-        identical_maps(f"{name} vs bpy module", got, ref,
+        got = load_bake(path)
+        same_maps(f"{name} vs bpy module", got, ref,
                        f"Blender {got.get('blender')} and the bpy module {ref.get('blender')}")
     return finish(out_dir, "compare", 0.0)
 

@@ -41,6 +41,54 @@ def normal_bound(tests: int = 1, false_alarm: float = FALSE_ALARM) -> float:
     return hi
 
 
+def poisson_z_bound(tests: int, counts: np.ndarray) -> np.ndarray:
+    """Bound on |z| = |k − λ|/√λ for ``tests`` Poisson counts of means ``counts``: the normal bound plus the
+    Cornish–Fisher skewness term (z² − 1)/(6√λ) (the upper tail of a Poisson count is longer)."""
+    z = normal_bound(tests)
+    return z + (z * z - 1) / (6 * np.sqrt(counts))
+
+
+def regularized_beta(a: float, b: float, x: float) -> float:
+    """I_x(a, b), the regularized incomplete beta function, by its continued fraction (modified Lentz), using
+    the symmetry I_x(a, b) = 1 − I_{1−x}(b, a) where the fraction converges slowly."""
+    if x <= 0.0 or x >= 1.0:
+        return 0.0 if x <= 0.0 else 1.0
+    if x > (a + 1.0) / (a + b + 2.0):
+        return 1.0 - regularized_beta(b, a, 1.0 - x)
+    tiny = 1e-300
+    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x))
+    c, d = 1.0, 1.0 - (a + b) * x / (a + 1.0)
+    d = 1.0 / (tiny if abs(d) < tiny else d)
+    h = d
+    for m in range(1, 10_000):
+        for numerator in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
+                          -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
+            d = 1.0 + numerator * d
+            d = 1.0 / (tiny if abs(d) < tiny else d)
+            c = 1.0 + numerator / c
+            c = tiny if abs(c) < tiny else c
+            h *= d * c
+        if abs(d * c - 1.0) < 1e-15:
+            break
+    return front * h / a
+
+
+def f_cdf(f: float, dof1: int, dof2: int) -> float:
+    """P(F ≤ f) for Fisher's F with (dof1, dof2) degrees of freedom."""
+    return regularized_beta(0.5 * dof1, 0.5 * dof2, dof1 * f / (dof1 * f + dof2))
+
+
+def t_bound(dof: int, tests: int = 1, false_alarm: float = FALSE_ALARM) -> float:
+    """Two-sided bound of Student's t with ``dof`` degrees of freedom that ``tests`` such variables all stay
+    within with probability 1 − ``false_alarm`` (a mean's error over the standard error estimated from dof + 1
+    independent batches): 5.79 for 39, 5.05 for 199 at 1e-6 (4.89 for a known σ)."""
+    lo, hi = 0.0, 1e3
+    for _ in range(200):  # t² follows F(1, dof)
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if tests * (1.0 - f_cdf(mid * mid, 1, dof)) > false_alarm else (lo, mid)
+    return hi
+
+
 def quad_mesh(name: str, centre, half_x: float, half_y: float, facing_up: bool = True, **kwargs) -> MeshObject:
     """An axis-aligned rectangle in the plane z = centre[2], normal +z (or −z), 2 triangles."""
     cx, cy, cz = centre

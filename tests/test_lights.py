@@ -1,7 +1,11 @@
-"""Emitters: each light type's photons carry its flux, and leave it with the right spatial and angular spread.
+"""Light sources: each light's photons carry its flux on average, start where they should (upstream of the scene,
+on the emitter's front), and bake to the irradiance closed forms give (disk on its axis, uniform world); the
+alias table, the orthonormal basis and the PAPER colours. The densities of directions and positions are the
+chi-square tests of test_sampling.py.
 
-Tolerances follow from the photon count: the mean of N photon powers has standard error std/√N (measured from
-the same sample), and texel irradiances follow Poisson statistics (relative σ = 1/√(photons in the texel)).
+Tolerances follow from the photon count, each with its false-alarm rate beside it (about 1e-6 per test): the
+mean of N photon powers has standard error std/√N (measured from the same sample), shares are binomial, and
+texel irradiances follow Poisson statistics (relative σ = 1/√(photons in the texel)).
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from analytic_scenes import SEED, planar_uv, quad_mesh
+from analytic_scenes import SEED, normal_bound, planar_uv, poisson_z_bound, quad_mesh, texel_centres
 from photon_bake.engine.bake import bake
 from photon_bake.engine.estimators import PaperEstimator
 from photon_bake.engine.lights import EmissiveTriangles, SceneLights, SpotSource
@@ -38,9 +42,13 @@ def emitted(scene, rng, n=N):
 
 
 def assert_mean(samples, expected):
+    """The mean of N = 400 k photon powers (3, N) is ``expected`` within normal_bound(3) (≈ 5.3) standard errors
+    per channel (1e-6 false alarms in all), plus the float32 rounding of a power (2⁻²³ relative: a constant
+    power has no spread)."""
     mean = samples.mean(axis=1)
     stderr = samples.std(axis=1) / np.sqrt(samples.shape[1])
-    assert np.all(np.abs(mean - expected) <= 5 * stderr + 1e-6 * np.abs(expected)), (mean, expected, stderr)
+    bound = normal_bound(3) * stderr + 2.0**-23 * np.abs(expected)
+    assert np.all(np.abs(mean - expected) <= bound), (mean, expected, stderr)
 
 
 floor = quad_mesh("floor", (0, 0, 0), 1.0, 1.0, albedo=0.5, emission=0.0)
@@ -78,6 +86,7 @@ def test_soft_sun_photons_cover_the_scene_from_every_direction_of_its_disc(rng):
     area = photons.power[0].astype(np.float64) / 2.0
     inside = miss < cube_half
     expected = np.mean(np.pi * cube_half**2 / area)
+    # binomial share (5σ: 6e-7 false alarms; a 1 % shortfall of the rectangle is ~10σ)
     assert abs(inside.mean() - expected) < 5 * np.sqrt(expected * (1 - expected) / inside.size)
 
 
@@ -105,58 +114,87 @@ def test_emissive_triangles_emit_pi_area_radiance_from_their_front(rng):
     assert np.all(np.abs(photons.origin[2] - 1.0) < 1e-4)
 
 
-def on_axis_disk_irradiance(radiance, radius, height):
-    """E on the axis of a Lambertian disk of ``radius`` at ``height``: πL·R²/(R² + h²) W/m²."""
-    return np.pi * radiance * radius**2 / (radius**2 + height**2)
+def polygon_irradiance(vertices: np.ndarray, points: np.ndarray, radiance: float) -> np.ndarray:
+    """Irradiance W/m² at ``points`` (P, 3) on an upward-facing surface from a uniformly emitting polygon
+    ``vertices`` (V, 3) facing it: Lambert's formula E = L/2·|Σ_edges Θ_i (n · Γ_i)|, Θ_i the angle the edge
+    subtends, Γ_i the unit normal of the plane through the edge and the point."""
+    a = vertices[None, :, :] - points[:, None, :]
+    b = np.roll(a, -1, axis=1)
+    cross = np.cross(a, b)
+    theta = np.arctan2(np.linalg.norm(cross, axis=2), (a * b).sum(axis=2))
+    return 0.5 * radiance * np.abs((theta * cross[..., 2] / np.linalg.norm(cross, axis=2)).sum(axis=1))
 
 
-def centre_texels(result, res, half, within):
-    lm = result.lightmaps[0]
-    c = (np.arange(res) + 0.5) / res * 2 * half - half
-    x, y = np.meshgrid(c, c)
-    near = np.hypot(x, y) < within
-    return np.pi * lm.pixels[..., 0][near].astype(np.float64), lm.texel_area_m2[near]
+def test_polygon_irradiance_matches_the_disk_on_its_axis():
+    radius, height, radiance = 0.5, 1.0, 10.0
+    angles = np.linspace(0, 2 * np.pi, 4096, endpoint=False)
+    rim = np.stack([radius * np.cos(angles), radius * np.sin(angles), np.full(4096, height)], axis=1)
+    exact = np.pi * radiance * radius**2 / (radius**2 + height**2)  # πL·R²/(R² + h²)
+    assert polygon_irradiance(rim, np.zeros((1, 3)), radiance)[0] == pytest.approx(exact, rel=1e-6)
 
 
 @pytest.mark.parametrize("kind", ["area disk", "emissive mesh"])
-def test_disk_emitter_irradiance_on_its_axis(seed, kind):
-    """A disk (area light, or a fine emissive polygon) 1 m above a black plane; texels within 2 cm of the axis
-    must show πL·R²/(R² + h²) (which varies by < 0.1 % over that distance)."""
+def test_disk_emitter_irradiance_near_its_axis(seed, kind):
+    """A disk (area light, or a fine emissive polygon) 1 m above a black plane: the texels within 20 cm of the
+    axis together must hold the irradiance Lambert's formula gives, averaged over their squares (2 × 2 points
+    each: E varies by 1e-5 within a texel), for the 256-gon itself or, for the disk, a 1024-gon of the same
+    area (whose irradiance differs from the disk's by ~1e-6)."""
     radius, height, radiance, half, res = 0.5, 1.0, 10.0, 2.0, 200
     plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
     plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     if kind == "area disk":
         power = radiance * np.pi * (np.pi * radius**2)  # Φ = L·π·A
         scene = Scene([plane], [AreaLight((0, 0, height), (1, 0, 0), (0, 1, 0), power, "DISK", 2 * radius)])
-        expected_radius = radius
+        sides = 1024
+        angles = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+        rim_radius = radius * np.sqrt(2 * np.pi / (sides * np.sin(2 * np.pi / sides)))  # the polygon's area is πR²
+        rim = np.stack([rim_radius * np.cos(angles), rim_radius * np.sin(angles), np.full(sides, height)], axis=1)
     else:
         lamp = disk_mesh("lamp", radius, height, 256, albedo=0.0, emission=radiance, bake=False)
         scene = Scene([plane, lamp])
-        expected_radius = np.sqrt(lamp.triangle_areas().sum() / np.pi)  # same-area disk (the 256-gon is 0.01 % smaller)
         power = radiance * np.pi * lamp.triangle_areas().sum()
+        rim = lamp.positions[1:]
     photons = 4_000_000
-    result = bake(scene, BakeSettings(photons=photons, seed=seed, workers=1, gather="NONE"))
-    e, area = centre_texels(result, res, half, 0.02)
-    expected = on_axis_disk_irradiance(radiance, expected_radius, height)
-    counts = photons * expected * area.sum() / power  # photons landing in these texels together
-    assert abs(e.mean() / expected - 1) < 5 / np.sqrt(counts) + 1e-3, (e.mean(), expected, counts)
+    lm = bake(scene, BakeSettings(photons=photons, seed=seed, workers=1, gather="NONE")).lightmaps[0]
+    x, y = texel_centres(res, half)
+    near = np.hypot(x, y) < 0.2
+    texel, sub = 2 * half / res, (np.arange(2) + 0.5) / 2 - 0.5
+    dx, dy = (d.ravel() * texel for d in np.meshgrid(sub, sub))
+    points = np.stack([(x[near][:, None] + dx).ravel(), (y[near][:, None] + dy).ravel(), np.zeros(near.sum() * 4)], 1)
+    area = lm.texel_area_m2[near]
+    exact = (polygon_irradiance(rim, points, radiance).reshape(-1, 4).mean(axis=1) * area).sum() / area.sum()
+    measured = (np.pi * lm.pixels[..., 0][near].astype(np.float64) * area).sum() / area.sum()
+    # every photon carries Φ/N: the texels' photon count is Poisson with λ = N·E·A/Φ ≈ 1.2e5, relative σ 1/√λ
+    # (0.29 %): 1e-6 false alarms at normal_bound() σ = 1.4 %, so a 2 % bias fails
+    counts = photons * exact * area.sum() / power
+    assert abs(measured / exact - 1) < normal_bound() / np.sqrt(counts), (measured, exact, counts)
 
 
-def test_uniform_world_gives_pi_radiance_on_an_open_plane(seed):
+def test_uniform_world_gives_pi_radiance_on_an_open_plane(seed, rng):
+    """Every texel of an open plane sees the whole upper hemisphere: E = πL, stored E/π = L. A world photon
+    from direction ω carries L·4π·A(ω) (A: its covering rectangle's area) and hits a texel of area a with
+    probability a·|cosω|/A(ω), so a texel's relative variance is 16·E_ω[A·|cosω|; downwards]/(N·a), measured
+    here from the emitter's own photons. z = (E − πL)/σ over the 256 texels: mean within normal_bound(3)/16,
+    mean z² within normal_bound(3)·√(2.1/256) of 1, each |z| within normal_bound(3·256) (1e-6 in all)."""
     half, res = 1.0, 16
     plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
     plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     radiance = np.array([0.5, 1.0, 2.0])
     photons = 2_000_000
-    result = bake(Scene([plane], world_radiance=radiance), BakeSettings(photons=photons, seed=seed, workers=1, gather="NONE"))
-    lm = result.lightmaps[0]
-    # every texel sees the full upper hemisphere: E = πL, stored E/π = L; a photon carries about Φ/N of the
-    # world's flux Φ (the emitter's estimate), so a texel collects N·πL·A_texel/Φ photons
-    world = SceneLights.from_scene(Scene([plane], world_radiance=radiance)).light_set(1e-6).sources[0]
-    counts = photons * (np.pi * radiance[0] * lm.texel_area_m2) / world.flux_w[0]
-    for c in range(3):
-        z = (lm.pixels[..., c] / radiance[c] - 1) * np.sqrt(counts)
-        assert abs(z.mean()) < 5 / np.sqrt(z.size) and np.abs(z).max() < 6, (c, z.mean(), np.abs(z).max())
+    scene = Scene([plane], world_radiance=radiance)
+    lm = bake(scene, BakeSettings(photons=photons, seed=seed, workers=1, gather="NONE")).lightmaps[0]
+    sample = SceneLights.from_scene(scene).light_set(1e-6).sources[0].sample_emission(1_000_000, rng)
+    rectangle = sample.power[0].astype(np.float64) / (4 * np.pi * radiance[0])
+    cos_down = np.maximum(-sample.direction[2] / np.linalg.norm(sample.direction, axis=0), 0.0)
+    relative_variance = 16 * np.mean(rectangle * cos_down) / (photons * lm.texel_area_m2)
+    value = lm.pixels.astype(np.float64) / radiance
+    np.testing.assert_allclose(value, np.repeat(value[..., :1], 3, axis=2), rtol=1e-5)  # one photon set, 3 colours
+    z = (value[..., 0] - 1) / np.sqrt(relative_variance)
+    bound = normal_bound(3)
+    # mean z² of n normal z has σ √(2/n); each texel sums ~4000 photons, whose excess kurtosis adds < 0.1
+    assert abs(z.mean()) < bound / np.sqrt(z.size), z.mean()
+    assert abs(np.mean(z**2) - 1) < bound * np.sqrt(2.1 / z.size), np.mean(z**2)
+    assert np.abs(z).max() < normal_bound(3 * z.size), np.abs(z).max()
 
 
 def test_emissive_emitter_picks_triangles_by_area_times_radiance(rng):
@@ -166,7 +204,7 @@ def test_emissive_emitter_picks_triangles_by_area_times_radiance(rng):
     photons = emitter.sample_emission(N, rng)
     share_top = np.mean(photons.origin[2] > 0.5)
     expected = (2.0 * 0.5) / (0.5 * 1.0 + 2.0 * 0.5)  # A·L: 0.5·1 and 2·0.5
-    assert abs(share_top - expected) < 5 * np.sqrt(expected * (1 - expected) / N)
+    assert abs(share_top - expected) < 5 * np.sqrt(expected * (1 - expected) / N)  # binomial, 5σ: 6e-7
 
 
 def test_two_sided_emission_leaves_both_faces(rng):
@@ -174,7 +212,7 @@ def test_two_sided_emission_leaves_both_faces(rng):
     photons, _ = emitted(Scene([floor, lamp]), rng)
     assert_mean(photons.power.astype(np.float64), 2 * np.pi * lamp.triangle_areas().sum() * np.ones(3))
     up = np.mean(photons.direction[2] > 0)
-    assert abs(up - 0.5) < 5 * np.sqrt(0.25 / N)
+    assert abs(up - 0.5) < 5 * np.sqrt(0.25 / N)  # binomial, 5σ: 6e-7
 
 
 @pytest.mark.parametrize("weights", [np.array([1.0, 2.0, 3.0, 0.0, 10.0]),
@@ -182,12 +220,13 @@ def test_two_sided_emission_leaves_both_faces(rng):
                                      np.full(7, 0.25)],  # equal weights take the table's shortcut
                          ids=["five", "thousand", "equal"])
 def test_alias_table_draws_in_proportion_to_the_weights(rng, weights):
-    """Index frequencies over N draws are binomial: each within 5 standard deviations sqrt(N p (1 − p)) of N p;
-    a zero weight is never drawn."""
+    """Index frequencies over N draws are binomial: each within poisson_z_bound(count) standard deviations
+    sqrt(N p (1 − p)) of N p (1e-6 false alarms over all indices); a zero weight is never drawn."""
     draws = 1_000_000
     counts = np.bincount(AliasTable(weights).sample(rng, draws), minlength=len(weights))
     p = weights / weights.sum()
-    assert np.all(np.abs(counts - draws * p) <= 5 * np.sqrt(draws * p * (1 - p)) + 1e-9)
+    bound = poisson_z_bound(len(weights), np.maximum(draws * p, 1e-12))
+    assert np.all(np.abs(counts - draws * p) <= bound * np.sqrt(draws * p * (1 - p)) + 1e-9)
     assert counts[weights == 0].sum() == 0
 
 
@@ -209,7 +248,7 @@ def test_orthonormal_basis_is_unit_orthogonal_and_right_handed(rng):
 def test_paper_photons_carry_their_lights_colour_without_reweighting(rng):
     """With two lights, physical photons are reweighted by 1/(probability of their light), so their mean is the
     total flux; the paper's photons carry exactly their light's colour (brightest channel 1), and each light is
-    still picked in proportion to its flux (binomial, 5 σ)."""
+    still picked in proportion to its flux (binomial, 5σ: 6e-7 false alarms)."""
     red = PointLight((0, 0, 1), 30.0, (1.0, 0.2, 0.0))
     blue = PointLight((0, 0, 2), 10.0, (0.0, 0.5, 1.0))
     scene = Scene([floor], [red, blue])

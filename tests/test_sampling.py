@@ -22,7 +22,7 @@ import math
 import numpy as np
 import pytest
 
-from analytic_scenes import box_mesh, normal_bound
+from analytic_scenes import box_mesh, f_cdf, normal_bound
 from photon_bake.engine.lights import (AreaSource, EmissiveTriangles, PointSource, SpotSource, SunSource,
                                        WorldSource)
 from photon_bake.engine.object_map import ObjectMap
@@ -334,36 +334,6 @@ def test_emissive_triangles_by_area_times_radiance_uniform_and_lambertian(rng):
 
 
 # ---- random streams and the estimator's convergence rate ----------------------------------------------------
-
-
-def regularized_beta(a: float, b: float, x: float) -> float:
-    """I_x(a, b), the regularized incomplete beta function, by its continued fraction (modified Lentz), using
-    the symmetry I_x(a, b) = 1 − I_{1−x}(b, a) where the fraction converges slowly."""
-    if x <= 0.0 or x >= 1.0:
-        return 0.0 if x <= 0.0 else 1.0
-    if x > (a + 1.0) / (a + b + 2.0):
-        return 1.0 - regularized_beta(b, a, 1.0 - x)
-    tiny = 1e-300
-    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x))
-    c, d = 1.0, 1.0 - (a + b) * x / (a + 1.0)
-    d = 1.0 / (tiny if abs(d) < tiny else d)
-    h = d
-    for m in range(1, 10_000):
-        for numerator in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
-                          -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
-            d = 1.0 + numerator * d
-            d = 1.0 / (tiny if abs(d) < tiny else d)
-            c = 1.0 + numerator / c
-            c = tiny if abs(c) < tiny else c
-            h *= d * c
-        if abs(d * c - 1.0) < 1e-15:
-            break
-    return front * h / a
-
-
-def f_cdf(f: float, dof1: int, dof2: int) -> float:
-    """P(F ≤ f) for Fisher's F with (dof1, dof2) degrees of freedom."""
-    return regularized_beta(0.5 * dof1, 0.5 * dof2, dof1 * f / (dof1 * f + dof2))
 
 
 def test_f_distribution_matches_tabulated_quantiles():

@@ -1,11 +1,12 @@
 """Physics of the photon tracer against closed-form answers.
 
-Every Monte Carlo tolerance here is derived from the photon count, with fixed seeds:
-* per-texel checks use Poisson statistics: a texel expected to receive n photons of equal power has a relative
-  standard deviation of 1/√n, so z = (E − E_exact)·√n / E_exact must look standard normal (mean ≈ 0 within
-  5/√texels, mean z² ≈ 1, no |z| beyond 6);
+Every Monte Carlo tolerance here is derived from the photon or texel count, and sized so that each test fails
+falsely with probability about 1e-6 (``analytic_scenes.FALSE_ALARM``):
+* per-texel checks use Poisson statistics: a texel expected to receive λ photons of equal power has a relative
+  standard deviation of 1/√λ, so z = (E − E_exact)·√λ / E_exact must look standard normal over the texels (see
+  ``assert_poisson``);
 * totals use the standard error of the mean measured from independent batches (each batch is an independent
-  sample of the same estimator), with a 5σ bound.
+  sample of the same estimator), with Student's t bound for that many batches.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from analytic_scenes import box_mesh, icosphere, normal_bound, planar_uv, quad_mesh, texel_centres
+from analytic_scenes import (box_mesh, icosphere, normal_bound, planar_uv, poisson_z_bound, quad_mesh, t_bound,
+                             texel_centres)
 from photon_bake.engine.bake import bake
 from photon_bake.engine.lights import scene_bounds
 from photon_bake.engine.object_map import ObjectMap
@@ -40,20 +42,28 @@ def batch_totals(scene, rules, photons, maps):
     return np.array(totals)
 
 
-def assert_mean_within(samples, expected, sigmas=5.0):
-    """The mean of independent ``samples`` (B, 3) equals ``expected`` within ``sigmas`` standard errors."""
+def assert_mean_within(samples, expected):
+    """The mean of independent ``samples`` (B, 3) equals ``expected`` per channel within Student's t bound for
+    B − 1 degrees of freedom times the standard error estimated from them (1e-6 false alarms for the three
+    channels together)."""
     mean = samples.mean(axis=0)
     stderr = samples.std(axis=0, ddof=1) / np.sqrt(len(samples))
-    assert np.all(np.abs(mean - expected) <= sigmas * stderr + 1e-12), (mean, expected, stderr)
+    bound = t_bound(len(samples) - 1, tests=3)
+    assert np.all(np.abs(mean - expected) <= bound * stderr + 1e-12), (mean, expected, stderr, bound)
     return mean, stderr
 
 
 def assert_poisson(measured, exact, expected_counts):
-    """Texel values agree with ``exact`` as Poisson photon counts ``expected_counts`` predict."""
+    """Texel values agree with ``exact`` as Poisson photon counts ``expected_counts`` predict: z =
+    (E − E_exact)·√λ/E_exact has mean 0 (σ = 1/√n over n texels), mean z² 1 (σ = √(2 + mean 1/λ)/√n, a Poisson
+    count's fourth moment being 3λ² + λ) and every |z| within ``poisson_z_bound``; the three checks together fail
+    falsely with probability 1e-6 (each gets a third)."""
     z = (measured - exact) * np.sqrt(expected_counts) / exact
-    assert abs(z.mean()) < 5.0 / np.sqrt(z.size), z.mean()
-    assert 0.8 < np.mean(z**2) < 1.2, np.mean(z**2)
-    assert np.abs(z).max() < 6.0, np.abs(z).max()
+    n, bound = z.size, normal_bound(3)
+    assert abs(z.mean()) < bound / np.sqrt(n), z.mean()
+    spread = np.sqrt((2 + np.mean(1 / expected_counts)) / n)
+    assert abs(np.mean(z**2) - 1) < bound * spread, (np.mean(z**2), bound * spread)
+    assert np.all(np.abs(z) < poisson_z_bound(3 * n, expected_counts)), np.abs(z).max()
 
 
 def test_point_light_over_plane_matches_inverse_square_law(seed):
@@ -118,14 +128,26 @@ def test_point_light_in_closed_sphere_gives_flux_over_one_minus_albedo(seed):
     e = np.pi * lm.pixels[..., 0].astype(np.float64)[lm.covered]
     area = lm.texel_area_m2[lm.covered]
     # closed surface: every emitted and every surviving photon hits it, so Σ E·A = Φ / (1 − ρ);
-    # the number of hits per photon is geometric with variance ρ/(1 − ρ)², so σ_rel = √ρ / √N
+    # the number of hits per photon is geometric with variance ρ/(1 − ρ)², so σ_rel = √ρ / √N (5σ: 6e-7)
     total = (e * area).sum()
     assert abs(total / (power / (1 - albedo)) - 1) < 5 * np.sqrt(albedo) / np.sqrt(photons)
-    # each texel: E ≈ Φ/(4πr²)/(1 − ρ); the inscribed polyhedron's faces are up to 1.5 % closer than r
+    # each texel: E ≈ Φ/(4πr²)/(1 − ρ) up to the polyhedron's geometry: a point of a face whose plane is h from
+    # the centre, at distance d ∈ [h, r], receives Φ·h/(4π d³) directly, between h/r and r²/h² of Φ/(4πr²);
+    # the bounced light is as uniform or more, so the slack is that range over the faces, from the mesh
+    c = sphere.corners
+    normal = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    h_min = np.min(np.abs((normal * c[:, 0]).sum(axis=1)) / np.linalg.norm(normal, axis=1))
+    low, high = h_min / radius, (radius / h_min) ** 2
     expected = power / (4 * np.pi * radius**2) / (1 - albedo)
-    counts = photons * expected * area / power / 2  # at least half the deposits are direct, equal-power photons
-    ok = np.abs(e / expected - 1) < 5 / np.sqrt(counts) + 0.04
-    assert ok.mean() > 0.999, ok.mean()
+    # grey walls, survival ρ, reweighting ρ/ρ: every deposit carries Φ/N, so a texel's count is Poisson with
+    # λ = N·E·A/Φ; texels expecting fewer than 25 photons (slivers at chart edges) are left out, the normal
+    # bound needs more; each of the rest within poisson_z_bound over their number (1e-6 in all)
+    counts = photons * expected * area / power
+    full = counts >= 25
+    assert full.mean() > 0.9, "test set-up: most texels are whole"
+    z = poisson_z_bound(full.sum(), counts[full] * low) / np.sqrt(counts[full] * low)
+    ratio = e[full] / expected
+    assert np.all((ratio > low * (1 - z)) & (ratio < high * (1 + z))), (ratio.min(), ratio.max(), low, high)
 
 
 @pytest.mark.parametrize("survival", ["MAX", "MEAN"])
@@ -153,7 +175,8 @@ def test_roulette_rule_does_not_change_physical_means(seed):
         totals = batch_totals(scene, TraceRules(survival=survival, seed=seed, batch_photons=16384), 30 * 16384, maps)
         means.append((totals.mean(axis=0), totals.std(axis=0, ddof=1) / np.sqrt(len(totals))))
     (m1, s1), (m2, s2) = means
-    assert np.all(np.abs(m1 - m2) < 5 * np.hypot(s1, s2)), (m1, m2)
+    # two means over 30 batches each: (m1 − m2)/√(s1² + s2²) is about Student's t with 58 degrees of freedom
+    assert np.all(np.abs(m1 - m2) < t_bound(58, tests=3) * np.hypot(s1, s2)), (m1, m2)
     # and the paper's rule without reweighting would not: it loses energy at every bounce
     paper = batch_totals(scene, TraceRules(method="PAPER", seed=seed, batch_photons=16384), 4 * 16384, maps)
     assert paper.mean(axis=0)[0] < 0.5 * m1[0] / 10.0
@@ -212,13 +235,20 @@ def test_paper_mode_follows_the_papers_decay_rule_between_two_planes(seed):
                         resolution=64)
     floor, ceiling = (replace(mesh, lightmap_uv=planar_uv(mesh, 20.0)) for mesh in (floor, ceiling))
     beam = SpotLight((0, 0, gap * 0.99), (0, 0, -1), 1.0, cone_angle_rad=np.radians(0.5), blend=0.0)
-    photons = 400_000
-    result = bake(Scene([floor, ceiling], [beam]),
-                  BakeSettings(photons=photons, seed=seed, workers=1, method="PAPER"))
-    flux = [(lm.pixels[..., 0].astype(np.float64) * lm.texel_area_m2).sum() for lm in result.lightmaps]
-    expected_floor, expected_ceiling = paper_two_plane_deposits(rho_floor, rho_ceiling)
-    # the ratio survives the per-channel normalization; σ from the photon count (≈ binomial survival of the
-    # first bounce, p = ρ_floor): the ceiling flux is a mean over N photons of a 0/ρ-valued variable
-    ratio, expected = flux[1] / flux[0], expected_ceiling / expected_floor
-    sigma = expected * np.sqrt((1 - rho_floor) / (rho_floor * photons)) * 1.5
-    assert abs(ratio - expected) < 5 * sigma + 0.005 * expected, (ratio, expected)
+    maps = [ObjectMap(atlas, rasterize(mesh, atlas))
+            for mesh in (floor, ceiling) for atlas in [unwrap(mesh, UnwrapSettings(1, 64))]]
+    plan = TracePlan.build(Scene([floor, ceiling], [beam]), maps, TraceRules(method="PAPER", seed=seed))
+    tracer, texels = PhotonTracer(plan), 64 * 64
+    batches, size = 50, 8192
+    deposits = np.empty((batches, 2))  # red deposit per photon on the floor and on the ceiling, per batch
+    for batch in range(batches):
+        tally = FluxTally(plan.texel_count)
+        tracer.trace_batch(batch, size, tally)
+        deposits[batch] = tally.flux[:texels, 0].sum() / size, tally.flux[texels:2 * texels, 0].sum() / size
+    # each plane's mean deposit per photon against the closed form, within Student's t bound for 50 batches
+    # times their standard error (1e-6 for both together); the planes are 40 m wide and 0.1 m apart, so a
+    # photon escapes past an edge with probability < cos²(atan 200) = 2.5e-5 per bounce (far below σ ≈ 0.3 %)
+    mean = deposits.mean(axis=0)
+    stderr = deposits.std(axis=0, ddof=1) / np.sqrt(batches)
+    expected = np.array(paper_two_plane_deposits(rho_floor, rho_ceiling))
+    assert np.all(np.abs(mean - expected) < t_bound(batches - 1, tests=2) * stderr), (mean, expected, stderr)

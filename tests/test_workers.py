@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from analytic_scenes import box_mesh
+from analytic_scenes import box_mesh, normal_bound
 from photon_bake.engine import workers
 from photon_bake.engine.bake import BakeJob, bake
 from photon_bake.engine.errors import BakeCancelled, BakeError, WorkerError
@@ -39,9 +39,10 @@ def test_different_seeds_give_different_noise(seed):
     b = bake(small_scene(), BakeSettings(seed=seed + 1, **settings)).lightmaps[0]
     assert np.abs(a.pixels - b.pixels)[a.covered].max() > 0
     # ... but the same estimate: the mean difference of two independent bakes over n texels has a standard
-    # error of about sqrt(Σ (a − b)²) / n at this photon count; the means must agree within 5 of them
+    # error of about sqrt(Σ (a − b)²) / n at this photon count; the means must agree within normal_bound(3)
+    # of them (≈ 5.3 per channel, 1e-6 false alarms for the three)
     diff = (a.pixels - b.pixels)[a.covered].astype(np.float64)
-    assert np.all(np.abs(diff.mean(axis=0)) < 5 * np.sqrt((diff**2).sum(axis=0)) / len(diff))
+    assert np.all(np.abs(diff.mean(axis=0)) < normal_bound(3) * np.sqrt((diff**2).sum(axis=0)) / len(diff))
 
 
 def test_a_failing_worker_becomes_a_clear_error(monkeypatch):

@@ -67,8 +67,10 @@ def test_photon_powers_average_to_the_lights_flux(rng, light, flux):
 
 
 def test_soft_sun_photons_cover_the_scene_from_every_direction_of_its_disc(rng):
-    """Tilted sun with a 10° disc over a unit cube: every photon's line must cross the rectangle that covers
-    the cube seen along that photon's direction, and the directions must fill the disc."""
+    """Tilted sun with a 10° disc over a unit cube: every photon starts upstream of the cube and the photons
+    cover the cube's shadow (the share crossing its central cross-section is the ratio of areas), and the
+    directions fill the disc (none outside; the inner half-angle holds its share of the solid angle; the full
+    density is the chi-square test in test_sampling.py)."""
     cube_half = 0.5
     box = MeshObject("box", np.array([[x, y, z] for x in (-cube_half, cube_half) for y in (-cube_half, cube_half)
                                       for z in (-cube_half, cube_half)]), [[0, 1, 2]], albedo=0.0, emission=0.0)
@@ -77,6 +79,8 @@ def test_soft_sun_photons_cover_the_scene_from_every_direction_of_its_disc(rng):
     d = photons.direction.astype(np.float64)
     cos = axis @ d
     assert cos.min() >= np.cos(np.radians(5)) - 1e-6 and cos.max() > 0.99999
+    inner = (1 - np.cos(np.radians(2.5))) / (1 - np.cos(np.radians(5)))  # uniform in solid angle: ≈ 1/4
+    assert abs(np.mean(cos > np.cos(np.radians(2.5))) - inner) < 5 * np.sqrt(inner * (1 - inner) / N)  # 5σ: 6e-7
     # photons start upstream of the box and cover its shadow: the share hitting the cube's bounding sphere's
     # central cross-section must be the ratio of areas (πr² / A_rect on average)
     o = photons.origin.astype(np.float64)

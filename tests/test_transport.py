@@ -115,7 +115,10 @@ def test_sun_casts_a_sharp_shadow_behind_a_blocker(seed):
     assert_poisson(e[some], irradiance * lit[some], counts[some])
     half_lit = np.isclose(lit, 0.5)
     assert half_lit.sum() == 4 * 32, "test set-up: the shadow edge should halve one ring of texels"
-    # a blurred edge would fail the Poisson check on those half-lit texels
+    # the edge on its own: its 128 texels receive ~90 photons each, so their mean z bound (normal_bound/√128)
+    # is a 5 % error in the lit fraction: an edge displaced by 1/40 texel (0.8 mm) fails; a penumbra wider
+    # than half a texel already lit the umbra above
+    assert_poisson(e[half_lit], irradiance * lit[half_lit], counts[half_lit])
 
 
 def test_point_light_in_closed_sphere_gives_flux_over_one_minus_albedo(seed):

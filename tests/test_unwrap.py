@@ -171,16 +171,24 @@ def test_too_many_charts_for_a_forced_size_is_an_error(rng):
 
 
 def test_xatlas_is_released_only_once_its_threads_sleep(monkeypatch, tmp_path):
-    """The guard against xatlas's destructor deadlock: ``wait_until_asleep`` keeps polling while a thread runs
-    and returns once it sleeps or has ended."""
-    states = iter(["R", "R", "R", "S"])
-    polls = []
-    monkeypatch.setattr(unwrap_module, "_thread_state", lambda thread: polls.append(thread) or next(states))
+    """The guard against xatlas's destructor deadlock: ``wait_until_asleep`` keeps polling while a thread runs,
+    returns at its first look once it sleeps or has ended, and gives up after its timeout on one that never
+    sleeps."""
     monkeypatch.setattr(unwrap_module, "_TASKS", str(tmp_path))  # a thread folder exists, as on Linux
-    wait_until_asleep({"123"}, timeout_s=10)
+
+    def wait_on(states, timeout_s=10.0):
+        polls = []
+        monkeypatch.setattr(unwrap_module, "_thread_state", lambda thread: polls.append(thread) or next(states))
+        started = time.monotonic()
+        wait_until_asleep({"123"}, timeout_s=timeout_s)
+        return polls, time.monotonic() - started
+
+    polls, _ = wait_on(iter(["R", "R", "R", "S"]))
     assert polls == ["123"] * 4
-    monkeypatch.setattr(unwrap_module, "_thread_state", lambda thread: None)  # ended
-    wait_until_asleep({"123"}, timeout_s=10)
+    polls, seconds = wait_on(iter([None]))  # ended: one look, no waiting
+    assert polls == ["123"] and seconds < 5
+    polls, seconds = wait_on(iter(lambda: "R", None), timeout_s=0.05)  # never sleeps: the timeout ends the wait
+    assert seconds >= 0.05 and len(polls) > 1
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs Linux's per-thread /proc entries")

@@ -1,5 +1,6 @@
 """What the engine tests share: meshes with known orientation (planes, boxes, spheres), a test material, planar
-lightmap UVs, the seed, and the bound that turns a count of Monte Carlo checks into a band (no bpy)."""
+lightmap UVs, the seed, and the statistics that turn a photon, texel or batch count into a Monte Carlo band
+(normal, Poisson, Student's t and F bounds) (no bpy)."""
 
 from __future__ import annotations
 

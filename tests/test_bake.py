@@ -1,4 +1,5 @@
-"""The bake passes end to end: shared unwraps of instances, input validation."""
+"""The bake passes end to end: instances share one unwrap but get their own maps, and an ``unwrap_like`` that
+names no baked object with the same triangles is refused."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Physics of the photon tracer against closed-form answers.
+"""Physics of the photon tracer against closed-form answers: the inverse-square law, a sharp sun shadow, energy
+balance in a closed sphere and box, survival rules that leave the mean unchanged, flux conserved into the tally,
+and the PAPER estimator's normalisation and decay rule.
 
 Every Monte Carlo tolerance here is derived from the photon or texel count, and sized so that each test fails
 falsely with probability about 1e-6 (``analytic_scenes.FALSE_ALARM``):

@@ -1,5 +1,6 @@
-"""Lightmap layout: sizes from texel density, forced and clamped sizes, chart separation, the user's UV path and
-clear errors for unusable input."""
+"""Unwrapping (xatlas, or the user's lightmap UVs): map sizes from texel density, forced and clamped sizes, chart
+separation and padding, degenerate faces, clear errors for unusable input, and the guard that releases xatlas
+only once its threads sleep."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Worker processes: determinism across worker counts, failures, cancellation, and the bpy-free engine."""
+"""Worker processes: determinism across worker counts, failures and crashes as clear errors (naming the object
+for xatlas), cancellation, and the bpy-free engine."""
 
 from __future__ import annotations
 

@@ -40,7 +40,7 @@ out=/work_in/out/blender_smoke
 start=$(date +%s)
 blender --factory-startup --python tests/real_blender/smoke_ui.py -- 30 >"$out/ui.log" 2>&1 &
 blender_pid=$!
-for _ in $(seq 60); do grep -q "^READY" "$out/ui.log" && break; sleep 1; done
+for _ in $(seq 120); do grep -q "^READY" "$out/ui.log" && break; sleep 1; done  # as long as tier.py waits
 echo "UI ready after about $(( $(date +%s) - start )) s"
 grep -q "^READY" "$out/ui.log" || { echo "Blender UI did not start" >&2; kill $blender_pid; exit 1; }
 sleep 2

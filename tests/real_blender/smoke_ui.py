@@ -5,7 +5,7 @@ Run as `blender --factory-startup --python tests/real_blender/smoke_ui.py -- SEC
   READY <window width> <window height>      once a modal event logger runs in the first window
   EVENT <type> <mouse_x> <mouse_y>          each mouse button press (window coordinates, origin bottom-left)
   SELECTED <names>                          the selected objects, whenever that changes
-then quits after SECONDS (default 20).
+then quits SECONDS (default 20) after READY.
 """
 import sys
 
@@ -26,6 +26,8 @@ class SMOKE_OT_log_events(bpy.types.Operator):
         return {'PASS_THROUGH'}
 
 
+_ARGS = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
+SECONDS = float(_ARGS[0]) if _ARGS else 20.0
 _last_selection = None
 
 
@@ -37,6 +39,7 @@ def _start():
     print("GPU", gpu.platform.backend_type_get(), "|", gpu.platform.renderer_get(), "|",
           gpu.platform.version_get(), flush=True)
     print("READY", window.width, window.height, flush=True)
+    bpy.app.timers.register(_quit, first_interval=SECONDS)  # counted from READY: a loaded machine starts slowly
     return None
 
 
@@ -56,12 +59,9 @@ def _quit():
 
 
 def main():
-    argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
-    seconds = float(argv[0]) if argv else 20.0
     bpy.utils.register_class(SMOKE_OT_log_events)
     bpy.app.timers.register(_start, first_interval=0.5)
     bpy.app.timers.register(_watch_selection, first_interval=0.5)
-    bpy.app.timers.register(_quit, first_interval=seconds)
 
 
 main()

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analytic_scenes import normal_bound, planar_uv, quad_mesh, texel_centres
+from analytic_scenes import box_mesh, normal_bound, planar_uv, quad_mesh, texel_centres
 from photon_bake.engine.bake import bake
 from photon_bake.engine.object_map import per_triangle_map
 from photon_bake.engine.plan import TracePlan, TraceRules
@@ -123,12 +123,20 @@ def object_means(result) -> np.ndarray:
                      for lm in result.lightmaps])
 
 
+def lifted_blocks(scene: Scene, lift_m: float) -> Scene:
+    """The scene with the Cornell blocks raised off the floor (no buried floor texels, which the gathered modes
+    leave out and the pure histogram counts dark)."""
+    objects = [replace(o, positions=o.positions + (0, 0, lift_m)) if o.name.endswith("_block") else o
+               for o in scene.objects]
+    return replace(scene, objects=objects)
+
+
 def test_the_three_gather_modes_agree_on_the_cornell_box(streams):
     """FULL, DIRECT and NONE estimate the same irradiance: their per-object means agree within their combined
     noise, measured from three independent seeds per mode (Student's t with 2 degrees of freedom would need
     ~1000σ at 1e-6, so the band is 5 combined standard errors plus 0.5 %: each mode's own seed-to-seed spread
     stays below 0.3 % here, and a 2 % bias of any mode fails)."""
-    scene = cornell_box_scene()
+    scene = lifted_blocks(cornell_box_scene(), 0.01)
     seeds = [int(g.integers(1 << 30)) for g in streams(3)]
     means = {}
     for mode in ("FULL", "DIRECT", "NONE"):
@@ -140,6 +148,34 @@ def test_the_three_gather_modes_agree_on_the_cornell_box(streams):
         other = means[mode].mean(axis=0)
         stderr = np.sqrt(means["FULL"].var(axis=0, ddof=1) / 3 + means[mode].var(axis=0, ddof=1) / 3)
         assert np.all(np.abs(full - other) < 5 * stderr + 5e-3 * full), (mode, full, other)
+
+
+@pytest.mark.parametrize("rule", [True, False], ids=["buried points left out", "rule switched off"])
+def test_floor_texels_a_box_half_covers_are_not_darkened(seed, monkeypatch, rule):
+    """A black box standing on a white floor under a sun straight above: with the buried-area rule every floor
+    texel outside the box's footprint, the half-covered ones included, holds E/π (their buried part is left
+    out); with the rule off (PHOTON_BAKE_KEEP_BURIED=1, read by the workers) the half-covered texels are darker
+    by about the share the box covers (40 %). The floor's reflection goes to the empty sky, so E is exactly the sun's."""
+    if not rule:
+        monkeypatch.setenv("PHOTON_BAKE_KEEP_BURIED", "1")
+    half, res, irradiance = 1.0, 32, 2.0
+    texel = 2 * half / res
+    box_half = 3.4 * texel  # the box's sides cover 40 % of the texels they cross, whose centres lie outside
+    floor = quad_mesh("floor", (0, 0, 0), half, half, albedo=0.8, emission=0.0, resolution=res)
+    floor = replace(floor, lightmap_uv=planar_uv(floor, half))
+    box = box_mesh("box", box_half, inward=False, albedo=0.0, emission=0.0, bake=False)
+    box = replace(box, positions=box.positions + (0, 0, box_half))  # standing on the floor
+    result = bake(Scene([floor, box], [SunLight((0, 0, -1), irradiance)]),
+                  BakeSettings(photons=20_000, seed=seed, workers=1))
+    e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)
+    x, y = texel_centres(res, half)
+    outside_centre = (np.abs(x) > box_half) | (np.abs(y) > box_half)  # the texel centre is off the footprint
+    half_covered = outside_centre & (np.abs(x) - texel / 2 < box_half) & (np.abs(y) - texel / 2 < box_half)
+    assert half_covered.sum() == 4 * 8 - 4  # 8 per side; the 4 corner texels belong to two sides
+    if rule:
+        np.testing.assert_allclose(e[outside_centre], irradiance, rtol=0.02)
+    else:  # 40 % of each is buried, so about 0.6·E (a few texels' 16 points sample their covered part unevenly)
+        assert e[half_covered].mean() < 0.7 * irradiance
 
 
 def test_photons_deposit_nothing_at_their_first_hit_when_the_direct_light_is_gathered(seed):

@@ -7,7 +7,6 @@ a background thread for Blender's modal operator. Tracing happens in worker proc
 
 from __future__ import annotations
 
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -24,8 +23,7 @@ from .plan import TracePlan, TraceRules
 from .scene import Scene
 from .settings import BakeSettings
 from .validation import validate
-from .workers import (default_worker_count, gather_in_workers, job_folder_parent, trace_in_workers,
-                      unwrap_in_workers)
+from .workers import default_worker_count, gather_in_workers, job_folder, trace_in_workers, unwrap_in_workers
 
 
 @dataclass(frozen=True)
@@ -79,6 +77,11 @@ def _largest(scene: Scene, maps: dict[int, ObjectMap]) -> str:
     return f"object '{scene.objects[i].name}' at {maps[i].grid.width}×{maps[i].grid.height} texels"
 
 
+MIN_OPEN_FRACTION = 0.1
+"""A texel with less of its surface open (not buried in other geometry) holds no trusted value: it is filled by
+dilation from its neighbours."""
+
+
 class _Progress:
     """Maps pass-local progress onto one 0–1 bar and checks for cancellation between steps."""
 
@@ -119,7 +122,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         return report
 
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
-    with tempfile.TemporaryDirectory(prefix="photon_bake_job_", dir=job_folder_parent()) as job_dir:
+    with job_folder() as job_dir:
         # -- unwrap: one xatlas atlas per baked object and the exact world area of every texel (workers) ------
         start = time.perf_counter()
         bar.report(0.0, "Unwrapping")
@@ -142,7 +145,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
             start = time.perf_counter()
             tally, rays["direct"] = gather_in_workers(plan, "direct", settings.direct_samples, None, workers,
                                                       job_dir, stage("direct", "Direct light: points"), bar.cancel)
-            direct, weight = _weighted_mean(tally)
+            direct, weight, open_fraction = _weighted_mean(tally)
             seconds["direct"] = time.perf_counter() - start
 
         # -- photons: traced in worker processes ---------------------------------------------------------------
@@ -153,14 +156,18 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
 
         # -- final gather: one bounce over the known irradiance, from points on every texel (workers) -----------
         if settings.gathers_direct:
-            indirect = np.divide(photons.flux, (photons.photons * area)[:, None], out=np.zeros_like(photons.flux),
-                                 where=area[:, None] > 0)
+            open_area = area * open_fraction  # photons land on the open part of a texel only
+            indirect = np.divide(photons.flux, (photons.photons * open_area)[:, None],
+                                 out=np.zeros_like(photons.flux), where=open_area[:, None] > 0)
             if settings.gathers_final:
                 start = time.perf_counter()
                 tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples, direct + indirect,
                                                          workers, job_dir, stage("final", "Final gather: points"),
                                                          bar.cancel)
-                indirect, final_weight = _weighted_mean(tally)
+                gathered, final_weight, _ = _weighted_mean(tally)
+                # buried points' rays see only back faces and add 0: the open surface's mean is the mean / f_open
+                indirect = np.divide(gathered, open_fraction[:, None], out=np.zeros_like(gathered),
+                                     where=open_fraction[:, None] >= MIN_OPEN_FRACTION)
                 weight = np.minimum(weight, final_weight)
                 seconds["final"] = time.perf_counter() - start
 
@@ -176,7 +183,8 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         energy = direct + indirect
         values = [(energy[slices[i]] / np.pi).reshape(maps[i].grid.height, maps[i].grid.width, 3).astype(np.float32)
                   for i in baked]
-        valid = [maps[i].grid.covered & (weight[slices[i]] > 0).reshape(maps[i].grid.covered.shape) for i in baked]
+        usable = (weight > 0) & (open_fraction >= MIN_OPEN_FRACTION)
+        valid = [maps[i].grid.covered & usable[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
     else:
         values = method.lightmaps([photons.flux[slices[i]] for i in baked], [maps[i].grid.area_m2 for i in baked],
                                   photons.photons)
@@ -201,13 +209,14 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     return BakeResult(lightmaps, stats)
 
 
-def _weighted_mean(tally) -> tuple[np.ndarray, np.ndarray]:
-    """(texel values (texels + 1, 3), weights (texels + 1,)) of a 4-channel gathering tally: the weighted mean of
-    each texel's points (0 where it has none) and their total weight, m²."""
+def _weighted_mean(tally) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(texel values (texels + 1, 3), open weight (texels + 1,) m², open fraction (texels + 1,)) of a gathering
+    tally: the weighted mean over each texel's open points (0 where it has none), their total weight, and the
+    share of its points' weight that is open (1 where it has no points)."""
     sums = tally.flux
-    weight = sums[:, 3]
+    weight, total = sums[:, 3], sums[:, 4]
     mean = np.divide(sums[:, :3], weight[:, None], out=np.zeros((len(sums), 3)), where=weight[:, None] > 0)
-    return mean, weight
+    return mean, weight, np.divide(weight, total, out=np.ones(len(sums)), where=total > 0)
 
 
 class BakeJob:

@@ -7,23 +7,34 @@
   E_g(x) = mean over rays of ρ(y)·E(y) estimates the indirect irradiance ∫ L_o cos θ dω = π·mean(L_o) with
   L_o(y) = ρ(y)·E(y)/π. Escaping rays and back faces add nothing (the world is direct light, in E_d).
 
-Both add ``weight · value`` and ``weight`` per texel to a 4-channel ``FluxTally`` (RGB sums, weight sum), so a
-texel's value is the weighted mean of its points: its surface average.
+The direct pass also finds the points buried in geometry (under a box standing on the floor, inside a wall that
+meets it): four rays along the surface, at a random angle, ``PROBE_TEXELS`` texels long; a point is buried when
+one of them hits a back face (Godot's unocclude rays and Unity's backface test do the same). Buried points are
+left out of the direct light, and the share of a texel's weight that is open is its open fraction; the final
+gather's buried points see only back faces (adding 0), so the bake divides its mean by that fraction. Both passes
+add ``weight · value`` of the open points, their weight, and the weight of all points per texel to a 5-channel
+``FluxTally``. ``PHOTON_BAKE_KEEP_BURIED=1`` in the environment keeps buried points (a switch for tests that show
+the rule's effect).
 """
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 
 from . import plan as columns
 from .plan import TracePlan, hit_texels
-from .sampling import random_generator, square_to_cosine_hemisphere
+from .sampling import orthonormal_basis, random_generator, square_to_cosine_hemisphere
 from .tally import FluxTally
 from .texel_samples import chunk_points, triangle_counts
 
 PASSES = ("direct", "final")
 _STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40}  # random streams apart from the photon batches'
 _FAR_M = 1e30  # "unblocked to infinity" for the occlusion query
+CHANNELS = 5  # weighted RGB of the open points, their weight, the weight of all points
+PROBE_TEXELS = 1.5
+"""Length of the buried-point probes along the surface, in texels of the point's map."""
 
 
 class TexelGatherer:
@@ -43,6 +54,7 @@ class TexelGatherer:
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
         self.irradiance = irradiance
         self.uncovered = ~plan.covered
+        self.keep_buried = os.environ.get("PHOTON_BAKE_KEEP_BURIED") == "1"
         self.rays = 0
 
     def run_chunk(self, chunk: int, first: int, last: int, tally: FluxTally) -> int:
@@ -53,13 +65,50 @@ class TexelGatherer:
         n = len(points.weight)
         if n == 0:
             return 0
-        value = self._direct(points, rng) if self.kind == "direct" else self._final(points, rng)
-        self.rays += n
-        weighted = np.empty((4, n))
-        weighted[:3] = value * points.weight
-        weighted[3] = points.weight
+        if self.kind == "direct":
+            value = self._direct(points, rng)
+            open_ = ~self._buried(points, rng)
+        else:
+            value = self._final(points, rng)
+            open_ = np.ones(n, bool)
+        weighted = np.empty((CHANNELS, n))
+        weighted[:3] = value * (points.weight * open_)
+        weighted[3] = points.weight * open_
+        weighted[4] = points.weight
         tally.add(points.texel, weighted, np.ones(n, bool))
-        return n
+        rays, self.rays = self.rays, 0
+        return rays
+
+    def _intersect(self, position: np.ndarray, direction: np.ndarray, far: np.ndarray | None = None) -> dict:
+        """Embree's closest hits of rays from ``position`` along unit ``direction`` (both (3, n)), up to ``far``
+        (n,) metres if given, with ``rows`` (the hit triangles' table rows, 0 for misses) and ``front`` / ``back``
+        (which side of a triangle was hit) added."""
+        origin = np.ascontiguousarray(position.T, dtype=np.float32)
+        hit = self.embree.run(origin, np.ascontiguousarray(direction.T, dtype=np.float32), output=1,
+                              dists=None if far is None else np.asarray(far, np.float32))
+        self.rays += len(origin)
+        rows = (hit["primID"] + 1).astype(np.intp)
+        facing = (direction * self.plan.table[rows][:, columns.NORMAL].T).sum(axis=0)
+        hit["rows"] = rows
+        hit["front"] = (rows > 0) & (facing < 0)
+        hit["back"] = (rows > 0) & (facing >= 0)
+        return hit
+
+    def _buried(self, points, rng) -> np.ndarray:
+        """(n,) whether each point lies inside geometry: one of four rays along its surface (at a random angle,
+        ``PROBE_TEXELS`` texels of its map long) hits a back face."""
+        n = len(points.weight)
+        if self.keep_buried:
+            return np.zeros(n, bool)
+        e1, e2 = orthonormal_basis(points.normal)
+        angle = rng.random(n) * (np.pi / 2)
+        length = PROBE_TEXELS / np.sqrt(np.maximum(points.density, 1e-30))
+        buried = np.zeros(n, bool)
+        for quarter in range(4):
+            phi = angle + quarter * (np.pi / 2)
+            along = e1 * np.cos(phi) + e2 * np.sin(phi)
+            buried |= self._intersect(points.position, along, length)["back"]
+        return buried
 
     def _direct(self, points, rng) -> np.ndarray:
         incident = self.lights.sample_incident(points.position, points.normal, rng)
@@ -73,25 +122,23 @@ class TexelGatherer:
         origin = np.ascontiguousarray(points.position[:, lit].T, dtype=np.float32)
         direction = np.ascontiguousarray(incident.direction[:, lit].T)
         blocked = self.embree.run(origin, direction, dists=reach, query="OCCLUDED") != -1
+        self.rays += len(origin)
         visible = np.flatnonzero(~blocked)
         value[:, lit[visible]] = incident.value[:, lit[visible]] * cos[lit[visible]]
         return value
 
     def _final(self, points, rng) -> np.ndarray:
-        n = len(points.weight)
-        u = rng.random((2, n))
+        """ρ(y)·E(y) at the front-face hit y of one cosine ray per point, 0 for misses and back faces."""
+        u = rng.random((2, len(points.weight)))
         direction = square_to_cosine_hemisphere(points.normal, u[0], u[1])
-        origin = np.ascontiguousarray(points.position.T, dtype=np.float32)
-        hit = self.embree.run(origin, np.ascontiguousarray(direction.T, dtype=np.float32), output=1)
-        prim = hit["primID"]
-        value = np.zeros((3, n))
-        found = np.flatnonzero(prim >= 0)
+        direction /= np.linalg.norm(direction, axis=0)
+        hit = self._intersect(points.position, direction)
+        value = np.zeros(direction.shape)
+        found = np.flatnonzero(hit["front"] & (hit["rows"] > 0))
         if len(found) == 0:
             return value
-        rows = (prim[found] + 1).astype(np.intp)
+        rows = hit["rows"][found]
         col = np.ascontiguousarray(self.plan.table[rows].T)
-        front = (direction[:, found] * col[columns.NORMAL]).sum(axis=0) < 0
         texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered, self.plan.fallback_texel)
-        albedo = col[columns.ALBEDO].astype(np.float64)
-        value[:, found] = albedo * self.irradiance[texel].T * front
+        value[:, found] = col[columns.ALBEDO].astype(np.float64) * self.irradiance[texel].T
         return value

@@ -29,13 +29,15 @@ _R2 = np.array([1.0 / _PLASTIC, 1.0 / _PLASTIC**2])
 
 @dataclass(frozen=True)
 class TexelPoints:
-    """Sample points of one chunk, float64: ``position`` (3, n) m, lifted ``offset`` m off the front face along
-    ``normal`` (3, n), the flat ``texel`` (n,) they belong to and their ``weight`` (n,) m²."""
+    """Sample points of one chunk, float64: ``position`` (3, n) m, lifted the plan's surface offset off the front
+    face along ``normal`` (3, n), the flat ``texel`` (n,) they belong to, their ``weight`` (n,) m², and the
+    texel ``density`` (n,) per m² of their map (one over a texel's world area)."""
 
     position: np.ndarray
     normal: np.ndarray
     texel: np.ndarray
     weight: np.ndarray
+    density: np.ndarray
 
 
 def triangle_counts(plan: TracePlan, per_texel: int) -> np.ndarray:
@@ -71,7 +73,7 @@ def chunk_points(plan: TracePlan, counts: np.ndarray, ends: np.ndarray, first: i
     normal = col[columns.NORMAL].astype(np.float64)
     position = (c[:, 0] + b1[:, None] * e1 + b2[:, None] * e2).T + normal * plan.surface_offset_m
     texel = hit_texels(col, b1.astype(np.float32), b2.astype(np.float32), rows, ~plan.covered, plan.fallback_texel)
-    return TexelPoints(position, normal, texel, area / counts[tri])
+    return TexelPoints(position, normal, texel, area / counts[tri], plan.sample_density[rows])
 
 
 def _hashed_uniforms(seed: int, index: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ Started by ``workers`` as ``python -I -c <boot> <paths> TASK ARGS...``:
 * ``trace plan.npz PHOTONS tally.npy``: trace the batches of a saved ``TracePlan`` whose indices arrive on stdin,
   one per line, until stdin closes; then write the tally;
 * ``gather plan.npz KIND PER_TEXEL irradiance.npy|- tally.npy``: run the gathering pass KIND (``gather.PASSES``)
-  on the chunks of texel sample points whose indices arrive on stdin; then write the 4-channel tally.
+  on the chunks of texel sample points whose indices arrive on stdin; then write its tally.
 
 Progress goes to stdout as one JSON object per line; any failure ends the process with a non-zero exit code and a
 traceback on stderr.
@@ -76,14 +76,14 @@ def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str,
     """Gather the chunks of texel sample points named on stdin and write the sum of their tallies."""
     import numpy as np
 
-    from .gather import TexelGatherer
+    from .gather import CHANNELS, TexelGatherer
     from .texel_samples import chunk_bounds
 
     plan = TracePlan.load(plan_path)
     irradiance = None if irradiance_path == "-" else np.load(irradiance_path, mmap_mode="r", allow_pickle=False)
     gatherer = TexelGatherer(plan, kind, int(per_texel), irradiance)
     bounds = chunk_bounds(gatherer.counts)
-    tally = FluxTally(plan.texel_count, 4)
+    tally = FluxTally(plan.texel_count, CHANNELS)
     for line in sys.stdin:
         chunk = int(line)
         points = gatherer.run_chunk(chunk, int(bounds[chunk]), int(bounds[chunk + 1]), tally)

@@ -272,9 +272,10 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, wo
                       progress: Callable[[int, int], None] | None = None,
                       cancel: Callable[[], bool] | None = None) -> tuple[FluxTally, int]:
     """Run the gathering pass ``kind`` (``gather.PASSES``) with ``per_texel`` points per texel in ``workers``
-    processes; ``irradiance`` (texel_count + 1, 3) W/m² is what the final gather looks up. Returns the 4-channel
-    tally (weighted RGB sums, weight sums) and the number of rays cast. The plan is read from ``job_dir``'s
+    processes; ``irradiance`` (texel_count + 1, 3) W/m² is what the final gather looks up. Returns the tally
+    (``gather.CHANNELS``) and the number of rays cast. The plan is read from ``job_dir``'s
     plan.npz (``trace_in_workers`` wrote it) or written there first."""
+    from .gather import CHANNELS
     from .texel_samples import chunk_bounds, triangle_counts
 
     counts = triangle_counts(plan, per_texel)
@@ -297,5 +298,5 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, wo
 
     args = [["gather", plan_path, kind, per_texel, energy, os.path.join(job_dir, f"{kind}_{k}.npy")]
             for k in range(workers)]
-    tally, counted = _tally_pass(args, job_dir, chunks, plan.texel_count, 4, on_event, cancel)
+    tally, counted = _tally_pass(args, job_dir, chunks, plan.texel_count, CHANNELS, on_event, cancel)
     return tally, sum(c[1] for c in counted)

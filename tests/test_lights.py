@@ -195,7 +195,7 @@ def test_uniform_world_gives_pi_radiance_on_an_open_plane(seed, rng):
     np.testing.assert_allclose(value, np.repeat(value[..., :1], 3, axis=2), rtol=1e-5)  # one photon set, 3 colours
     z = (value[..., 0] - 1) / np.sqrt(relative_variance)
     bound = normal_bound(3)
-    # mean z² of n normal z has σ √(2/n); each texel sums ~4000 photons, whose excess kurtosis adds < 0.1
+    # mean z² of n normal z has σ √(2/n); each texel sums ~2400 photons, whose excess kurtosis adds < 0.01
     assert abs(z.mean()) < bound / np.sqrt(z.size), z.mean()
     assert abs(np.mean(z**2) - 1) < bound * np.sqrt(2.1 / z.size), np.mean(z**2)
     assert np.abs(z).max() < normal_bound(3 * z.size), np.abs(z).max()

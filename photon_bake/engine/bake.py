@@ -30,7 +30,9 @@ from .workers import default_worker_count, gather_in_workers, job_folder, trace_
 class Lightmap:
     """One object's baked map. ``uv``: (T, 3, 2) float32 per-corner UVs in [0, 1] in the object's triangle order.
     ``pixels``: (H, W, 3) float32, row 0 = bottom, in the estimator's ``map_unit`` (PHYSICAL: E/π in W/(m²·sr)).
-    ``covered``: (H, W) bool texels with surface; ``texel_area_m2``: (H, W) world area per texel."""
+    ``covered``: (H, W) bool texels with surface; ``texel_area_m2``: (H, W) world area per texel; ``valid``: (H, W)
+    bool texels whose value was baked (covered, reached by sample points and at least a tenth open), the rest
+    filled by dilation."""
 
     name: str
     width: int
@@ -39,6 +41,7 @@ class Lightmap:
     pixels: np.ndarray
     covered: np.ndarray
     texel_area_m2: np.ndarray
+    valid: np.ndarray
 
 
 @dataclass
@@ -199,7 +202,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         atlas, grid = maps[i].atlas, maps[i].grid
         pixels = dilate(value, ok, max(settings.padding, 1))
         lightmaps.append(Lightmap(scene.objects[i].name, grid.width, grid.height, atlas.uv, pixels,
-                                  grid.covered, grid.area_m2))
+                                  grid.covered, grid.area_m2, ok))
     seconds["dilate"] = time.perf_counter() - start
     bar.report(1.0, "Done")
 

@@ -174,12 +174,8 @@ class SpotSource:
         width = span * self.light.blend
         if width <= 0.0:
             return 1.0
-        x_max = span / width  # the smoothstep argument at the axis
-        if x_max >= 1.0:  # blend ≤ 1: full smoothstep ramp, then 1 up to the axis
-            integral = width * 0.5 + (span - width)
-        else:  # the ramp is cut off at the axis: ∫₀ˣ (3t² − 2t³) dt · width
-            integral = width * (x_max**3 - 0.5 * x_max**4)
-        return integral / span
+        # blend ≤ 1 (Blender's range): the full smoothstep ramp (mean ½ over its width), then 1 up to the axis
+        return (width * 0.5 + (span - width)) / span
 
     def _directions(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` unit directions with density ∝ ``mask`` in the cone: uniform cone samples, each kept with

@@ -131,6 +131,11 @@ def square_to_uniform_triangle(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarr
     return s * (1.0 - u2), s * u2
 
 
+def uniform_triangle_pdf(area_m2: float) -> float:
+    """Density of ``square_to_uniform_triangle`` on a triangle of ``area_m2``: 1/A per m²."""
+    return 1.0 / area_m2
+
+
 def orthonormal_basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors completing each unit ``direction`` ((3,) or (3, n), rows x, y, z) to a right-handed
     orthonormal basis, of the same shape. Branch-free (Duff et al. 2017, "Building an orthonormal basis,

@@ -8,15 +8,16 @@ Tolerances come from both noise levels, measured rather than guessed: each side 
 seeds. For two independent estimates X1, X2 of one texel, the variance of their mean is estimated by
 (X1 − X2)² / 4. With P, C the photon and Cycles means and v = v_P + v_C per texel:
 
-* per-object mean: |mean(P) − mean(C)| ≤ 4 · sqrt(Σ v) / n + 3 % of mean(C). The 4 standard errors are the noise
-  allowance; the 3 % covers what is not noise (texel-footprint differences: Cycles samples points, the photon
-  tally averages over each texel's surface area);
+* per-object mean: |mean(P) − mean(C)| ≤ 4 · sqrt(Σ v) / n + the mean texel-footprint term. The 4 standard
+  errors are the noise allowance; the footprint term (``footprint``) covers what is not noise: Cycles samples
+  texel centres, photon_bake averages over each texel's surface;
 * per texel: z = (P − C) / sqrt(v̄), with v̄ the 3×3 local mean of v (a single difference is a one-sample variance
-  estimate, too noisy to divide by); unbiased noise gives mean(z²) ≈ 1, we require ≤ 3 (bias would show as
-  growth with the sample count).
+  estimate, too noisy to divide by) and v including the texel-footprint term (``footprint``: Cycles bakes texel
+  centres, photon_bake texel surface averages); unbiased noise gives mean(z²) ≈ 1, we require ≤ 3 (bias would
+  show as growth with the sample count).
 
-Only interior texels are compared: covered texels whose 8 neighbours are covered too (chart borders are
-partially covered and dilated). Maps are 32², 3 objects, ~250 k photons and 64 Cycles samples per bake.
+Only interior texels are compared: valid texels (baked, not dilated: buried texels under the cube are left out)
+whose 8 neighbours are valid too (chart borders are partially covered and dilated). Maps are 32², 3 objects, ~250 k photons and 64 Cycles samples per bake.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ def room():
 
 
 def photon_maps(seed):
-    """Bake with the engine (no material wiring): {object: (pixels, covered)}."""
+    """Bake with the engine (no material wiring): {object: (pixels, valid texels)}."""
     from photon_bake.engine.bake import bake
 
     s = bpy.context.scene.photon_bake
@@ -62,7 +63,7 @@ def photon_maps(seed):
         s.apply_materials = False
         assign(bpy.context, extracted, result)
         s.unwrap = 'EXISTING'
-    return {lm.name: (np.asarray(lm.pixels, np.float64), np.asarray(lm.covered)) for lm in result.lightmaps}
+    return {lm.name: (np.asarray(lm.pixels, np.float64), np.asarray(lm.valid)) for lm in result.lightmaps}
 
 
 def cycles_maps(objects, seed):
@@ -118,21 +119,32 @@ def box3(a):
                for dx in (-1, 0, 1)) / 9.0
 
 
+def footprint(P):
+    """(H, W, 3) how far a texel's surface average may lie from its centre's value: half the largest change to
+    a side neighbour (the field changes by about that much between the centre and the texel's edge). Cycles
+    bakes the point at each texel centre, photon_bake the average over the texel's surface: where the light
+    varies within a texel (shadow edges, near a light) the two differ by this much without either being wrong."""
+    pad = np.pad(P, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    h, w = P.shape[:2]
+    change = [np.abs(pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] - P) for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0))]
+    return 0.5 * np.max(change, axis=0)
+
+
 def compare(objects):
     p1, p2 = photon_maps(0), photon_maps(1)
     c1, c2 = cycles_maps(objects, 0), cycles_maps(objects, 1)
     report = []
     for ob in objects:
         name = ob.name
-        mask = interior(p1[name][1])
+        mask = interior(p1[name][1] & p2[name][1])
         P, C = (p1[name][0] + p2[name][0]) / 2, (c1[name] + c2[name]) / 2
-        v = (p1[name][0] - p2[name][0]) ** 2 / 4 + (c1[name] - c2[name]) ** 2 / 4
+        v = (p1[name][0] - p2[name][0]) ** 2 / 4 + (c1[name] - c2[name]) ** 2 / 4 + footprint(P) ** 2
         vbar = box3(v)
         n = int(mask.sum())
         assert n > RES * RES // 8, f"{name}: only {n} interior texels"
         mp, mc = P[mask].mean(axis=0), C[mask].mean(axis=0)
         se = np.sqrt(v[mask].sum(axis=0)) / n
-        tol = 4 * se + 0.03 * mc
+        tol = 4 * se + footprint(P)[mask].mean(axis=0)
         valid = mask[..., None] & (vbar > 1e-12 * max(mc.max(), 1e-9))
         z2 = float(((P - C) ** 2 / np.where(valid, vbar, 1.0))[np.broadcast_to(valid, P.shape)].mean())
         report.append(f"{name}: photon {mp.round(4)} cycles {mc.round(4)} tol {tol.round(4)} mean z² {z2:.2f}")

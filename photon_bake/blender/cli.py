@@ -14,6 +14,14 @@ import sys
 COMMAND = "photon_bake"
 
 
+def _at_least_one(text: str) -> int:
+    """An argparse type: an integer ≥ 1 (Blender would clamp a smaller one silently)."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {value}")
+    return value
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=f"blender --command {COMMAND}",
@@ -24,6 +32,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--photons", type=int, help="total photons (default: the file's setting)")
     p.add_argument("--seed", type=int, help="random seed")
     p.add_argument("--method", choices=("PHYSICAL", "PAPER"), type=str.upper, help="normalisation method")
+    p.add_argument("--gather", choices=("FULL", "DIRECT", "NONE"), type=str.upper,
+                   help="what each texel gathers (PHYSICAL only): direct light and a final gather, direct light "
+                        "only, or nothing (the pure photon histogram)")
+    p.add_argument("--direct-samples", type=_at_least_one, metavar="N",
+                   help="surface points per texel, each with a light sample and a shadow ray")
+    p.add_argument("--gather-samples", type=_at_least_one, metavar="N",
+                   help="surface points per texel, each casting one final-gather ray")
     p.add_argument("--output", metavar="DIR",
                    help="folder for the OpenEXR lightmaps (relative to the current folder; '//' = the .blend's)")
     p.add_argument("--workers", type=int, help="worker processes (0 = all cores)")
@@ -58,13 +73,12 @@ def main(argv) -> int:
     except RuntimeError as exc:
         return _fail(f"cannot open {args.blend}: {exc}")
     s = bpy.context.scene.photon_bake
-    for name, attr in (("photons", "photons"), ("seed", "seed"), ("method", "method"), ("workers", "workers"),
-                       ("texels_per_unit", "texels_per_unit"), ("max_resolution", "max_resolution"),
-                       ("unwrap", "unwrap")):
+    for name in ("photons", "seed", "method", "gather", "direct_samples", "gather_samples", "workers",
+                 "texels_per_unit", "max_resolution", "unwrap"):
         value = getattr(args, name)
         if value is not None:
             try:
-                setattr(s, attr, value)
+                setattr(s, name, value)
             except (TypeError, ValueError) as exc:
                 return _fail(f"--{name.replace('_', '-')}: {exc}", 2)
     if args.output is not None:

@@ -14,14 +14,25 @@ def _stat(layout, label, value):
     row.label(text=value)
 
 
+GATHER_SETTINGS = ("gather", "direct_samples", "gather_samples")
+"""The settings that only the Physical method reads: greyed out (inactive) for Paper."""
+
+
 def _draw_settings(layout, context, owner, names):
-    """Properties ``names`` of ``owner`` in Blender's split layout, greyed out while a bake runs."""
+    """Properties ``names`` of ``owner`` in Blender's split layout, greyed out while a bake runs; the
+    ``GATHER_SETTINGS`` among them are also greyed out while the method is Paper, which ignores them."""
     layout.use_property_split = True
     layout.use_property_decorate = False
     col = layout.column()
     col.enabled = not context.window_manager.photon_bake_running
+    paper = context.scene.photon_bake.method == 'PAPER'
     for name in names:
-        col.prop(owner, name)
+        if name in GATHER_SETTINGS:
+            row = col.row()
+            row.active = not paper
+            row.prop(owner, name)
+        else:
+            col.prop(owner, name)
 
 
 def draw_controls(layout, context):
@@ -51,7 +62,8 @@ class PHOTONBAKE_PT_panel(bpy.types.Panel):
     def draw(self, context):
         draw_controls(self.layout, context)
         _draw_settings(self.layout, context, context.scene.photon_bake,
-                       ("photons", "method", "max_bounces", "survival", "seed", "workers"))
+                       ("photons", "method", "gather", "direct_samples", "gather_samples", "max_bounces",
+                        "survival", "seed", "workers"))
 
 
 class PHOTONBAKE_PT_lightmaps(bpy.types.Panel):
@@ -129,7 +141,7 @@ class PHOTONBAKE_PT_view3d(bpy.types.Panel):
         layout = self.layout
         s = context.scene.photon_bake
         draw_controls(layout, context)
-        _draw_settings(layout, context, s, ("photons", "method", "texels_per_unit", "output_dir"))
+        _draw_settings(layout, context, s, ("photons", "method", "gather", "texels_per_unit", "output_dir"))
         if s.has_stats and s.last_message:
             layout.label(text=s.last_message)
         ob = context.object

@@ -37,6 +37,13 @@ SELECTIONS = [
     ("ALL", "All Visible", "Bake every mesh object that renders (objects can opt out under Object ▸ Photon Bake)"),
     ("SELECTED", "Selected", "Bake only the selected mesh objects; the others still cast shadows and reflect"),
 ]
+GATHERS = [
+    ("FULL", "Direct + Final Gather",
+     "Per texel: direct light with shadow rays, and one final-gather bounce over the photons' indirect light"),
+    ("DIRECT", "Direct Only", "Per texel: direct light with shadow rays; the indirect light is the photon histogram"),
+    ("NONE", "None", "The pure photon histogram, direct light included (noisy: needs many photons per texel)"),
+]
+"""Values of ``gather``, the engine's ``GATHER_MODES``; Physical only (Paper is always the pure histogram)."""
 SURVIVALS = [
     ("AUTO", "Method Default", "Max for Physical; the mean of RGB for Paper, as the paper does"),
     ("MAX", "Max Albedo", "Russian roulette with the largest RGB albedo component"),
@@ -99,6 +106,19 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     max_resolution: IntProperty(name="Max Resolution", description="Largest derived lightmap size in texels",
                                 default=1024, min=4, max=16384)
     method: EnumProperty(name="Method", items=METHODS, default="PHYSICAL")
+    gather: EnumProperty(name="Gather", items=GATHERS, default="FULL",
+                         description="What each texel gathers itself instead of reading from the photons "
+                                     "(Physical only)")
+    direct_samples: IntProperty(
+        name="Direct Samples",
+        description="Surface points per texel, each with one light sample and its shadow ray (Physical only)",
+        default=16, min=1, soft_max=256,
+    )
+    gather_samples: IntProperty(
+        name="Gather Samples",
+        description="Surface points per texel, each casting one final-gather ray (Physical, Direct + Final Gather)",
+        default=128, min=1, soft_max=1024,
+    )
     max_bounces: IntProperty(name="Max Bounces", description="Longest photon path (diffuse bounces)",
                              default=64, min=0, soft_max=256)
     survival: EnumProperty(name="Survival", items=SURVIVALS, default="AUTO")
@@ -152,7 +172,8 @@ def bake_settings(props: PhotonBakeSceneSettings):
     return BakeSettings(photons=int(props.photons), seed=int(props.seed), workers=int(props.workers),
                         texels_per_unit=float(props.texels_per_unit), max_resolution=int(props.max_resolution),
                         method=props.method, max_bounces=int(props.max_bounces), survival=props.survival,
-                        padding=int(props.padding))
+                        padding=int(props.padding), gather=props.gather, direct_samples=int(props.direct_samples),
+                        gather_samples=int(props.gather_samples))
 
 classes = (PhotonBakeSlotRecord, PhotonBakeObjectSettings, PhotonBakeSceneSettings)
 

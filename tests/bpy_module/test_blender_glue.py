@@ -5,8 +5,10 @@ Assignment is fed a hand-made result (per-loop UVs and known pixels) so these te
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
+import types
 
 import bpy
 import numpy as np
@@ -15,11 +17,13 @@ import pytest
 import pb_scenes as S
 import photon_bake.blender.assign as assign_stage
 from pb_helpers import fake_bake, fake_result, snapshot
-from photon_bake.blender import cli, compat
+from photon_bake.blender import cli, compat, operators
 from photon_bake.blender.assign import assign
 from photon_bake.blender.assign.clear import clear
 from photon_bake.blender.extract import extract
+from photon_bake.blender.properties import bake_settings
 from photon_bake.blender.records import AssignError, ExtractError
+from photon_bake.engine.settings import BakeSettings
 
 pytestmark = pytest.mark.blender
 
@@ -34,6 +38,35 @@ def test_registered(empty):
     assert cli._handle is not None
     ob = S.plane("P")
     assert ob.photon_bake.include and ob.photon_bake.resolution == 0 and ob.photon_bake.image is None
+
+
+def test_scene_settings_default_to_the_engines(empty):
+    """Every BakeSettings field is a scene property of the same name with the engine's default (batch_photons,
+    an engine detail, aside), so a scene that was never touched bakes as the engine would."""
+    rna = empty.photon_bake.bl_rna.properties
+    for f in dataclasses.fields(BakeSettings):
+        if f.name == "batch_photons":
+            continue
+        assert f.name in rna, f.name
+        assert rna[f.name].default == pytest.approx(f.default), f.name
+    assert [item.identifier for item in rna["gather"].enum_items] == ["FULL", "DIRECT", "NONE"]
+
+
+def test_gather_settings_reach_bake_settings(empty):
+    S.light("POINT", 10.0)
+    S.plane("Floor")
+    s = empty.photon_bake
+    s.gather, s.direct_samples, s.gather_samples = 'DIRECT', 5, 33
+    got = extract(bpy.context).settings
+    assert (got.gather, got.direct_samples, got.gather_samples) == ("DIRECT", 5, 33)
+    assert got.gathers_direct and not got.gathers_final
+    s.gather = 'NONE'
+    assert not extract(bpy.context).settings.gathers_direct
+    s.gather, s.method = 'FULL', 'PAPER'  # kept in the settings, ignored by the engine for PAPER
+    got = extract(bpy.context).settings
+    assert got.gather == "FULL" and not got.gathers_direct
+    s.direct_samples = s.gather_samples = 0  # the hard minimum is 1
+    assert (s.direct_samples, s.gather_samples) == (1, 1)
 
 
 # ------------------------------------------------------------------------------------------- extraction
@@ -478,6 +511,71 @@ def test_ngon_split_is_triangulated_and_restored(empty):
     assert np.allclose(got, np.arange(16, dtype=np.float32) / 16)
 
 
+# ------------------------------------------------------------------------------------------- panels
+
+class FakeLayout:
+    """Records what a panel's ``draw`` puts in its layout: every ``prop`` with whether it is drawn enabled and
+    active (its own flags and all its parents'), and every label."""
+
+    def __init__(self, parent=None):
+        self.parent, self.enabled, self.active = parent, True, True
+        self.props = parent.props if parent else []
+        self.labels = parent.labels if parent else []
+
+    def _child(self, *args, **kw):
+        return FakeLayout(self)
+
+    row = column = box = split = _child
+
+    def _flags(self):
+        node, enabled, active = self, True, True
+        while node is not None:
+            enabled, active = enabled and node.enabled, active and node.active
+            node = node.parent
+        return enabled, active
+
+    def prop(self, owner, name, **kw):
+        self.props.append((name, *self._flags()))
+
+    def label(self, text="", **kw):
+        self.labels.append(text)
+
+    def operator(self, *args, **kw):
+        return types.SimpleNamespace()
+
+    def progress(self, **kw):
+        pass
+
+
+def draw_panel(panel_class, obj=None):
+    """(props, labels) of ``panel_class.draw`` in the current scene."""
+    layout = FakeLayout()
+    context = types.SimpleNamespace(scene=bpy.context.scene, window_manager=bpy.context.window_manager,
+                                    object=obj)
+    panel_class.draw(types.SimpleNamespace(layout=layout), context)
+    return {name: (enabled, active) for name, enabled, active in layout.props}, layout.labels
+
+
+@pytest.mark.parametrize("panel", ["PHOTONBAKE_PT_panel", "PHOTONBAKE_PT_view3d"])
+def test_panel_greys_out_gather_settings_for_paper(empty, panel):
+    cls = getattr(bpy.types, panel)
+    gather = {"gather", "direct_samples", "gather_samples"}
+    for method in ("PHYSICAL", "PAPER"):
+        empty.photon_bake.method = method
+        props, _labels = draw_panel(cls)
+        shown = gather & set(props)
+        assert "gather" in shown and (panel == "PHOTONBAKE_PT_view3d" or shown == gather), props
+        for name in shown:
+            assert props[name] == (True, method == "PHYSICAL"), (method, name)
+        assert props["photons"] == props["method"] == (True, True)  # the rest stays as it was
+    bpy.context.window_manager.photon_bake_running = True  # everything is disabled while a bake runs
+    try:
+        props, _labels = draw_panel(cls)
+        assert not any(enabled for enabled, _active in props.values())
+    finally:
+        bpy.context.window_manager.photon_bake_running = False
+
+
 # ------------------------------------------------------------------------------------------- CLI
 
 def test_cli_help_and_errors(empty, capsys):
@@ -487,6 +585,35 @@ def test_cli_help_and_errors(empty, capsys):
     assert cli.main(["/nonexistent/file.blend"]) == 1
     assert "no such .blend file" in capsys.readouterr().err
     assert cli.main(["x.blend", "--method", "BOGUS"]) == 2
+    for flag in ("--gather", "--direct-samples", "--gather-samples"):
+        assert cli.main(["--help"]) == 0 and flag in capsys.readouterr().out
+    assert cli.main(["x.blend", "--gather", "BOGUS"]) == 2
+    for bad in ("0", "-3", "many"):
+        assert cli.main(["x.blend", "--direct-samples", bad]) == 2
+        assert cli.main(["x.blend", "--gather-samples", bad]) == 2
+    assert "must be at least 1" in capsys.readouterr().err
+
+
+def test_cli_gather_flags_reach_bake_settings(empty, tmp_path, monkeypatch, capsys):
+    """The flags override the file's settings, and what the bake is then handed is those settings."""
+    S.light("POINT", 10.0)
+    S.plane("Floor")
+    empty.photon_bake.gather_samples = 40
+    blend = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    baked = []
+
+    def run_bake(context, progress=None):
+        baked.append(bake_settings(context.scene.photon_bake))
+        return "Baked", []
+
+    monkeypatch.setattr(operators, "run_bake", run_bake)
+    assert cli.main([str(blend), "--gather", "direct", "--direct-samples", "7"]) == 0, capsys.readouterr().err
+    assert (baked[-1].gather, baked[-1].direct_samples, baked[-1].gather_samples) == ("DIRECT", 7, 40)
+    assert cli.main([str(blend), "--gather", "NONE", "--gather-samples", "9", "--method", "paper"]) == 0
+    assert (baked[-1].gather, baked[-1].gather_samples, baked[-1].method) == ("NONE", 9, "PAPER")
+    assert cli.main([str(blend)]) == 0  # nothing given: the file's own settings
+    assert (baked[-1].gather, baked[-1].direct_samples, baked[-1].gather_samples) == ("FULL", 16, 40)
 
 
 def test_ui_features_detected(empty):

@@ -374,6 +374,26 @@ def test_resolution_too_large(empty, monkeypatch):
     expect_error("largest is object 'Huge' at 16384×16384")
 
 
+def test_memory_estimate_counts_the_gathering_passes_only_when_they_run(empty, monkeypatch):
+    """With free memory between the bake's need without and with the gathering passes, PHYSICAL with a gather
+    is refused before it starts, while gather NONE and PAPER (which gather nothing) go ahead."""
+    from photon_bake.engine import memory
+
+    S.light("POINT", 10.0)
+    S.plane("Floor").photon_bake.resolution = 1024
+    texels = 1024 * 1024
+    between = (memory.bytes_needed(texels, 1, gathered=False) + memory.bytes_needed(texels, 1, gathered=True)) / 2
+    monkeypatch.setattr(memory, "available_memory_bytes", lambda: between / memory.FREE_FRACTION)
+    s = empty.photon_bake
+    for method, gather, refused in (("PHYSICAL", "FULL", True), ("PHYSICAL", "DIRECT", True),
+                                    ("PHYSICAL", "NONE", False), ("PAPER", "FULL", False)):
+        s.method, s.gather = method, gather
+        if refused:
+            expect_error("more memory")
+        else:
+            extract(bpy.context)
+
+
 # ------------------------------------------------------------------------------------------- assignment
 
 def test_assign_and_clear(empty):

@@ -159,7 +159,8 @@ def _estimate_side(target: Target, settings) -> int:
 
 
 def _check_memory(targets, settings) -> None:
-    """The engine's memory check on the estimated texel count, before any work starts."""
+    """The engine's memory check on the estimated texel count, before any work starts (with the gathering
+    passes' memory when the settings gather)."""
     from ...engine.memory import check_memory
     from ...engine.workers import default_worker_count
 
@@ -168,4 +169,5 @@ def _check_memory(targets, settings) -> None:
     sides = [_estimate_side(t, settings) for t in targets]
     largest = int(np.argmax(sides))
     check_memory(sum(s * s for s in sides), settings.workers or default_worker_count(),
-                 largest=f"object '{targets[largest].object_name}' at {sides[largest]}×{sides[largest]} texels")
+                 largest=f"object '{targets[largest].object_name}' at {sides[largest]}×{sides[largest]} texels",
+                 gathered=settings.gathers_direct)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 
 from . import compat
-from .properties import STAGES
+from .properties import PASSES, RAY_PASSES
 
 
 def _stat(layout, label, value):
@@ -102,8 +102,12 @@ class PHOTONBAKE_PT_stats(bpy.types.Panel):
         _stat(col, "Photons / s", f"{s.stat_photons_per_second:,.0f}")
         _stat(col, "Texels", f"{s.stat_texels:,.0f}")
         _stat(col, "Workers", f"{s.stat_workers}")
-        for stage in (*STAGES, "assign"):
-            _stat(col, f"{stage.capitalize()} s", f"{getattr(s, f'stat_seconds_{stage}'):.2f}")
+        for name, label in PASSES.items():
+            value = f"{getattr(s, f'stat_seconds_{name}'):.2f}"
+            if name in RAY_PASSES:
+                value += f"  ({getattr(s, f'stat_rays_{name}'):,.0f} rays)"
+            _stat(col, f"{label} s", value)
+        _stat(col, "Assign s", f"{s.stat_seconds_assign:.2f}")
         _stat(col, "Total s", f"{s.stat_seconds_total:.2f}")
 
 

@@ -148,21 +148,33 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     stat_objects: IntProperty(name="Objects")
     stat_seconds_total: FloatProperty(name="Total s")
     stat_seconds_unwrap: FloatProperty(name="Unwrap s", description="xatlas charts and exact texel areas")
-    stat_seconds_trace: FloatProperty(name="Trace s")
+    stat_seconds_trace: FloatProperty(name="Trace s", description="The direct light, photon and final gather passes")
+    stat_seconds_direct: FloatProperty(name="Direct Light s")
+    stat_seconds_photons: FloatProperty(name="Photons s")
+    stat_seconds_final: FloatProperty(name="Final Gather s")
     stat_seconds_normalize: FloatProperty(name="Normalize s")
     stat_seconds_dilate: FloatProperty(name="Dilate s")
     stat_seconds_assign: FloatProperty(name="Assign s")
+    stat_rays_direct: FloatProperty(name="Shadow Rays", precision=0)
+    stat_rays_final: FloatProperty(name="Gather Rays", precision=0)
     last_message: StringProperty(name="Last Bake")
 
 
-STAGES = {
-    "unwrap": ("unwrap",),
-    "trace": ("direct", "photons", "final"),
-    "normalize": ("normalize",),
-    "dilate": ("dilate",),
+PASSES = {
+    "unwrap": "Unwrap",
+    "direct": "Direct light",
+    "photons": "Photons",
+    "final": "Final gather",
+    "normalize": "Normalize",
+    "dilate": "Dilate",
 }
-"""The stages shown under Last Bake (``stat_seconds_<stage>``) and the engine passes (``BakeStats.seconds``) each
-one adds up: trace is the light transport, the direct-light gather, the photons and the final gather."""
+"""The engine's passes (``BakeStats.seconds``) with their labels under Last Bake: ``stat_seconds_<pass>`` each."""
+
+TRACE_PASSES = ("direct", "photons", "final")
+"""The passes ``stat_seconds_trace`` adds up: the light transport."""
+
+RAY_PASSES = ("direct", "final")
+"""The gathering passes whose rays are counted (``BakeStats.rays``): ``stat_rays_<pass>`` each."""
 
 
 def bake_settings(props: PhotonBakeSceneSettings):

@@ -45,6 +45,10 @@ def test_demo_cornell_box(empty, tmp_path):
     s = bpy.context.scene.photon_bake
     assert s.has_stats and s.stat_photons >= 100000 and s.stat_ray_segments > s.stat_photons
     assert s.stat_objects == 7 and s.stat_texels > 0 and s.stat_seconds_trace > 0
+    # PHYSICAL with the default FULL gather: each pass timed, the gathering passes' rays counted
+    assert s.method == 'PHYSICAL' and s.gather == 'FULL'
+    assert all(getattr(s, f"stat_seconds_{name}") > 0 for name in ("unwrap", "direct", "photons", "final"))
+    assert s.stat_rays_direct >= s.stat_texels and s.stat_rays_final >= s.stat_texels
     for name in ("floor", "ceiling", "back_wall", "left_wall", "right_wall", "short_block", "tall_block"):
         ob = bpy.data.objects[name]
         img = ob.photon_bake.image
@@ -234,8 +238,11 @@ def test_suzanne_ngons_split_and_restored(empty):
 
 def test_paper_method(empty):
     small_scene()
-    bpy.context.scene.photon_bake.method = 'PAPER'
+    s = bpy.context.scene.photon_bake
+    s.method, s.gather = 'PAPER', 'FULL'  # PAPER ignores gather: the paper's pure histogram, no gathering pass
     assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    assert s.stat_seconds_photons > 0 and (s.stat_seconds_direct, s.stat_seconds_final) == (0, 0)
+    assert (s.stat_rays_direct, s.stat_rays_final) == (0, 0)
     peak = []
     for ob in bpy.data.objects:
         if ob.type == 'MESH':

@@ -20,9 +20,11 @@ from pb_helpers import fake_bake, fake_result, snapshot
 from photon_bake.blender import cli, compat, operators
 from photon_bake.blender.assign import assign
 from photon_bake.blender.assign.clear import clear
+from photon_bake.blender.assign.stats import store_stats
 from photon_bake.blender.extract import extract
 from photon_bake.blender.properties import bake_settings
 from photon_bake.blender.records import AssignError, ExtractError
+from photon_bake.engine.bake import BakeStats
 from photon_bake.engine.settings import BakeSettings
 
 pytestmark = pytest.mark.blender
@@ -594,6 +596,34 @@ def test_panel_greys_out_gather_settings_for_paper(empty, panel):
         assert not any(enabled for enabled, _active in props.values())
     finally:
         bpy.context.window_manager.photon_bake_running = False
+
+
+def test_last_bake_shows_each_pass(empty):
+    seconds = {"unwrap": 0.5, "direct": 1.25, "photons": 2.0, "final": 4.5, "normalize": 0.125, "dilate": 0.25}
+    rays = {"direct": 160_000, "final": 1_280_000}
+    stats = BakeStats(photons=1000, ray_segments=2500, seconds=seconds, rays=rays, photons_per_second=500.0,
+                      texels=10_000, workers=2)
+    store_stats(empty, stats, 0.75, 3)
+    s = empty.photon_bake
+    s.last_message = "Baked 3 lightmap(s)"
+    for name, value in seconds.items():
+        assert getattr(s, f"stat_seconds_{name}") == pytest.approx(value), name
+    assert (s.stat_rays_direct, s.stat_rays_final) == (160_000, 1_280_000)
+    assert s.stat_seconds_trace == pytest.approx(1.25 + 2.0 + 4.5)
+    assert s.stat_seconds_total == pytest.approx(sum(seconds.values()) + 0.75)
+    _props, labels = draw_panel(bpy.types.PHOTONBAKE_PT_stats)
+    assert labels[0] == s.last_message
+    rows = dict(zip(labels[1::2], labels[2::2]))  # the message, then label/value pairs
+    assert rows["Direct light s"] == "1.25  (160,000 rays)"
+    assert rows["Final gather s"] == "4.50  (1,280,000 rays)"
+    assert (rows["Unwrap s"], rows["Photons s"], rows["Normalize s"], rows["Dilate s"]) == (
+        "0.50", "2.00", "0.12", "0.25")
+    assert rows["Assign s"] == "0.75" and rows["Total s"] == "9.38"
+    # a bake without the gathering passes (PAPER, or gather NONE) shows them as 0
+    store_stats(empty, BakeStats(photons=1000, seconds={"unwrap": 0.5, "photons": 2.0}), 0.75, 3)
+    assert (s.stat_seconds_direct, s.stat_rays_direct, s.stat_seconds_final, s.stat_rays_final) == (0, 0, 0, 0)
+    _props, labels = draw_panel(bpy.types.PHOTONBAKE_PT_stats)
+    assert dict(zip(labels[1::2], labels[2::2]))["Final gather s"] == "0.00  (0 rays)"
 
 
 # ------------------------------------------------------------------------------------------- CLI

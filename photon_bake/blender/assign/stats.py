@@ -2,21 +2,25 @@
 
 from __future__ import annotations
 
-from ..properties import STAGES
+from ..properties import PASSES, RAY_PASSES, TRACE_PASSES
 
 
 def store_stats(scene, stats, assign_seconds: float, n_objects: int):
-    """Store the engine's ``BakeStats`` and the assign stage's seconds."""
+    """Store the engine's ``BakeStats`` and the assign stage's seconds. A pass the bake did not run (the gathering
+    passes of a PAPER bake, say) stores 0 seconds and 0 rays."""
     s = scene.photon_bake
-    seconds = dict(stats.seconds)
+    seconds, rays = dict(stats.seconds), dict(stats.rays)
     s.stat_photons = float(stats.photons)
     s.stat_ray_segments = float(stats.ray_segments)
     s.stat_photons_per_second = float(stats.photons_per_second)
     s.stat_texels = float(stats.texels)
     s.stat_workers = int(stats.workers)
     s.stat_objects = n_objects
-    for stage, passes in STAGES.items():
-        setattr(s, f"stat_seconds_{stage}", float(sum(seconds.get(name, 0.0) for name in passes)))
+    for name in PASSES:
+        setattr(s, f"stat_seconds_{name}", float(seconds.get(name, 0.0)))
+    for name in RAY_PASSES:
+        setattr(s, f"stat_rays_{name}", float(rays.get(name, 0)))
+    s.stat_seconds_trace = float(sum(seconds.get(name, 0.0) for name in TRACE_PASSES))
     s.stat_seconds_assign = assign_seconds
     s.stat_seconds_total = float(sum(seconds.values())) + assign_seconds
     s.has_stats = True

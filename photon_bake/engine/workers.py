@@ -15,14 +15,18 @@ fewer.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
+import re
+import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 from collections import deque
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -33,6 +37,7 @@ from .scene import MeshObject
 from .settings import UnwrapSettings
 from .tally import FluxTally
 from .unwrap_job import load_object_map, save_meshes
+from .worker import pid_alive
 
 _BOOT = ("import sys, json; sys.path[:0] = json.loads(sys.argv[1]); "
          "from photon_bake.engine.worker import run_and_exit; run_and_exit(sys.argv[2:])")
@@ -46,6 +51,50 @@ def job_folder_parent() -> str | None:
     between processes through these files; else the system's temporary folder."""
     shm = "/dev/shm"
     return shm if os.path.isdir(shm) and os.access(shm, os.W_OK | os.X_OK) else None
+
+
+JOB_PREFIX = "photon_bake_job_"
+_JOB_NAME = re.compile(re.escape(JOB_PREFIX) + r"(\d+)_")  # photon_bake_job_<owner pid>_<random>
+
+
+def remove_stale_job_folders() -> list[str]:
+    """Remove the job folders of bakes whose process is gone (Blender killed or crashed mid-bake), in the job
+    folder parent and the temporary folder; returns their paths. Only real folders (no links) owned by this user
+    whose owner PID no longer runs are touched; the folders of running bakes, of other users and folders named
+    otherwise are left alone."""
+    removed = []
+    for parent in dict.fromkeys(p for p in (job_folder_parent(), tempfile.gettempdir()) if p):
+        try:
+            entries = list(os.scandir(parent))
+        except OSError:
+            continue
+        for entry in entries:
+            match = _JOB_NAME.match(entry.name)
+            try:
+                if (match is None or not entry.is_dir(follow_symlinks=False)
+                        or (hasattr(os, "getuid") and entry.stat(follow_symlinks=False).st_uid != os.getuid())
+                        or pid_alive(int(match.group(1)))):
+                    continue
+            except OSError:
+                continue
+            shutil.rmtree(entry.path, ignore_errors=True)
+            removed.append(entry.path)
+    return removed
+
+
+@contextlib.contextmanager
+def job_folder() -> Iterator[str]:
+    """A new job folder, ``photon_bake_job_<this PID>_<random>``, readable by this user only (0700), in
+    ``job_folder_parent()`` (else the temporary folder), removed with everything in it when the block ends,
+    however it ends. Stale folders of dead bakes are removed first."""
+    remove_stale_job_folders()
+    path = tempfile.mkdtemp(prefix=f"{JOB_PREFIX}{os.getpid()}_", dir=job_folder_parent())
+    try:
+        os.chmod(path, 0o700)
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
 
 
 def default_worker_count() -> int:

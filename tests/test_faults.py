@@ -6,15 +6,23 @@ from __future__ import annotations
 
 import glob
 import os
+import signal
 import subprocess
 import sys
 import tempfile
+import textwrap
+import time
+
+import pytest
 
 from analytic_scenes import box_mesh
 from photon_bake.engine import workers
 from photon_bake.engine.bake import bake
+from photon_bake.engine.errors import WorkerError
 from photon_bake.engine.scene import PointLight, Scene
 from photon_bake.engine.settings import BakeSettings
+
+needs_proc = pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads processes from /proc")
 
 
 def small_scene(*names: str) -> Scene:
@@ -23,10 +31,85 @@ def small_scene(*names: str) -> Scene:
     return Scene(boxes, [PointLight((0.1, 0.2, 0.3), 20.0)])
 
 
+def worker_pids(needle: str, parent: int | None = None) -> list[int]:
+    """Live (not zombie) worker processes whose command line contains ``needle`` (and whose parent is
+    ``parent``, when given)."""
+    found = []
+    for stat_path in glob.glob("/proc/[0-9]*/stat"):
+        folder = os.path.dirname(stat_path)
+        try:
+            with open(stat_path) as f:
+                state, ppid = f.read().rpartition(")")[2].split()[:2]
+            with open(os.path.join(folder, "cmdline"), "rb") as f:
+                cmdline = f.read().decode(errors="replace")
+        except (OSError, ValueError):
+            continue
+        if ("run_and_exit" in cmdline and needle in cmdline and state != "Z"
+                and (parent is None or int(ppid) == parent)):
+            found.append(int(os.path.basename(folder)))
+    return found
+
+
 def job_folders(pid: int) -> list[str]:
     """This process's (or ``pid``'s) job folders, wherever the engine puts them."""
     parents = {p for p in (workers.job_folder_parent(), tempfile.gettempdir()) if p}
     return [path for parent in parents for path in glob.glob(os.path.join(parent, f"photon_bake_job_{pid}_*"))]
+
+
+def killing_boot(target: str, calls: int) -> str:
+    """A worker boot that runs the real worker, except that the first worker to make the ``calls``-th call of
+    ``target`` ("module:attribute.path") writes a line to stderr and SIGKILLs itself in the middle of it."""
+    module, _, attribute = target.partition(":")
+    return textwrap.dedent(f"""
+        import sys, json, os, signal, importlib
+        sys.path[:0] = json.loads(sys.argv[1])
+        owner = importlib.import_module({module!r})
+        *path, name = {attribute!r}.split(".")
+        for part in path:
+            owner = getattr(owner, part)
+        real, count = getattr(owner, name), [0]
+        def killer(*args, **kwargs):
+            count[0] += 1
+            if count[0] == {calls}:
+                try:
+                    os.close(os.open("killed", os.O_CREAT | os.O_EXCL))  # in the job folder: one victim only
+                except FileExistsError:
+                    pass
+                else:
+                    sys.stderr.write("worker about to be killed\\n")
+                    sys.stderr.flush()
+                    os.kill(os.getpid(), signal.SIGKILL)
+            return real(*args, **kwargs)
+        setattr(owner, name, killer)
+        from photon_bake.engine.worker import run_and_exit
+        run_and_exit(sys.argv[2:])
+    """)
+
+
+PASSES = {  # pass: (what to kill the worker in, at which call, what the message says it was doing)
+    "unwrap": ("photon_bake.engine.unwrap:unwrap", 1, "unwrapping"),
+    "trace": ("photon_bake.engine.transport:PhotonTracer.trace_batch", 2, "tracing photons"),
+    "gather": ("photon_bake.engine.gather:TexelGatherer.run_chunk", 1, "gathering light"),
+}
+
+
+@needs_proc
+@pytest.mark.parametrize("task", sorted(PASSES))
+def test_a_worker_killed_in_any_pass_fails_the_bake_at_once_and_leaves_nothing(monkeypatch, task):
+    target, calls, doing = PASSES[task]
+    monkeypatch.setattr(workers, "_BOOT", killing_boot(target, calls))
+    started = time.monotonic()
+    with pytest.raises(WorkerError) as caught:
+        bake(small_scene("a", "b"), BakeSettings(photons=200_000, workers=2, texels_per_unit=4,
+                                                 batch_photons=16384, direct_samples=4, gather_samples=8))
+    assert time.monotonic() - started < 20
+    message = str(caught.value)
+    assert f"A worker process died while {doing}" in message
+    assert "exit code -9 (killed by signal SIGKILL" in message
+    assert message.endswith("worker about to be killed")  # the last line of its stderr
+    assert caught.value.exit_code == -signal.SIGKILL
+    assert worker_pids("", parent=os.getpid()) == []
+    assert job_folders(os.getpid()) == []
 
 
 def test_a_bake_removes_only_the_job_folders_of_dead_bakes(tmp_path, monkeypatch):

@@ -21,6 +21,7 @@ import os
 import queue
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -119,6 +120,7 @@ class _Worker:
     def __init__(self, index: int, args: list[str], job_dir: str, events: queue.Queue, fed: bool):
         """``fed``: the worker reads its work items from stdin (see ``send``)."""
         self.index = index
+        self.task = str(args[0]) if args else ""
         self.said_done = False
         self.stderr_tail: deque[str] = deque(maxlen=40)
         self.process = subprocess.Popen(worker_command(args), cwd=job_dir,
@@ -180,13 +182,36 @@ class _Worker:
         for thread in self._threads:
             thread.join(timeout=5)
 
+    STDERR_LINES = 20  # the end of a failed worker's stderr that its error shows
+
     def failure(self) -> WorkerError:
-        """The error for a worker that exited non-zero, with the end of its stderr (read to the end first)."""
+        """The error for a worker that exited non-zero: which task it ran, how it ended (its exit code, and the
+        signal by name when one killed it) and the last lines of its stderr (read to the end first)."""
         self._threads[1].join(timeout=5)
-        tail = "\n".join(self.stderr_tail) or "(no error output)"
-        error = WorkerError(f"photon worker {self.index} failed with exit code {self.process.returncode}:\n{tail}")
-        error.worker, error.exit_code = self.index, self.process.returncode
+        code = self.process.returncode
+        tail = "\n".join(list(self.stderr_tail)[-self.STDERR_LINES:]) or "(no error output)"
+        how = ""
+        if code is not None and code < 0:
+            how = f" (killed by signal {signal_name(-code)}"
+            if -code == getattr(signal, "SIGKILL", None):
+                how += ": another program or the system's out-of-memory killer stopped it"
+            how += ")"
+        doing = _DOING.get(self.task, f"running task '{self.task}'")
+        error = WorkerError(f"A worker process died while {doing}: photon worker {self.index} failed with exit "
+                            f"code {code}{how}:\n{tail}")
+        error.worker, error.exit_code = self.index, code
         return error
+
+
+_DOING = {"unwrap": "unwrapping", "trace": "tracing photons", "gather": "gathering light"}
+
+
+def signal_name(number: int) -> str:
+    """'SIGKILL' for 9, and so on; 'signal N' for a number the platform does not name."""
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return f"signal {number}"
 
 
 _ITEMS_AHEAD = 2  # work items a fed worker holds: it starts the next one while the parent answers
@@ -259,12 +284,17 @@ def unwrap_in_workers(objects: list[MeshObject], settings: UnwrapSettings, worke
         _run_pool([["unwrap", meshes_path, job_dir, share] for share in shares], job_dir, on_event, cancel)
     except WorkerError as error:  # xatlas can crash the process (segfault) on some meshes
         name = objects[working_on[error.worker]].name if error.worker in working_on else None
-        if name is None:
+        if name is None or -(error.exit_code or 0) not in _CRASH_SIGNALS:
             raise
-        raise BakeError(f"Unwrapping object '{name}' crashed xatlas (worker exit code {error.exit_code}). Give it "
-                        "a lightmap UV map of your own and bake with Unwrap = Existing, or change its mesh "
-                        "slightly.") from error
+        raise BakeError(f"Unwrapping object '{name}' crashed xatlas (worker exit code {error.exit_code}, "
+                        f"{signal_name(-error.exit_code)}). Give it a lightmap UV map of your own and bake with "
+                        "Unwrap = Existing, or change its mesh slightly.") from error
     return [load_object_map(os.path.join(job_dir, f"map_{i}.npz")) for i in range(len(objects))]
+
+
+_CRASH_SIGNALS = {getattr(signal, name) for name in ("SIGSEGV", "SIGBUS", "SIGILL", "SIGFPE", "SIGABRT")
+                  if hasattr(signal, name)}
+"""Signals that mean the process crashed by itself (not killed by someone else)."""
 
 
 def _tally_pass(worker_args: list[list[str]], job_dir: str, items: int, texels: int, channels: int,

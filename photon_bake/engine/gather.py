@@ -25,9 +25,9 @@ import numpy as np
 
 from . import plan as columns
 from .plan import TracePlan, hit_texels
-from .sampling import orthonormal_basis, random_generator, square_to_cosine_hemisphere
+from .sampling import orthonormal_basis, random_generator, square_to_cosine_hemisphere, uniform
 from .tally import FluxTally
-from .texel_samples import chunk_points, triangle_counts
+from .texel_samples import TexelSampler
 
 PASSES = ("direct", "final")
 _STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40}  # random streams apart from the photon batches'
@@ -49,19 +49,19 @@ class TexelGatherer:
         self.plan, self.kind = plan, kind
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
-        self.counts = triangle_counts(plan, per_texel)
-        self.ends = np.cumsum(self.counts)
+        self.sampler = TexelSampler(plan, per_texel)
+        self.normals = np.ascontiguousarray(plan.table[:, columns.NORMAL])  # (T + 1, 3), row 0 for misses
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
         self.irradiance = irradiance
         self.uncovered = ~plan.covered
         self.keep_buried = os.environ.get("PHOTON_BAKE_KEEP_BURIED") == "1"
         self.rays = 0
 
-    def run_chunk(self, chunk: int, first: int, last: int, tally: FluxTally) -> int:
-        """Gather points ``first`` … ``last − 1`` (chunk ``chunk``, random stream (seed, base + chunk)) into
-        ``tally``; returns the number of points."""
+    def run_chunk(self, chunk: int, tally: FluxTally) -> int:
+        """Gather the points of chunk ``chunk`` (random stream (seed, base + chunk)) into ``tally``; returns the
+        number of rays cast."""
         rng = random_generator(self.plan.rules.seed, _STREAM_BASE[self.kind] + chunk)
-        points = chunk_points(self.plan, self.counts, self.ends, first, last)
+        points = self.sampler.points(chunk)
         n = len(points.weight)
         if n == 0:
             return 0
@@ -75,7 +75,7 @@ class TexelGatherer:
         weighted[:3] = value * (points.weight * open_)
         weighted[3] = points.weight * open_
         weighted[4] = points.weight
-        tally.add(points.texel, weighted, np.ones(n, bool))
+        tally.add_clustered(points.texel, weighted)
         rays, self.rays = self.rays, 0
         return rays
 
@@ -83,12 +83,11 @@ class TexelGatherer:
         """Embree's closest hits of rays from ``position`` along unit ``direction`` (both (3, n)), up to ``far``
         (n,) metres if given, with ``rows`` (the hit triangles' table rows, 0 for misses) and ``front`` / ``back``
         (which side of a triangle was hit) added."""
-        origin = np.ascontiguousarray(position.T, dtype=np.float32)
-        hit = self.embree.run(origin, np.ascontiguousarray(direction.T, dtype=np.float32), output=1,
+        hit = self.embree.run(position.T, np.asarray(direction, np.float32).T, output=1,
                               dists=None if far is None else np.asarray(far, np.float32))
-        self.rays += len(origin)
-        rows = (hit["primID"] + 1).astype(np.intp)
-        facing = (direction * self.plan.table[rows][:, columns.NORMAL].T).sum(axis=0)
+        self.rays += position.shape[1]
+        rows = np.add(hit["primID"], 1, dtype=np.intp)
+        facing = (direction * np.take(self.normals, rows, axis=0).T).sum(axis=0)
         hit["rows"] = rows
         hit["front"] = (rows > 0) & (facing < 0)
         hit["back"] = (rows > 0) & (facing >= 0)
@@ -101,7 +100,7 @@ class TexelGatherer:
         if self.keep_buried:
             return np.zeros(n, bool)
         e1, e2 = orthonormal_basis(points.normal)
-        angle = rng.random(n) * (np.pi / 2)
+        angle = uniform(rng, n) * np.float32(np.pi / 2)
         length = PROBE_TEXELS / np.sqrt(np.maximum(points.density, 1e-30))
         buried = np.zeros(n, bool)
         for quarter in range(4):
@@ -119,8 +118,8 @@ class TexelGatherer:
             return value
         reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
         reach = np.where(np.isfinite(reach), np.maximum(reach, 0.0), _FAR_M).astype(np.float32)
-        origin = np.ascontiguousarray(points.position[:, lit].T, dtype=np.float32)
-        direction = np.ascontiguousarray(incident.direction[:, lit].T)
+        origin = points.position[:, lit].T
+        direction = incident.direction[:, lit].T
         blocked = self.embree.run(origin, direction, dists=reach, query="OCCLUDED") != -1
         self.rays += len(origin)
         visible = np.flatnonzero(~blocked)
@@ -129,7 +128,7 @@ class TexelGatherer:
 
     def _final(self, points, rng) -> np.ndarray:
         """ρ(y)·E(y) at the front-face hit y of one cosine ray per point, 0 for misses and back faces."""
-        u = rng.random((2, len(points.weight)))
+        u = uniform(rng, 2, len(points.weight))
         direction = square_to_cosine_hemisphere(points.normal, u[0], u[1])
         direction /= np.linalg.norm(direction, axis=0)
         hit = self._intersect(points.position, direction)
@@ -138,7 +137,7 @@ class TexelGatherer:
         if len(found) == 0:
             return value
         rows = hit["rows"][found]
-        col = np.ascontiguousarray(self.plan.table[rows].T)
+        col = np.take(self.sampler.table_rows, rows, axis=1)
         texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered, self.plan.fallback_texel)
         value[:, found] = col[columns.ALBEDO].astype(np.float64) * self.irradiance[texel].T
         return value

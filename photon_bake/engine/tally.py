@@ -42,6 +42,23 @@ class FluxTally:
         np.multiply(rgb, where, out=self._rgb[:, self._pending:end])
         self._pending = end
 
+    def add_clustered(self, texel: np.ndarray, values: np.ndarray) -> None:
+        """Add ``values`` (channels, n) into flat texels ``texel`` (n,) that lie close together (the sample points
+        of consecutive triangles): one ``bincount`` per channel over just the span of texels touched, falling
+        back to the buffered ``add`` when the span is much wider than the deposits."""
+        if len(texel) == 0:
+            return
+        first = int(texel.min())
+        span = int(texel.max()) - first + 1
+        if span > 4 * len(texel):
+            for start in range(0, len(texel), self._BUFFER_DEPOSITS):
+                end = start + self._BUFFER_DEPOSITS
+                self.add(texel[start:end], values[:, start:end], np.ones(len(texel[start:end]), bool))
+            return
+        local = texel - first
+        for c in range(len(self._flux)):
+            self._flux[c, first:first + span] += np.bincount(local, values[c], minlength=span)
+
     def _flush(self) -> None:
         count, texels = self._pending, self._flux.shape[1]
         if count == 0:
@@ -72,7 +89,7 @@ class FluxTally:
     def merge_saved(self, path: str, photons: int, segments: int) -> None:
         """Add the texel sums that ``save`` wrote to ``path``, read in place (no copy), and their photon and
         segment counts."""
-        rows = np.load(path, mmap_mode="r")
+        rows = np.load(path, mmap_mode="r", allow_pickle=False)
         if rows.shape != self._flux.shape:
             raise ValueError(f"{path} holds a tally of shape {rows.shape}, not {self._flux.shape}")
         self._flush()

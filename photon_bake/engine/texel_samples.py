@@ -29,9 +29,9 @@ _R2 = np.array([1.0 / _PLASTIC, 1.0 / _PLASTIC**2])
 
 @dataclass(frozen=True)
 class TexelPoints:
-    """Sample points of one chunk, float64: ``position`` (3, n) m, lifted the plan's surface offset off the front
-    face along ``normal`` (3, n), the flat ``texel`` (n,) they belong to, their ``weight`` (n,) m², and the
-    texel ``density`` (n,) per m² of their map (one over a texel's world area)."""
+    """Sample points of one chunk: ``position`` (3, n) float32 m, lifted the plan's surface offset off the front
+    face along ``normal`` (3, n) float32, the flat ``texel`` (n,) they belong to, their ``weight`` (n,) m², and
+    the texel ``density`` (n,) per m² of their map (one over a texel's world area)."""
 
     position: np.ndarray
     normal: np.ndarray
@@ -43,8 +43,7 @@ class TexelPoints:
 def triangle_counts(plan: TracePlan, per_texel: int) -> np.ndarray:
     """Sample points per triangle (T,) int64: about ``per_texel`` per covered texel of its map, at least one for
     every triangle of positive area with a map, none for the others."""
-    c = plan.corners.astype(np.float64)
-    area = 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
+    area = _areas(plan)
     density = plan.sample_density[1:] * per_texel
     counts = np.ceil(area * density - 1e-9).astype(np.int64)
     return np.where((area > 0) & (density > 0), np.maximum(counts, 1), 0)
@@ -56,24 +55,54 @@ def chunk_bounds(counts: np.ndarray, points_per_chunk: int = POINTS_PER_CHUNK) -
     return np.append(np.arange(0, total, points_per_chunk), total).astype(np.int64)
 
 
-def chunk_points(plan: TracePlan, counts: np.ndarray, ends: np.ndarray, first: int, last: int) -> TexelPoints:
-    """Sample points ``first`` … ``last − 1`` (numbered triangle by triangle; ``counts`` from
-    ``triangle_counts``, ``ends`` their cumulative sum)."""
-    index = np.arange(first, last)
-    tri = np.searchsorted(ends, index, side="right")
-    k = index - (ends[tri] - counts[tri])  # the point's number within its triangle
-    shift = _hashed_uniforms(plan.rules.seed, tri)
-    u = (k[None, :] * _R2[:, None] + shift) % 1.0
-    b1, b2 = square_to_uniform_triangle(u[0], u[1])
-    c = plan.corners[tri].astype(np.float64)
-    e1, e2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
-    area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
-    rows = tri + 1  # table row 0 is the miss row
-    col = np.ascontiguousarray(plan.table[rows].T)
-    normal = col[columns.NORMAL].astype(np.float64)
-    position = (c[:, 0] + b1[:, None] * e1 + b2[:, None] * e2).T + normal * plan.surface_offset_m
-    texel = hit_texels(col, b1.astype(np.float32), b2.astype(np.float32), rows, ~plan.covered, plan.fallback_texel)
-    return TexelPoints(position, normal, texel, area / counts[tri], plan.sample_density[rows])
+def _areas(plan: TracePlan) -> np.ndarray:
+    c = plan.corners.astype(np.float64)
+    return 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
+
+
+class TexelSampler:
+    """The sample points of a plan at ``per_texel`` points per texel, chunk by chunk; what every point of a
+    triangle shares (its lifted first corner, edges, normal, weight, sequence shift) is computed once."""
+
+    def __init__(self, plan: TracePlan, per_texel: int):
+        self.plan = plan
+        self.counts = triangle_counts(plan, per_texel)
+        self.ends = np.cumsum(self.counts)
+        self.bounds = chunk_bounds(self.counts)
+        c = plan.corners.astype(np.float64)
+        normal = plan.table[1:, columns.NORMAL].astype(np.float64)
+        # one row per triangle: lifted first corner, edges, normal (float32, gathered per point)
+        self.rows = np.ascontiguousarray(np.concatenate(
+            [c[:, 0] + normal * plan.surface_offset_m, c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], normal],
+            axis=1).T.astype(np.float32))
+        self.weight = np.divide(_areas(plan), self.counts, out=np.zeros(len(c)), where=self.counts > 0)
+        self.shift = _hashed_uniforms(plan.rules.seed, np.arange(len(c)))
+        self.table_rows = np.ascontiguousarray(plan.table.T)  # (COLUMNS, T + 1), for the texel mapping
+        self.uncovered = ~plan.covered
+
+    @property
+    def chunks(self) -> int:
+        return len(self.bounds) - 1
+
+    def points(self, chunk: int) -> TexelPoints:
+        """The sample points of chunk ``chunk`` (numbered triangle by triangle)."""
+        first, last = int(self.bounds[chunk]), int(self.bounds[chunk + 1])
+        t0, t1 = np.searchsorted(self.ends, [first, last - 1], side="right")
+        starts = self.ends[t0:t1 + 1] - self.counts[t0:t1 + 1]  # first point of each of those triangles
+        stops = self.ends[t0:t1 + 1]
+        runs = np.minimum(stops, last) - np.maximum(starts, first)
+        tri = np.repeat(np.arange(t0, t1 + 1), runs)
+        k = np.arange(first, last) - starts[tri - t0]  # the point's number in its triangle
+        u = k[None, :] * _R2[:, None] + self.shift[:, tri]  # float64: k·α keeps its fraction up to k ~ 1e9
+        u %= 1.0
+        b1, b2 = square_to_uniform_triangle(*u.astype(np.float32))
+        per = np.take(self.rows, tri, axis=1)
+        position = per[0:3] + b1 * per[3:6] + b2 * per[6:9]
+        rows = tri + 1  # table row 0 is the miss row
+        col = np.take(self.table_rows, rows, axis=1)
+        texel = hit_texels(col, b1, b2, rows, self.uncovered, self.plan.fallback_texel)
+        return TexelPoints(position, np.ascontiguousarray(per[9:12]), texel, self.weight[tri],
+                           self.plan.sample_density[rows])
 
 
 def _hashed_uniforms(seed: int, index: np.ndarray) -> np.ndarray:

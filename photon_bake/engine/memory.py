@@ -17,10 +17,13 @@ BYTES_PER_TEXEL = 24 * 3 + 8 + 1 + 12 * 3 + 16
 BYTES_PER_TEXEL_PER_WORKER = 24
 """Bytes per texel that every worker process adds: its own float64 RGB tally."""
 
-BYTES_PER_TEXEL_GATHERED = 24 * 3 + 8 + 4 + 32
+BYTES_PER_TEXEL_GATHERED = 24 * 3 + 8 * 2 + 12
 """Bytes per texel that gathering the light adds: the direct, indirect and summed irradiance (float64 RGB each),
-the sample weights (float64), the irradiance map the final gather reads (float32 RGB, 12, shared by the workers);
-every worker adds its 4-channel float64 tally (32)."""
+the open weight and open fraction (float64 each), and the irradiance map the final gather reads (float32 RGB,
+shared by the workers)."""
+
+BYTES_PER_TEXEL_GATHERED_PER_WORKER = 8 * 5
+"""Bytes per texel that every worker adds while gathering: its 5-channel float64 tally (``gather.CHANNELS``)."""
 
 FREE_FRACTION = 0.8
 """Share of the free memory a bake may plan to use; the rest is left to Blender and the system."""
@@ -45,7 +48,7 @@ def available_memory_bytes() -> int | None:
 def bytes_needed(texels: int, workers: int, gathered: bool = True) -> int:
     """Bytes a bake of ``texels`` texels in ``workers`` worker processes needs; ``gathered``: with the gathering
     passes."""
-    per_worker = BYTES_PER_TEXEL_PER_WORKER + (32 if gathered else 0)
+    per_worker = BYTES_PER_TEXEL_PER_WORKER + (BYTES_PER_TEXEL_GATHERED_PER_WORKER if gathered else 0)
     fixed = BYTES_PER_TEXEL + (BYTES_PER_TEXEL_GATHERED if gathered else 0)
     return int(texels) * (fixed + per_worker * max(1, int(workers)))
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import glob
 import os
+import pathlib
 import signal
 import subprocess
 import sys
@@ -22,6 +23,7 @@ from photon_bake.engine.errors import WorkerError
 from photon_bake.engine.scene import PointLight, Scene
 from photon_bake.engine.settings import BakeSettings
 
+REPO = pathlib.Path(__file__).resolve().parents[1]
 needs_proc = pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads processes from /proc")
 
 
@@ -110,6 +112,61 @@ def test_a_worker_killed_in_any_pass_fails_the_bake_at_once_and_leaves_nothing(m
     assert caught.value.exit_code == -signal.SIGKILL
     assert worker_pids("", parent=os.getpid()) == []
     assert job_folders(os.getpid()) == []
+
+
+_PARENT_SCRIPT = """
+import sys
+sys.path[:0] = {paths!r}
+from analytic_scenes import box_mesh
+from photon_bake.engine import workers
+from photon_bake.engine.bake import bake
+from photon_bake.engine.scene import PointLight, Scene
+from photon_bake.engine.settings import BakeSettings
+workers.job_folder_parent = lambda: {jobs!r}  # a folder that no other bake on this machine cleans
+if {stall_unwrap!r}:  # the unwrap worker sleeps inside the unwrap (after saying so): busy when the parent dies
+    workers._BOOT = workers._BOOT.replace(
+        "from photon_bake", "import time, photon_bake.engine.unwrap as u; "
+        "u.unwrap = lambda *a: (open('stalling', 'w').close(), time.sleep(60)); from photon_bake", 1)
+def progress(fraction, message):
+    print(message, flush=True)
+scene = Scene([box_mesh("box", 1.0, albedo=0.7, emission=0.0)], [PointLight((0.1, 0.2, 0.3), 20.0)])
+bake(scene, BakeSettings(photons=500_000_000, workers=2, texels_per_unit=4, gather="NONE"), progress)
+"""
+
+
+@needs_proc
+@pytest.mark.parametrize("during", ["trace", "unwrap"])
+def test_workers_exit_when_the_parent_is_killed_and_the_next_bake_removes_its_job_folder(during, tmp_path,
+                                                                                          monkeypatch):
+    """Killed while tracing, the workers see their input end (and on Linux get the parent-death signal); killed
+    while a worker is busy unwrapping, only the signal (or the watchdog, between objects) can end it."""
+    monkeypatch.setattr(workers, "job_folder_parent", lambda: str(tmp_path))
+    script = _PARENT_SCRIPT.format(paths=[str(REPO / "tests"), str(REPO)], stall_unwrap=during == "unwrap",
+                                   jobs=str(tmp_path))
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        needle = f"photon_bake_job_{parent.pid}_"
+        deadline = time.monotonic() + 60
+        if during == "trace":
+            for line in parent.stdout:  # photons have been traced: the workers are at work
+                if line.startswith("Tracing photons: ") and not line.startswith("Tracing photons: 0 ") \
+                        or time.monotonic() > deadline:
+                    break
+        else:
+            while not glob.glob(str(tmp_path / f"{needle}*" / "stalling")) and time.monotonic() < deadline:
+                time.sleep(0.05)
+        assert worker_pids(needle), "no workers found"
+    finally:
+        parent.kill()
+        parent.wait()
+    gone_by = time.monotonic() + 5
+    while worker_pids(needle) and time.monotonic() < gone_by:
+        time.sleep(0.05)
+    assert worker_pids(needle) == []
+    left = glob.glob(str(tmp_path / f"photon_bake_job_{parent.pid}_*"))
+    assert len(left) == 1, "a killed bake leaves its job folder (nobody is left to remove it)"
+    assert left[0] in workers.remove_stale_job_folders()
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_bake_removes_only_the_job_folders_of_dead_bakes(tmp_path, monkeypatch):

@@ -11,6 +11,13 @@ Started by ``workers`` as ``python -I -c <boot> <paths> TASK ARGS...``:
 
 Progress goes to stdout as one JSON object per line; any failure ends the process with a non-zero exit code and a
 traceback on stderr.
+
+A worker ends itself when its parent (Blender) dies, so a killed Blender leaves no process behind: on Linux the
+kernel kills it (``prctl(PR_SET_PDEATHSIG, SIGKILL)``, set at start); everywhere a watchdog thread ends it within
+``PARENT_POLL_S`` once the parent is gone (its parent PID changes; on Windows, the parent's process has exited),
+and a worker fed on stdin that sees its input end while the parent is gone exits without writing its result.
+The watchdog needs the GIL, which xatlas holds for a whole unwrap, so there the kernel's signal is what acts.
+The parent's PID comes in the ``PHOTON_BAKE_PARENT`` environment variable.
 """
 
 from __future__ import annotations
@@ -18,12 +25,20 @@ from __future__ import annotations
 import faulthandler
 import json
 import os
+import signal
 import sys
+import threading
+import time
 import traceback
 
 from .plan import TracePlan, batch_sizes
 from .tally import FluxTally
 from .unwrap_job import load_meshes, save_object_map
+
+
+PARENT_ENV = "PHOTON_BAKE_PARENT"
+PARENT_POLL_S = 0.25
+PARENT_GONE_EXIT = 75  # the exit code of a worker that ended because its parent died
 
 
 def pid_alive(pid: int) -> bool:
@@ -53,6 +68,47 @@ def pid_alive(pid: int) -> bool:
             return stat.read().rpartition(")")[2].split()[0] != "Z"
     except (OSError, IndexError):
         return True
+
+
+def _parent_gone(parent: int) -> bool:
+    return not pid_alive(parent) if os.name == "nt" else os.getppid() != parent
+
+
+def _die_with_parent(parent: int) -> None:
+    """Make this process end when ``parent`` does: the kernel's parent-death signal on Linux, and a watchdog
+    thread everywhere. Exits at once if the parent is already gone."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while True:
+            if _parent_gone(parent):
+                sys.stderr.write(f"photon worker: parent process {parent} is gone; exiting\n")
+                sys.stderr.flush()
+                os._exit(PARENT_GONE_EXIT)
+            time.sleep(PARENT_POLL_S)
+
+    if _parent_gone(parent):  # it died before the signal was set
+        os._exit(PARENT_GONE_EXIT)
+    threading.Thread(target=watch, name="photon_bake_parent_watch", daemon=True).start()
+
+
+_parent: int | None = None  # the parent's PID, once ``run_and_exit`` has read it
+
+
+def _work_items():
+    """The work item indices the parent sends on stdin, one per line, until it closes stdin. Input that ends
+    because the parent died ends the process instead: nobody is left to read its result."""
+    for line in sys.stdin:
+        yield int(line)
+    if _parent is not None and _parent_gone(_parent):
+        os._exit(PARENT_GONE_EXIT)
 
 
 def _indices(text: str) -> list[int]:
@@ -92,8 +148,7 @@ def trace_task(plan_path: str, photons: str, tally_path: str) -> None:
     tracer = PhotonTracer(plan)
     sizes = batch_sizes(int(photons), plan.rules.batch_photons)
     tally = FluxTally(plan.texel_count)
-    for line in sys.stdin:
-        batch = int(line)
+    for batch in _work_items():
         before = tally.segments
         tracer.trace_batch(batch, sizes[batch], tally)
         print(json.dumps({"batch": batch, "photons": sizes[batch], "segments": tally.segments - before}),
@@ -106,16 +161,16 @@ def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str,
     import numpy as np
 
     from .gather import CHANNELS, TexelGatherer
+    from .texel_samples import chunk_bounds
 
     plan = TracePlan.load(plan_path)
     irradiance = None if irradiance_path == "-" else np.load(irradiance_path, mmap_mode="r", allow_pickle=False)
     gatherer = TexelGatherer(plan, kind, int(per_texel), irradiance)
+    bounds = chunk_bounds(gatherer.counts)
     tally = FluxTally(plan.texel_count, CHANNELS)
-    for line in sys.stdin:
-        chunk = int(line)
-        rays = gatherer.run_chunk(chunk, tally)
-        points = int(gatherer.sampler.bounds[chunk + 1] - gatherer.sampler.bounds[chunk])
-        print(json.dumps({"chunk": chunk, "points": points, "segments": rays}), flush=True)
+    for chunk in _work_items():
+        points = gatherer.run_chunk(chunk, int(bounds[chunk]), int(bounds[chunk + 1]), tally)
+        print(json.dumps({"chunk": chunk, "segments": points}), flush=True)
     tally.save(tally_path)
 
 
@@ -135,9 +190,13 @@ def run_and_exit(argv: list[str]) -> None:
 
     ``os._exit`` skips the interpreter's teardown: everything the parent needs is already written and flushed,
     and tearing down Embree's task threads (oneTBB) at exit is where a short-lived process can hang. A crash in
-    native code (xatlas, Embree) prints the Python stack to stderr, which the parent shows in its error."""
+    native code (xatlas, Embree) prints the Python stack to stderr, which the parent shows in its error. First
+    it ties the process's life to its parent's (``_die_with_parent``)."""
+    global _parent
     faulthandler.enable()
     try:
+        _parent = int(os.environ.get(PARENT_ENV) or os.getppid())
+        _die_with_parent(_parent)
         code = main(argv)
     except BaseException:  # noqa: BLE001 - every failure must become an exit code, never a hang
         traceback.print_exc()

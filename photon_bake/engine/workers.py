@@ -38,7 +38,7 @@ from .scene import MeshObject
 from .settings import UnwrapSettings
 from .tally import FluxTally
 from .unwrap_job import load_object_map, save_meshes
-from .worker import pid_alive
+from .worker import PARENT_ENV, pid_alive
 
 _BOOT = ("import sys, json; sys.path[:0] = json.loads(sys.argv[1]); "
          "from photon_bake.engine.worker import run_and_exit; run_and_exit(sys.argv[2:])")
@@ -124,6 +124,7 @@ class _Worker:
         self.said_done = False
         self.stderr_tail: deque[str] = deque(maxlen=40)
         self.process = subprocess.Popen(worker_command(args), cwd=job_dir,
+                                        env={**os.environ, PARENT_ENV: str(os.getpid())},
                                         stdin=subprocess.PIPE if fed else subprocess.DEVNULL,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
         self._threads = [threading.Thread(target=self._read_stdout, args=(events,), daemon=True),
@@ -371,7 +372,7 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, wo
     done = [0]
 
     def on_event(worker: int, event: dict) -> None:
-        done[0] += event["points"]
+        done[0] += event["segments"]
         if progress is not None:
             progress(done[0], total)
 

@@ -17,9 +17,10 @@ import time
 import pytest
 
 from analytic_scenes import box_mesh
-from photon_bake.engine import workers
+from photon_bake.engine import bake as bake_module
+from photon_bake.engine import memory, workers
 from photon_bake.engine.bake import bake
-from photon_bake.engine.errors import WorkerError
+from photon_bake.engine.errors import BakeError, WorkerError
 from photon_bake.engine.scene import PointLight, Scene
 from photon_bake.engine.settings import BakeSettings
 
@@ -187,3 +188,41 @@ def test_a_bake_removes_only_the_job_folders_of_dead_bakes(tmp_path, monkeypatch
     assert not dead.exists()
     assert alive.exists() and other.exists() and (target / "keep").exists()
     assert job_folders(os.getpid()) == []
+
+
+def test_not_enough_memory_is_refused_before_the_tracing_starts(monkeypatch):
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the tracing started")
+
+    monkeypatch.setattr(bake_module, "trace_in_workers", must_not_run)
+    monkeypatch.setattr(bake_module, "gather_in_workers", must_not_run)
+    monkeypatch.setattr(memory, "FREE_FRACTION", 1e-9)  # a bake may use ~20 bytes
+    with pytest.raises(BakeError, match=r"The lightmaps need [\d,]+ texels \(about [\d.]+ GiB\).*largest is "
+                                        r"object 'box' at \d+×\d+ texels\. Lower Texels per Metre"):
+        bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_unit=4))
+    assert job_folders(os.getpid()) == []
+
+
+@needs_proc
+def test_workers_that_outgrow_their_estimate_are_stopped(monkeypatch):
+    monkeypatch.setattr(workers.MemoryWatch, "POLL_S", 0.05)
+    monkeypatch.setattr(workers.MemoryWatch, "SLACK_BYTES", 0)
+    monkeypatch.setattr(workers.MemoryWatch, "BASE_BYTES", 0)
+    monkeypatch.setattr(workers, "_tally_bytes", lambda *args: 1024)  # the photon workers are "expected" at 1 KiB
+    started = time.monotonic()
+    with pytest.raises(BakeError, match=r"stopped while tracing photons: its worker processes use [\d.]+ GiB of "
+                                        r"memory, far more than .*Lower Texels per Metre") as caught:
+        bake(small_scene(), BakeSettings(photons=500_000_000, workers=2, texels_per_unit=4, gather="NONE"))
+    assert not isinstance(caught.value, WorkerError)
+    assert time.monotonic() - started < 20
+    assert worker_pids("", parent=os.getpid()) == []
+    assert job_folders(os.getpid()) == []
+
+
+def test_a_bake_stops_when_the_computer_runs_out_of_memory(monkeypatch):
+    monkeypatch.setattr(memory, "available_memory_bytes", lambda: 100 * 2**20)
+    with pytest.raises(BakeError, match=r"stopped while unwrapping: the computer has only 100 MiB of memory left "
+                                        r"\(the bake stops below 256 MiB"):
+        bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_unit=4))
+    assert job_folders(os.getpid()) == []
+

@@ -11,6 +11,14 @@ and xatlas exactly where the parent did. Batch ``i`` always gets random stream (
 it, so the result does not depend on the number of workers beyond float summation order. Batches are handed out
 as workers finish their previous ones, so a core that runs slower (another program, a busy neighbour VM) gets
 fewer.
+
+Faults: a worker that dies (a signal, the out-of-memory killer, a crash in native code) fails the bake at once
+with a ``WorkerError`` that says how it died and ends with its last lines of stderr; the other workers are
+stopped and the job folder is removed. Workers end themselves when the parent dies (see ``worker``), and a job
+folder a dead parent left behind (its name carries the owner's PID) is removed by the next bake. While a pass
+runs, ``MemoryWatch`` stops the bake with a ``BakeError`` when the workers grow well past their estimate or the
+computer's free memory runs low, before the system starts swapping. Job files are read without pickle and the
+job folder is private to the user (0700).
 """
 
 from __future__ import annotations
@@ -26,11 +34,13 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from collections import deque
 from typing import Callable, Iterator
 
 import numpy as np
 
+from . import memory
 from .errors import BakeCancelled, BakeError, WorkerError
 from .plan import TracePlan, batch_sizes
 from .object_map import ObjectMap
@@ -95,7 +105,6 @@ def job_folder() -> Iterator[str]:
         yield path
     finally:
         shutil.rmtree(path, ignore_errors=True)
-
 
 
 def default_worker_count() -> int:
@@ -215,16 +224,72 @@ def signal_name(number: int) -> str:
         return f"signal {number}"
 
 
+class MemoryWatch:
+    """Stops a pass whose workers grow past their memory estimate, before the computer starts swapping.
+
+    ``check(pids)``, called every ``POLL_S`` while a pass runs, raises ``BakeError`` when the workers' resident
+    memory (Linux: /proc/<pid>/statm) exceeds ``MARGIN`` × the estimate plus ``SLACK_BYTES``, or when the
+    memory the system has left (``memory.available_memory_bytes``) falls below ``FLOOR_BYTES``. Where neither is
+    known (no /proc, no figure of free memory) it checks nothing."""
+
+    POLL_S = 0.5
+    BASE_BYTES = 160 * 2**20
+    """A worker's resident memory besides its data: the interpreter, numpy, Embree or xatlas (two workers
+    tracing a 261 k-texel box measured 131 MB together, Linux, Python 3.11)."""
+    MARGIN = 2.0
+    SLACK_BYTES = 512 * 2**20
+    FLOOR_BYTES = 256 * 2**20
+
+    def __init__(self, doing: str, per_worker_bytes: int, workers: int):
+        """``per_worker_bytes``: the estimate of one worker's data (``BASE_BYTES`` is added)."""
+        self.doing = doing
+        self.estimate = workers * (self.BASE_BYTES + int(per_worker_bytes))
+        self.limit = self.MARGIN * self.estimate + self.SLACK_BYTES
+        self._next = 0.0
+
+    def due(self) -> bool:
+        now = time.monotonic()
+        if now < self._next:
+            return False
+        self._next = now + self.POLL_S
+        return True
+
+    def check(self, pids: list[int]) -> None:
+        used = sum(resident_bytes(pid) for pid in pids)
+        advice = ("Lower Texels per Metre, Max Resolution or the objects' own resolution (Object ▸ Photon Bake), "
+                  "or use fewer workers.")
+        if used > self.limit:
+            raise BakeError(f"The bake was stopped while {self.doing}: its worker processes use "
+                            f"{used / 2**30:.2f} GiB of memory, far more than the {self.estimate / 2**30:.2f} "
+                            f"GiB expected (the limit is {self.limit / 2**30:.2f} GiB). {advice}")
+        available = memory.available_memory_bytes()
+        if available is not None and available < self.FLOOR_BYTES:
+            raise BakeError(f"The bake was stopped while {self.doing}: the computer has only "
+                            f"{available / 2**20:.0f} MiB of memory left (the bake stops below "
+                            f"{self.FLOOR_BYTES / 2**20:.0f} MiB rather than make it swap; its workers use "
+                            f"{used / 2**30:.2f} GiB). Close other programs, or: {advice}")
+
+
+def resident_bytes(pid: int) -> int:
+    """Resident memory of process ``pid`` in bytes (Linux /proc/<pid>/statm); 0 where it is not known."""
+    try:
+        with open(f"/proc/{pid}/statm") as statm:
+            return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError, AttributeError):
+        return 0
+
+
 _ITEMS_AHEAD = 2  # work items a fed worker holds: it starts the next one while the parent answers
 
 
 def _run_pool(worker_args: list[list[str]], job_dir: str, on_event: Callable[[int, dict], None],
-              cancel: Callable[[], bool] | None, next_item: Callable[[], str | None] | None = None) -> None:
+              cancel: Callable[[], bool] | None, next_item: Callable[[], str | None] | None = None,
+              watch: MemoryWatch | None = None) -> None:
     """Run one worker per argument list until all have finished; ``on_event(worker, event)`` gets each JSON
     line they print. With ``next_item``, workers are fed work items on stdin: ``_ITEMS_AHEAD`` each at the start
     and one more after each event they print, until ``next_item()`` returns None. Raises ``BakeCancelled`` when
-    ``cancel()`` turns true and ``WorkerError`` when a worker fails; in every case all workers are stopped before
-    it returns."""
+    ``cancel()`` turns true, ``WorkerError`` when a worker fails and ``watch``'s ``BakeError`` when the workers
+    use too much memory; in every case all workers are stopped before it returns."""
     events: queue.Queue = queue.Queue()
     pool = []
     try:
@@ -238,6 +303,8 @@ def _run_pool(worker_args: list[list[str]], job_dir: str, on_event: Callable[[in
         while len(finished) < len(pool):
             if cancel is not None and cancel():
                 raise BakeCancelled("bake cancelled")
+            if watch is not None and watch.due():
+                watch.check([worker.process.pid for worker in pool])
             try:
                 index, event = events.get(timeout=0.05)
             except queue.Empty:
@@ -280,9 +347,11 @@ def unwrap_in_workers(objects: list[MeshObject], settings: UnwrapSettings, worke
         if progress is not None:
             progress(len(done), len(objects))
 
+    shares = [[owners[k] for k in range(w, len(owners), workers)] for w in range(workers)]
+    watch = MemoryWatch("unwrapping", max(_unwrap_bytes(objects[i], settings) for i in owners), workers)
     try:
-        shares = [",".join(str(owners[k]) for k in range(w, len(owners), workers)) for w in range(workers)]
-        _run_pool([["unwrap", meshes_path, job_dir, share] for share in shares], job_dir, on_event, cancel)
+        _run_pool([["unwrap", meshes_path, job_dir, ",".join(map(str, share))] for share in shares], job_dir,
+                  on_event, cancel, watch=watch)
     except WorkerError as error:  # xatlas can crash the process (segfault) on some meshes
         name = objects[working_on[error.worker]].name if error.worker in working_on else None
         if name is None or -(error.exit_code or 0) not in _CRASH_SIGNALS:
@@ -296,6 +365,27 @@ def unwrap_in_workers(objects: list[MeshObject], settings: UnwrapSettings, worke
 _CRASH_SIGNALS = {getattr(signal, name) for name in ("SIGSEGV", "SIGBUS", "SIGILL", "SIGFPE", "SIGABRT")
                   if hasattr(signal, name)}
 """Signals that mean the process crashed by itself (not killed by someone else)."""
+
+_UNWRAP_BYTES_PER_TRIANGLE = 2048
+_UNWRAP_BYTES_PER_TEXEL = 64
+
+
+def _unwrap_bytes(obj: MeshObject, settings: UnwrapSettings) -> int:
+    """Estimate of an unwrap worker's data while it unwraps ``obj``: xatlas's charts and the rasterized map (at
+    most ``max_resolution``² texels unless the object has its own resolution)."""
+    side = obj.resolution or settings.max_resolution
+    return len(obj.triangles) * _UNWRAP_BYTES_PER_TRIANGLE + side * side * _UNWRAP_BYTES_PER_TEXEL
+
+
+def _tally_bytes(plan_path: str, texels: int, channels: int) -> int:
+    """Estimate of a trace or gather worker's data: the plan as loaded, with Embree's copy of the geometry and its
+    BVH (3 × the file), the irradiance map a final gather reads (float32 RGB per texel), its own float64 tally and
+    its deposit buffer."""
+    try:
+        plan_bytes = os.path.getsize(plan_path)
+    except OSError:
+        plan_bytes = 0
+    return 3 * plan_bytes + (texels + 1) * (12 + 8 * channels) + (8 * channels + 8) * FluxTally._BUFFER_DEPOSITS
 
 
 def _tally_pass(worker_args: list[list[str]], job_dir: str, items: int, texels: int, channels: int,
@@ -316,7 +406,9 @@ def _tally_pass(worker_args: list[list[str]], job_dir: str, items: int, texels: 
         item = next(queue_, None)
         return None if item is None else str(item)
 
-    _run_pool(worker_args, job_dir, counting, cancel, next_item)
+    doing = _DOING.get(str(worker_args[0][0]), "running") if worker_args else "running"
+    watch = MemoryWatch(doing, _tally_bytes(str(worker_args[0][1]), texels, channels), len(worker_args))
+    _run_pool(worker_args, job_dir, counting, cancel, next_item, watch)
     tally = FluxTally(texels, channels)
     for k, args in enumerate(worker_args):
         try:

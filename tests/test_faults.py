@@ -226,3 +226,17 @@ def test_a_bake_stops_when_the_computer_runs_out_of_memory(monkeypatch):
         bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_unit=4))
     assert job_folders(os.getpid()) == []
 
+
+NAMES = ["with spaces", "Ümlaut Ωmega 名前", "slash/in/name", "back\\slash", "Box", "box", 'quote" \'s', "😀"]
+
+
+def test_names_travel_through_the_job_files_unchanged(tmp_path, monkeypatch):
+    """Every name comes back exactly, each object gets its own map, also with a job folder path of spaces and
+    non-ASCII letters."""
+    parent = tmp_path / "job parent é ß 名"
+    parent.mkdir()
+    monkeypatch.setattr(workers, "job_folder_parent", lambda: str(parent))
+    result = bake(small_scene(*NAMES), BakeSettings(photons=20_000, workers=2, texels_per_unit=2, gather="NONE"))
+    assert [lightmap.name for lightmap in result.lightmaps] == NAMES
+    assert all(lightmap.covered.any() for lightmap in result.lightmaps)
+    assert list(parent.iterdir()) == []

@@ -32,7 +32,8 @@ class Lightmap:
     ``pixels``: (H, W, 3) float32, row 0 = bottom, in the estimator's ``map_unit`` (PHYSICAL: E/π in W/(m²·sr)).
     ``covered``: (H, W) bool texels with surface; ``texel_area_m2``: (H, W) world area per texel; ``valid``: (H, W)
     bool texels whose value was baked (covered, reached by sample points and at least a tenth open), the rest
-    filled by dilation."""
+    filled by dilation; ``open_fraction``: (H, W) float32 share of each texel's surface not buried in other
+    geometry (1 where the direct light is not gathered, which is where it is measured)."""
 
     name: str
     width: int
@@ -42,6 +43,7 @@ class Lightmap:
     covered: np.ndarray
     texel_area_m2: np.ndarray
     valid: np.ndarray
+    open_fraction: np.ndarray
 
 
 @dataclass
@@ -188,21 +190,23 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
                   for i in baked]
         usable = (weight > 0) & (open_fraction >= MIN_OPEN_FRACTION)
         valid = [maps[i].grid.covered & usable[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
+        opened = [open_fraction[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
     else:
         values = method.lightmaps([photons.flux[slices[i]] for i in baked], [maps[i].grid.area_m2 for i in baked],
                                   photons.photons)
         valid = [maps[i].grid.covered for i in baked]
+        opened = [np.ones(maps[i].grid.covered.shape) for i in baked]
     seconds["normalize"] = time.perf_counter() - start
 
     # -- dilate: fill chart padding (and texels no sample point reached) from valid neighbours ---------------------
     start = time.perf_counter()
     bar.report(0.98, "Dilating")
     lightmaps = []
-    for i, value, ok in zip(baked, values, valid):
+    for i, value, ok, open_i in zip(baked, values, valid, opened):
         atlas, grid = maps[i].atlas, maps[i].grid
         pixels = dilate(value, ok, max(settings.padding, 1))
         lightmaps.append(Lightmap(scene.objects[i].name, grid.width, grid.height, atlas.uv, pixels,
-                                  grid.covered, grid.area_m2, ok))
+                                  grid.covered, grid.area_m2, ok, open_i.astype(np.float32)))
     seconds["dilate"] = time.perf_counter() - start
     bar.report(1.0, "Done")
 

@@ -16,6 +16,9 @@ seeds. For two independent estimates X1, X2 of one texel, the variance of their 
   centres, photon_bake texel surface averages); unbiased noise gives mean(z²) ≈ 1, we require ≤ 3 (bias would
   show as growth with the sample count).
 
+Each scene also bakes with ``gather='DIRECT'`` and ``'NONE'``, whose per-object means must agree with FULL's
+(``compare_gather_modes``).
+
 Only interior texels are compared: valid texels (baked, not dilated: buried texels under the cube are left out)
 whose 8 neighbours are valid too (chart borders are partially covered and dilated). Maps are 32², 3 objects, ~250 k photons and 64 Cycles samples per bake.
 """
@@ -51,19 +54,21 @@ def room():
     return [floor, wall, cube]
 
 
-def photon_maps(seed):
-    """Bake with the engine (no material wiring): {object: (pixels, valid texels)}."""
+def photon_maps(seed, gather="FULL"):
+    """Bake with the engine (no material wiring): {object: (pixels, valid texels, fully open texels)}."""
     from photon_bake.engine.bake import bake
 
     s = bpy.context.scene.photon_bake
     s.seed = seed
+    s.gather = gather
     extracted = extract(bpy.context)
     result = bake(extracted.scene, extracted.settings)
-    if seed == 0:  # writes the lightmap UV layer that the other bakes reuse
+    if s.unwrap != 'EXISTING':  # the first bake writes the lightmap UV layer that the other bakes reuse
         s.apply_materials = False
         assign(bpy.context, extracted, result)
         s.unwrap = 'EXISTING'
-    return {lm.name: (np.asarray(lm.pixels, np.float64), np.asarray(lm.valid)) for lm in result.lightmaps}
+    return {lm.name: (np.asarray(lm.pixels, np.float64), np.asarray(lm.valid), np.asarray(lm.open_fraction) == 1)
+            for lm in result.lightmaps}
 
 
 def cycles_maps(objects, seed):
@@ -150,6 +155,27 @@ def compare(objects):
         report.append(f"{name}: photon {mp.round(4)} cycles {mc.round(4)} tol {tol.round(4)} mean z² {z2:.2f}")
         assert np.all(np.abs(mp - mc) <= tol), "\n".join(report)
         assert z2 <= 3.0, "\n".join(report)
+    compare_gather_modes(objects, p1, p2)
+
+
+def compare_gather_modes(objects, f1, f2):
+    """DIRECT and NONE estimate the same irradiance as FULL: per-object means over the interior texels that are
+    wholly open (NONE divides a partly buried texel by its whole area, the gathered modes by its open part)
+    agree within 4 combined standard errors (each from its two seeds, as above) plus 0.5 %, the float32 and
+    texel-weighting slack (a 2 % bias of a mode fails on every object here)."""
+    report = []
+    for mode in ("DIRECT", "NONE"):
+        m1, m2 = photon_maps(0, mode), photon_maps(1, mode)
+        for ob in objects:
+            name = ob.name
+            mask = interior(f1[name][1] & f2[name][1] & f1[name][2] & f2[name][2])
+            full, other = (f1[name][0] + f2[name][0]) / 2, (m1[name][0] + m2[name][0]) / 2
+            v = (f1[name][0] - f2[name][0]) ** 2 / 4 + (m1[name][0] - m2[name][0]) ** 2 / 4
+            n = int(mask.sum())
+            a, b = full[mask].mean(axis=0), other[mask].mean(axis=0)
+            tol = 4 * np.sqrt(v[mask].sum(axis=0)) / n + 5e-3 * a
+            report.append(f"{mode} {name}: FULL {a.round(4)} {mode} {b.round(4)} tol {tol.round(4)} ({n} texels)")
+            assert np.all(np.abs(a - b) <= tol), "\n".join(report)
     print("\n".join(report))
 
 

@@ -1,9 +1,12 @@
 """Engine benchmark: bakes the Cornell box and the Japanese classroom (103 832 triangles) and prints figures.
 
-For each scene, from one run: wall time per pass, ray segments per second of the photon tracer in one process,
-raw embreex rays per second on the very same rays (same triangles, same batch size), their ratio, photons per
-second with one worker and with all workers (end to end and in the steady state; best of three alternating runs,
-beside raw embreex in one and in as many processes), and peak memory. The last line is JSON:
+For each scene, from one run: wall time per pass (and rays per gathering pass), ray segments per second of the
+photon tracer in one process, raw embreex rays per second on the very same rays (same triangles, same batch
+size), their ratio, the same for each gathering pass (``TexelGatherer`` on whole chunks of texel sample points
+against raw embreex with the same calls: closest-hit probes and occlusion shadow rays for the direct pass,
+closest hits for the final gather), photons per second with one worker and with all workers (end to end and in
+the steady state; best of three alternating runs, beside raw embreex in one and in as many processes), and peak
+memory. The last line is JSON:
 ``tracer_efficiency``, ``worker_scaling``, ``peak_rss_mb``, ``texels`` (of the large scene) and every figure per
 scene. Usage: ``make bench`` (or ``python benchmarks/bench.py [--photons N] [--scenes DIR]``).
 """
@@ -27,7 +30,8 @@ sys.path[:0] = [str(REPO), str(REPO / "benchmarks"), str(REPO / "tools")]
 from glb_scene import load_glb  # noqa: E402
 from cornell_box import cornell_box_scene  # noqa: E402
 from photon_bake.engine.bake import bake  # noqa: E402
-from photon_bake.engine.object_map import ObjectMap  # noqa: E402
+from photon_bake.engine.gather import CHANNELS, PASSES, TexelGatherer  # noqa: E402
+from photon_bake.engine.object_map import ObjectMap, per_triangle_map  # noqa: E402
 from photon_bake.engine.plan import TracePlan, TraceRules  # noqa: E402
 from photon_bake.engine.rasterize import rasterize  # noqa: E402
 from photon_bake.engine.settings import BakeSettings  # noqa: E402
@@ -82,6 +86,64 @@ def tracer_efficiency(plan: TracePlan, photons: int, rounds: int = 5) -> dict:
     return {"tracer_segments_per_s": seg, "raw_embree_rays_per_s": ray, "tracer_efficiency": seg / ray,
             "segments_per_photon": tally.segments / (rounds * photons), "batch_rays": tracer.wavefront,
             "rays": rays}
+
+
+class RecordingCalls:
+    """Wraps an Embree scene, keeping a copy of every call's arguments (origins, directions, distances, query)."""
+
+    def __init__(self, scene):
+        self.scene, self.calls = scene, []
+
+    def run(self, origin, direction, **kwargs):
+        kept = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in kwargs.items()}
+        self.calls.append((origin.copy(), direction.copy(), kept))
+        return self.scene.run(origin, direction, **kwargs)
+
+
+def gather_efficiency(plan: TracePlan, kind: str, per_texel: int, irradiance: np.ndarray | None,
+                      chunks: int = 3, rounds: int = 5) -> dict:
+    """Rays/s of one gathering pass (``TexelGatherer.run_chunk`` on ``chunks`` chunks spread over the maps) vs raw
+    ``embree.run`` with the very same arguments (the direct pass: its buried-point probes, closest-hit queries,
+    and its shadow rays, occlusion queries; the final gather: closest hits), alternately in this process's CPU
+    time; medians of ``rounds``. A chunk's random stream is fixed by its index, so the rays recorded in the
+    warm-up are exactly those of every timed round."""
+    gatherer = TexelGatherer(plan, kind, per_texel, irradiance)
+    bounds = gatherer.sampler.bounds
+    picked = [int(c) for c in np.unique(np.linspace(0, len(bounds) - 2, chunks).round())]
+    recorder = RecordingCalls(gatherer.embree)
+    gatherer.embree = recorder
+    for chunk in picked:  # warm-up and ray capture
+        gatherer.run_chunk(chunk, FluxTally(plan.texel_count, CHANNELS))
+    gatherer.embree = recorder.scene
+    calls = recorder.calls
+    ray_count = sum(len(o) for o, _, _ in calls)
+    shadow = sum(len(o) for o, _, kw in calls if kw.get("query") == "OCCLUDED")
+    gathered, raw = [], []
+    tally = FluxTally(plan.texel_count, CHANNELS)
+    for _ in range(rounds):
+        rays, start = 0, time.process_time()
+        for chunk in picked:
+            rays += gatherer.run_chunk(chunk, tally)
+        tally.flux  # adds the buffered deposits
+        gathered.append(rays / (time.process_time() - start))
+        start = time.process_time()
+        for origin, direction, kwargs in calls:
+            recorder.scene.run(origin, direction, **kwargs)
+        raw.append(ray_count / (time.process_time() - start))
+    if rays != ray_count:
+        raise RuntimeError(f"{kind}: the timed rounds cast {rays} rays, the warm-up {ray_count}")
+    points = int(sum(bounds[c + 1] - bounds[c] for c in picked))
+    rate, ray = float(np.median(gathered)), float(np.median(raw))
+    return {"rays_per_s": rate, "raw_embree_rays_per_s": ray, "efficiency": rate / ray,
+            "rays_per_point": ray_count / points, "shadow_ray_share": shadow / ray_count, "points": points}
+
+
+def print_gather_efficiency(kind: str, eff: dict) -> None:
+    what = ("probes (closest hit) + shadow rays (occluded)" if kind == "direct" else "gather rays (closest hit)")
+    print(f"  {kind:<6} pass {eff['rays_per_s'] / 1e6:6.2f} M rays/s (1 process, {eff['points']:,} points, "
+          f"{eff['rays_per_point']:.2f} rays/point: {what})")
+    print(f"  embreex    {eff['raw_embree_rays_per_s'] / 1e6:6.2f} M rays/s on the same rays and queries")
+    print(f"  ratio      {eff['efficiency']:.3f}   (target ≥ 0.8)")
 
 
 def _replay(corners: np.ndarray, rays_path: str, seconds: float, results) -> None:
@@ -147,7 +209,9 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
     result = bake(scene, settings)
     stats = result.stats
     for stage, seconds in stats.seconds.items():
-        print(f"  {stage:<10} {seconds:8.2f} s")
+        rays = stats.rays.get(stage)
+        print(f"  {stage:<10} {seconds:8.2f} s" + (f"   {rays:,} rays ({rays / seconds / 1e6:.2f} M/s, "
+                                                  f"{stats.workers} workers)" if rays else ""))
     print(f"  texels     {stats.texels:,}   photons {stats.photons:,}   segments {stats.ray_segments:,}")
 
     maps = []
@@ -165,6 +229,20 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
           f"{eff['batch_rays']}")
     print(f"  ratio      {eff['tracer_efficiency']:.3f}")
     rays = eff.pop("rays")
+    gathering = {}
+    if settings.gathers_direct:
+        gather_plan = plan  # as the bake does, objects without a map get a per-triangle one for the final gather
+        if any(m is None for m in maps):
+            full_maps = [m if m is not None else per_triangle_map(o.triangle_areas())
+                         for m, o in zip(maps, scene.objects)]
+            gather_plan = TracePlan.build(scene, full_maps, TraceRules(seed=1, batch_photons=settings.batch_photons))
+        kinds = PASSES if settings.gathers_final else ("direct",)
+        for kind in kinds:
+            per_texel = settings.direct_samples if kind == "direct" else settings.gather_samples
+            energy = np.ones((gather_plan.texel_count + 1, 3)) if kind == "final" else None
+            gathering[kind] = gather_efficiency(gather_plan, kind, per_texel, energy)
+            print_gather_efficiency(kind, gathering[kind])
+        del gather_plan
     workers = default_worker_count()
     runs, raw = {1: [], workers: []}, []
     for _ in range(SCALING_REPEATS):  # alternating, so a slow spell of the machine hits both sides
@@ -188,7 +266,8 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
     peak = own + workers * child
     print(f"  peak RSS   {own:.0f} MiB main process, {child:.0f} MiB largest worker, "
           f"{peak:.0f} MiB with {workers} workers")
-    return {"texels": stats.texels, "seconds": stats.seconds, **eff, "photons_per_s_1_worker": one["end_to_end"],
+    return {"texels": stats.texels, "seconds": stats.seconds, "rays": stats.rays, "gather_efficiency": gathering,
+            **eff, "photons_per_s_1_worker": one["end_to_end"],
             "photons_per_s_all_workers": all_["end_to_end"], "workers": workers, "worker_scaling": scaling,
             "worker_scaling_steady": steady, "raw_embree_process_scaling": ceiling,
             "peak_rss_mb": peak, "triangles": int(sum(len(o.triangles) for o in scene.objects))}

@@ -161,16 +161,15 @@ def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str,
     import numpy as np
 
     from .gather import CHANNELS, TexelGatherer
-    from .texel_samples import chunk_bounds
 
     plan = TracePlan.load(plan_path)
     irradiance = None if irradiance_path == "-" else np.load(irradiance_path, mmap_mode="r", allow_pickle=False)
     gatherer = TexelGatherer(plan, kind, int(per_texel), irradiance)
-    bounds = chunk_bounds(gatherer.counts)
     tally = FluxTally(plan.texel_count, CHANNELS)
     for chunk in _work_items():
-        points = gatherer.run_chunk(chunk, int(bounds[chunk]), int(bounds[chunk + 1]), tally)
-        print(json.dumps({"chunk": chunk, "segments": points}), flush=True)
+        rays = gatherer.run_chunk(chunk, tally)
+        points = int(gatherer.sampler.bounds[chunk + 1] - gatherer.sampler.bounds[chunk])
+        print(json.dumps({"chunk": chunk, "points": points, "segments": rays}), flush=True)
     tally.save(tally_path)
 
 

@@ -464,7 +464,7 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, wo
     done = [0]
 
     def on_event(worker: int, event: dict) -> None:
-        done[0] += event["segments"]
+        done[0] += event["points"]
         if progress is not None:
             progress(done[0], total)
 

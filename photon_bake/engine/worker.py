@@ -17,6 +17,8 @@ kernel kills it (``prctl(PR_SET_PDEATHSIG, SIGKILL)``, set at start); everywhere
 ``PARENT_POLL_S`` once the parent is gone (its parent PID changes; on Windows, the parent's process has exited),
 and a worker fed on stdin that sees its input end while the parent is gone exits without writing its result.
 The watchdog needs the GIL, which xatlas holds for a whole unwrap, so there the kernel's signal is what acts.
+Linux sends that signal when the parent *thread* that started the worker ends; the bake's thread outlives its
+workers (``workers._run_pool`` stops them before it returns).
 The parent's PID comes in the ``PHOTON_BAKE_PARENT`` environment variable.
 """
 
@@ -49,6 +51,9 @@ def pid_alive(pid: int) -> bool:
         import ctypes
 
         kernel32 = ctypes.WinDLL("kernel32", use_last_error=True)
+        kernel32.OpenProcess.restype = ctypes.c_void_p  # a HANDLE is pointer-sized
+        kernel32.GetExitCodeProcess.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulong)]
+        kernel32.CloseHandle.argtypes = [ctypes.c_void_p]
         handle = kernel32.OpenProcess(0x1000, False, pid)  # PROCESS_QUERY_LIMITED_INFORMATION
         if not handle:
             return ctypes.get_last_error() == 5  # ERROR_ACCESS_DENIED: it exists

@@ -240,3 +240,10 @@ def test_names_travel_through_the_job_files_unchanged(tmp_path, monkeypatch):
     assert [lightmap.name for lightmap in result.lightmaps] == NAMES
     assert all(lightmap.covered.any() for lightmap in result.lightmaps)
     assert list(parent.iterdir()) == []
+
+
+def test_an_unwrap_of_no_objects_returns_no_maps(tmp_path):
+    """A caller that filtered every object out gets an empty list, not an error from the memory estimate."""
+    from photon_bake.engine.settings import UnwrapSettings
+
+    assert workers.unwrap_in_workers([], UnwrapSettings(), 2, str(tmp_path)) == []

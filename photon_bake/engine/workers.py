@@ -348,7 +348,8 @@ def unwrap_in_workers(objects: list[MeshObject], settings: UnwrapSettings, worke
             progress(len(done), len(objects))
 
     shares = [[owners[k] for k in range(w, len(owners), workers)] for w in range(workers)]
-    watch = MemoryWatch("unwrapping", max(_unwrap_bytes(objects[i], settings) for i in owners), workers)
+    largest = max((_unwrap_bytes(objects[i], settings) for i in owners), default=0)
+    watch = MemoryWatch("unwrapping", largest, workers)
     try:
         _run_pool([["unwrap", meshes_path, job_dir, ",".join(map(str, share))] for share in shares], job_dir,
                   on_event, cancel, watch=watch)

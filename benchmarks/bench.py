@@ -6,21 +6,32 @@ size), their ratio, the same for each gathering pass (``TexelGatherer`` on whole
 against raw embreex with the same calls: closest-hit probes and occlusion shadow rays for the direct pass,
 closest hits for the final gather), photons per second with one worker and with all workers (end to end and in
 the steady state; best of three alternating runs, beside raw embreex in one and in as many processes), and peak
-memory. The last line is JSON:
-``tracer_efficiency``, ``worker_scaling``, ``peak_rss_mb``, ``texels`` (of the large scene) and every figure per
-scene. Usage: ``make bench`` (or ``python benchmarks/bench.py [--photons N] [--scenes DIR]``).
-"""
+memory. Then the quality figures, each printed beside its target:
+
+* the Cornell box: relative RMSE of all covered texels (area-weighted) against a FULL bake with 50× the photons
+  and samples (cached in ``out/bench_cache``), for FULL at the engine's defaults and for NONE given the same wall
+  time;
+* the classroom at the default settings: per-texel relative noise between two seeds, and the bake time;
+* the classroom at 10 texels/m against Cycles in the same UVs (``cycles_classroom.py``, run in a subprocess: it
+  needs the ``bpy`` module).
+
+The last line is JSON: ``tracer_efficiency``, ``worker_scaling``, ``peak_rss_mb``, ``texels`` (of the large
+scene) and every figure per part. Usage: ``make bench`` (or ``python benchmarks/bench.py [--photons N] [--scenes
+DIR] [--parts a,b]``)."""
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import pathlib
 import resource
+import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -273,6 +284,185 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
             "peak_rss_mb": peak, "triangles": int(sum(len(o.triangles) for o in scene.objects))}
 
 
+CACHE = REPO / "out" / "bench_cache"
+"""Where the Cornell box's reference bake is kept between runs (``out/`` is not tracked)."""
+TARGET_CORNELL_RMSE, TARGET_CORNELL_S = 0.022, 20.0
+TARGET_CLASSROOM_NOISE, TARGET_CLASSROOM_S = 0.08, 180.0
+REFERENCE_WORK = 50
+CLASSROOM = pathlib.PurePath("japanese-classroom", "japanese_classroom.glb")
+
+
+PLUMBING = {"worker.py", "workers.py", "memory.py", "errors.py"}
+"""Engine modules that move work between processes but do not change a map (the maps do not depend on the worker
+count): edits to them keep the cached reference."""
+
+
+def engine_fingerprint() -> str:
+    """A hash of the engine's source (but ``PLUMBING``), so a cached reference is rebaked when the engine's
+    estimate may have changed."""
+    digest = hashlib.sha256()
+    for path in sorted((REPO / "photon_bake" / "engine").glob("*.py")):
+        if path.name in PLUMBING:
+            continue
+        digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
+def cpu_seconds() -> float:
+    """CPU time of this process and of its finished child processes (the bake's workers) so far."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def timed_bake(scene, settings: BakeSettings):
+    """The bake's result, its wall seconds and its CPU seconds (main process and workers; on a busy machine the
+    wall time grows, the CPU time much less)."""
+    start, cpu = time.perf_counter(), cpu_seconds()
+    result = bake(scene, settings)
+    return result, time.perf_counter() - start, cpu_seconds() - cpu
+
+
+def covered_texels(result) -> tuple[np.ndarray, np.ndarray]:
+    """(values (n, 3), world areas (n,)) of every covered texel of every map, maps in order."""
+    values = np.concatenate([np.asarray(lm.pixels, np.float64)[lm.covered] for lm in result.lightmaps])
+    areas = np.concatenate([np.asarray(lm.texel_area_m2, np.float64)[lm.covered] for lm in result.lightmaps])
+    return values, areas
+
+
+def relative_rmse(values: np.ndarray, reference: np.ndarray, weight: np.ndarray) -> float:
+    """Area-weighted RMS of (value − reference) over texels and RGB channels, divided by the area-weighted mean
+    of the reference."""
+    w = weight[:, None]
+    return float(np.sqrt((w * (values - reference) ** 2).sum() / (3 * w.sum())) / ((w * reference).sum()
+                                                                                  / (3 * w.sum())))
+
+
+def seed_noise(a: np.ndarray, b: np.ndarray) -> float:
+    """Per-texel relative noise of one bake from two seeds' values (n, 3): the RMS over texels and channels of
+    the difference, / √2 (the noise of one bake), divided by the mean of both."""
+    return float(np.sqrt(np.mean((a - b) ** 2) / 2) / np.mean((a + b) / 2))
+
+
+def cornell_reference(scene, base: BakeSettings) -> tuple[np.ndarray, float, str]:
+    """The covered texels' values of a FULL bake with ``REFERENCE_WORK`` × the photons and both sample counts,
+    cached under ``out/bench_cache`` by its settings and the engine's source; its bake seconds; the cache file."""
+    ref = replace(base, gather="FULL", photons=base.photons * REFERENCE_WORK, seed=base.seed + 1000,
+                  direct_samples=base.direct_samples * REFERENCE_WORK,
+                  gather_samples=base.gather_samples * REFERENCE_WORK)
+    key = hashlib.sha256(f"{ref!r} {engine_fingerprint()}".encode()).hexdigest()[:16]
+    path = CACHE / f"cornell_reference_{key}.npz"
+    if path.exists():
+        with np.load(path) as data:
+            return data["values"], float(data["seconds"]), str(path)
+    print(f"  reference: baking {ref.photons:,} photons, {ref.direct_samples} direct and {ref.gather_samples} "
+          f"gather samples per texel (cached in {path.relative_to(REPO)})", flush=True)
+    result, seconds, _ = timed_bake(scene, ref)
+    values, _ = covered_texels(result)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    np.savez(path, values=values, seconds=seconds, settings=repr(ref))
+    return values, seconds, str(path)
+
+
+def cornell_quality(settings: BakeSettings) -> dict:
+    """Relative RMSE of the whole Cornell box map against the 50×-work reference, for FULL at ``settings`` and
+    for NONE with its photon count tuned to FULL's wall time."""
+    scene = cornell_box_scene()
+    print("\n== Cornell box quality: relative RMSE of all covered texels (area-weighted, RGB) against a FULL "
+          f"bake with {REFERENCE_WORK}× the photons and samples")
+    reference, ref_seconds, ref_path = cornell_reference(scene, settings)
+    print(f"  reference  {ref_seconds:.1f} s to bake ({pathlib.Path(ref_path).name})")
+    full, full_s, full_cpu = timed_bake(scene, replace(settings, gather="FULL"))
+    values, area = covered_texels(full)
+    full_rmse = relative_rmse(values, reference, area)
+    # NONE: measure its fixed cost and photon rate once, then give it FULL's wall time
+    trial_photons = 4 * settings.photons
+    trial, trial_s, _ = timed_bake(scene, replace(settings, gather="NONE", photons=trial_photons))
+    fixed = trial_s - trial.stats.seconds["photons"]
+    photons = trial_photons
+    for _ in range(2):
+        rate = photons / trial.stats.seconds["photons"]
+        photons = int(max(settings.photons, (full_s - fixed) * rate) // 1000 * 1000)
+        trial, none_s, none_cpu = timed_bake(scene, replace(settings, gather="NONE", photons=photons))
+        if abs(none_s / full_s - 1) < 0.1:
+            break
+    values, _ = covered_texels(trial)
+    none_rmse = relative_rmse(values, reference, area)
+    met = "met" if full_rmse <= TARGET_CORNELL_RMSE and full_s <= TARGET_CORNELL_S else "NOT met"
+    print(f"  FULL       {full_rmse * 100:6.2f} % in {full_s:5.1f} s, {full_cpu:.1f} CPU s "
+          f"({settings.photons:,} photons, "
+          f"{settings.direct_samples} direct / {settings.gather_samples} gather samples per texel; "
+          f"{full.stats.texels:,} texels)")
+    print(f"  NONE       {none_rmse * 100:6.2f} % in {none_s:5.1f} s, {none_cpu:.1f} CPU s ({photons:,} photons, the "
+          "same wall time)")
+    print(f"  target     ≤ {TARGET_CORNELL_RMSE * 100:.1f} % in ≤ {TARGET_CORNELL_S:.0f} s: {met} (FULL)")
+    return {"full_rmse": full_rmse, "full_seconds": full_s, "full_cpu_seconds": full_cpu,
+            "full_pass_seconds": full.stats.seconds, "none_rmse": none_rmse, "none_seconds": none_s,
+            "none_cpu_seconds": none_cpu, "none_photons": photons,
+            "reference_seconds": ref_seconds, "settings": repr(settings)}
+
+
+def classroom_noise(scene, settings: BakeSettings) -> dict:
+    """Per-texel relative noise between two seeds (``seed_noise`` over all covered texels) and bake times."""
+    print(f"\n== Japanese classroom noise at the default settings ({settings.photons:,} photons, "
+          f"{settings.texels_per_unit:g} texels/m, {settings.direct_samples} direct / {settings.gather_samples} "
+          "gather samples per texel), two seeds")
+    runs = []
+    for seed in (0, 1):
+        result, seconds, cpu = timed_bake(scene, replace(settings, seed=seed))
+        runs.append((covered_texels(result)[0], seconds, result.stats, cpu))
+        passes = ", ".join(f"{k} {v:.1f}" for k, v in result.stats.seconds.items())
+        print(f"  seed {seed}     {seconds:6.1f} s, {cpu:.1f} CPU s ({passes} s)", flush=True)
+    (a, ta, stats, ca), (b, tb, _, cb) = runs
+    noise = seed_noise(a, b)
+    zeros = float(np.mean((a.sum(axis=1) == 0) | (b.sum(axis=1) == 0)))
+    seconds = max(ta, tb)
+    met = "met" if noise <= TARGET_CLASSROOM_NOISE and seconds <= TARGET_CLASSROOM_S else "NOT met"
+    print(f"  noise      {noise * 100:6.2f} % per texel ({len(a):,} covered texels; {zeros * 100:.2f} % zero in "
+          f"one of the bakes), {seconds:.1f} s per bake (the slower)")
+    print(f"  target     ≤ {TARGET_CLASSROOM_NOISE * 100:.0f} % in ≤ {TARGET_CLASSROOM_S / 60:.0f} min: {met}")
+    return {"noise": noise, "seconds": [ta, tb], "cpu_seconds": [ca, cb], "pass_seconds": stats.seconds,
+            "rays": stats.rays,
+            "texels": stats.texels, "covered_texels": len(a), "zero_share": zeros}
+
+
+def cycles_comparison(scenes: str) -> dict | None:
+    """Runs ``cycles_classroom.py`` (needs the ``bpy`` module) with this interpreter; its last line is JSON."""
+    script = REPO / "benchmarks" / "cycles_classroom.py"
+    print(f"\n== Japanese classroom against Cycles ({script.name}, bpy module)", flush=True)
+    if not (pathlib.Path(scenes) / CLASSROOM).exists():
+        print(f"error: skipped, {pathlib.Path(scenes) / CLASSROOM} not found (pass --scenes DIR)", file=sys.stderr)
+        return None
+    process = subprocess.Popen([sys.executable, str(script), "--scenes", scenes], stdout=subprocess.PIPE,
+                               text=True, cwd=REPO)
+    last = None
+    for line in process.stdout:
+        if line.startswith("{"):
+            last = line
+        elif not line.startswith(("Info: Baking map saved", "Info: Baking map written")):  # one per image
+            print(line, end="", flush=True)
+    if process.wait() != 0 or last is None:
+        print(f"error: {script.name} failed (exit code {process.returncode})", file=sys.stderr)
+        return None
+    return json.loads(last)
+
+
+def classroom_scene(scenes: str):
+    """The Japanese classroom as the benchmark bakes it, or None when the file is missing."""
+    path = pathlib.Path(scenes) / CLASSROOM
+    if not path.exists():
+        print(f"error: {path} not found (pass --scenes DIR, the folder that holds japanese-classroom/)",
+              file=sys.stderr)
+        return None
+    scene = load_glb(str(path))
+    # the 221 m outdoor ground quad would make the sun's photon disk (the scene's bounding sphere) 150 m wide,
+    # so almost every photon would land outside the 47 m building; a uniform sky stands in for the sunsky
+    return replace(scene, objects=[o for o in scene.objects if o.name != "Floor_035"],
+                   world_radiance=np.array([0.3, 0.35, 0.45]))
+
+
+PARTS = ("cornell", "classroom", "classroom-noise", "cycles", "cornell-quality")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--photons", type=int, default=4_000_000, help="photons per bake (default 4 M)")
@@ -280,30 +470,41 @@ def main(argv=None) -> int:
                         help="photons for each 1-worker and all-workers run (default 16 M)")
     parser.add_argument("--scenes", default=str(REPO.parent / "shared" / "scenes"),
                         help="folder of the shared test scenes")
+    parser.add_argument("--parts", default=",".join(PARTS),
+                        help=f"comma-separated parts to run (default all: {','.join(PARTS)})")
     args = parser.parse_args(argv)
-    print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, numpy {np.__version__}")
-    figures = {}
-    figures["cornell_box"] = run_scene(
-        "Cornell box", cornell_box_scene(),
-        BakeSettings(photons=args.photons, texels_per_unit=200, max_resolution=256), 1_000_000,
-        args.scaling_photons)
-    classroom = pathlib.Path(args.scenes) / "japanese-classroom" / "japanese_classroom.glb"
-    if not classroom.exists():
-        print(f"error: {classroom} not found (pass --scenes)", file=sys.stderr)
-        return 1
-    scene = load_glb(str(classroom))
-    # the 221 m outdoor ground quad would make the sun's photon disk (the scene's bounding sphere) 150 m wide,
-    # so almost every photon would land outside the 47 m building
-    scene.objects = [o for o in scene.objects if o.name != "Floor_035"]
-    scene.world_radiance = np.array([0.3, 0.35, 0.45])  # stands in for the sunsky's sky
-    figures["japanese_classroom"] = run_scene(
-        "Japanese classroom", scene,
-        BakeSettings(photons=args.photons, texels_per_unit=40, max_resolution=1024), 1_000_000,
-        args.scaling_photons)
-    big = figures["japanese_classroom"]
-    print(json.dumps({"tracer_efficiency": big["tracer_efficiency"], "worker_scaling": big["worker_scaling"],
-                      "peak_rss_mb": big["peak_rss_mb"], "texels": big["texels"], "scenes": figures}))
-    return 0
+    parts = set(args.parts.split(","))
+    if parts - set(PARTS):
+        parser.error(f"unknown parts: {', '.join(sorted(parts - set(PARTS)))}")
+    print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, numpy {np.__version__}, "
+          f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    figures, status = {}, 0
+    cornell = BakeSettings(photons=args.photons, texels_per_unit=200, max_resolution=256)
+    if "cornell" in parts:
+        figures["cornell_box"] = run_scene("Cornell box", cornell_box_scene(), cornell, 1_000_000,
+                                           args.scaling_photons)
+    if parts & {"classroom", "classroom-noise"}:
+        scene = classroom_scene(args.scenes)
+        if scene is None:
+            status = 1
+        else:
+            if "classroom" in parts:
+                figures["japanese_classroom"] = run_scene(
+                    "Japanese classroom", scene,
+                    BakeSettings(photons=args.photons, texels_per_unit=40, max_resolution=1024), 1_000_000,
+                    args.scaling_photons)
+            if "classroom-noise" in parts:
+                figures["classroom_noise"] = classroom_noise(scene, BakeSettings())
+    if "cycles" in parts:
+        figures["cycles_classroom"] = cycles_comparison(args.scenes)
+        status = status or int(figures["cycles_classroom"] is None)
+    if "cornell-quality" in parts:  # at the engine's default photons and samples, in the benchmark's layout
+        figures["cornell_quality"] = cornell_quality(BakeSettings(texels_per_unit=200, max_resolution=256))
+    print("load average at the end: " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
+    big = figures.get("japanese_classroom", {})
+    print(json.dumps({"tracer_efficiency": big.get("tracer_efficiency"), "worker_scaling": big.get("worker_scaling"),
+                      "peak_rss_mb": big.get("peak_rss_mb"), "texels": big.get("texels"), "scenes": figures}))
+    return status
 
 
 if __name__ == "__main__":

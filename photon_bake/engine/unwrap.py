@@ -1,9 +1,14 @@
 """Lightmap UVs for one object: the user's own UV layer, or an xatlas unwrap packed to a texel density.
 
 xatlas's own "fit this resolution" estimate is far off (a 128² request can give 170 × 144), so sizes are met here:
-the charts are computed once from the mesh (the slow part, ~1 min for 150 k triangles), then, when the atlas must
-fit a size, only the resulting UV charts are re-packed by xatlas at smaller or larger scales (fast), keeping
-``padding`` of gutter exact in the final texels.
+the charts are computed once from the mesh (the slow part), then, when the atlas must fit a size, only the
+resulting UV charts are re-packed by xatlas at smaller or larger scales (fast), keeping ``padding`` of gutter exact
+in the final texels.
+
+xatlas charts one mesh on one thread, in time that grows with its face count times its chart size (a minute for
+one 69 k-triangle scan). A mesh of more than PART_FACES faces is therefore cut into spatially coherent parts, added
+to the atlas as separate meshes (charted side by side on xatlas's task threads, charts never crossing a cut) and
+packed together into one map, with charts of at most MAX_CHART_TRIANGLES.
 
 Each chart's texels grown by ``padding`` rings never reach another chart, so ``dilate`` with that radius
 fills gutters without bleeding. xatlas ignores faces below an absolute area, so it is handed the mesh in units of
@@ -26,6 +31,7 @@ from typing import Callable
 import numpy as np
 import xatlas
 
+from .mesh_parts import part_mesh, spatial_parts
 from .object_map import Atlas
 from .scene import MeshObject
 from .settings import UnwrapSettings
@@ -33,6 +39,15 @@ from .validation import MIN_RESOLUTION
 
 FIT_TRIES = 8
 """How many re-packs may be tried to fit the charts into a size."""
+
+PART_FACES = 20_000
+"""Meshes of more faces are charted in spatial parts of at most this many faces (``mesh_parts``), which xatlas
+charts side by side on its task threads."""
+
+MAX_CHART_TRIANGLES = 1000.0
+"""In a mesh charted in parts, no chart grows beyond this many median triangles of area: xatlas re-fits a whole
+chart for every face it adds, so its charting time grows with the chart size (a 69 k-triangle scan took 65 s of
+CPU in 56 charts, 6.5 s in 150 charts of at most 1000)."""
 
 _FILLED_ENOUGH = 0.95
 _NO_CHART = 0xFFFFFFFF
@@ -82,10 +97,15 @@ def _xatlas_unwrap(mesh: MeshObject, texels_per_unit: float, max_resolution: int
     # xatlas drops faces below an absolute area (~1e-7 units²), so it gets the mesh in units of a typical triangle.
     unit_m = math.sqrt(np.median(areas[areas > 0]))
     centred = (mesh.positions - mesh.positions.mean(axis=0, dtype=np.float64)) / unit_m
-    positions, triangles = centred.astype(np.float32), mesh.triangles.astype(np.uint32)
+    positions = centred.astype(np.float32)
+    parts = _parts(positions, mesh.triangles)
+
+    def add_parts(atlas: xatlas.Atlas) -> None:
+        for _, used, local in parts:
+            atlas.add_mesh(positions[used], local.astype(np.uint32))
+
     vertex_uv, faces, charted, width, height, charts = _run_xatlas(
-        lambda atlas: atlas.add_mesh(positions, triangles), _pack_options(scale * unit_m, padding), mesh.triangles,
-        mesh.name)
+        add_parts, _chart_options(len(parts) > 1), _pack_options(scale * unit_m, padding), parts, mesh.name)
 
     target = forced or (max_resolution if scale < texels_per_unit or max(width, height) > max_resolution else 0)
     if target:
@@ -97,6 +117,25 @@ def _xatlas_unwrap(mesh: MeshObject, texels_per_unit: float, max_resolution: int
     return Atlas(size[0], size[1], np.clip(uv, 0.0, 1.0).astype(np.float32))
 
 
+def _parts(positions: np.ndarray, triangles: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(faces, used, local) of each part that xatlas charts as a mesh of its own: the whole mesh up to
+    PART_FACES faces, else spatial parts of at most that many (see ``mesh_parts``). ``faces`` index the object's
+    triangles (in order), ``used`` its vertices, and ``local`` (len(faces), 3) are the part's triangles as
+    indices into ``used``."""
+    if len(triangles) <= PART_FACES:
+        return [(np.arange(len(triangles)), np.arange(len(positions)), triangles)]
+    centroids = positions[triangles].mean(axis=1, dtype=np.float64)
+    return [(faces, *part_mesh(triangles, faces)) for faces in spatial_parts(centroids, PART_FACES)]
+
+
+def _chart_options(split: bool) -> xatlas.ChartOptions:
+    """xatlas's defaults, with charts of at most MAX_CHART_TRIANGLES for a mesh charted in parts."""
+    options = xatlas.ChartOptions()
+    if split:
+        options.max_chart_area = MAX_CHART_TRIANGLES          # the mesh is in units of its median triangle
+    return options
+
+
 def _pack_options(texels_per_unit: float, padding: int) -> xatlas.PackOptions:
     options = xatlas.PackOptions()
     options.texels_per_unit = texels_per_unit
@@ -106,10 +145,10 @@ def _pack_options(texels_per_unit: float, padding: int) -> xatlas.PackOptions:
     return options
 
 
-def _run_xatlas(add_mesh: Callable[[xatlas.Atlas], None], options: xatlas.PackOptions, faces_in: np.ndarray,
-                name: str):
-    """Run xatlas on one mesh (``add_mesh(atlas)`` adds it, with faces ``faces_in``) and read the result (see
-    ``_read``), then width, height and chart count.
+def _run_xatlas(add_meshes: Callable[[xatlas.Atlas], None], chart_options: xatlas.ChartOptions,
+                options: xatlas.PackOptions, parts: list, name: str):
+    """Run xatlas on the meshes that ``add_meshes(atlas)`` adds, one per item (faces, _, local) of ``parts``,
+    and read the result as one mesh (see ``_read``), then width, height and chart count.
 
     xatlas 0.0.11's task scheduler can deadlock when an atlas is destroyed: the destructor wakes each task
     thread without holding that thread's mutex, so a thread caught between checking its wake-up flag and
@@ -119,9 +158,9 @@ def _run_xatlas(add_mesh: Callable[[xatlas.Atlas], None], options: xatlas.PackOp
     atlas = xatlas.Atlas()  # starts the scheduler's task threads
     threads = _thread_ids() - threads_before
     try:
-        add_mesh(atlas)
-        atlas.generate(xatlas.ChartOptions(), options)
-        return (*_read(atlas, faces_in, name), atlas.width, atlas.height, atlas.chart_count)
+        add_meshes(atlas)
+        atlas.generate(chart_options, options)
+        return (*_read(atlas, parts, name), atlas.width, atlas.height, atlas.chart_count)
     finally:
         wait_until_asleep(threads)
         del atlas
@@ -159,16 +198,24 @@ def _thread_state(thread: str) -> str | None:
         return None
 
 
-def _read(atlas: xatlas.Atlas, faces_in: np.ndarray, name: str):
-    """(vertex UVs (V', 2) float64 normalised, faces (T, 3) uint32 into them, charted (T,) bool) of mesh 0."""
+def _read(atlas: xatlas.Atlas, parts: list, name: str):
+    """(vertex UVs (V', 2) float64 normalised, faces (T, 3) uint32 into them, charted (T,) bool) of all the
+    atlas's meshes, mesh i being ``parts[i]`` = (faces of the object, _, its triangles as xatlas got them)."""
     if atlas.atlas_count != 1:
         raise ValueError(f"Object '{name}': xatlas made {atlas.atlas_count} atlases of it instead of one; "
                          "check the mesh for degenerate faces or give it a lightmap UV layer.")
-    vmapping, faces, vertex_uv = atlas[0]
-    if not np.array_equal(vmapping[faces], faces_in):
-        raise RuntimeError(f"Object '{name}': xatlas reordered the faces.")
-    charted = (atlas.get_mesh_vertex_assignment(0)[1][faces] != _NO_CHART).all(axis=1)
-    return vertex_uv.astype(np.float64), faces, charted
+    count = sum(len(faces) for faces, _, _ in parts)
+    faces_out, charted = np.empty((count, 3), np.uint32), np.empty(count, bool)
+    vertex_uv, start = [], 0
+    for i, (faces_in, _, local) in enumerate(parts):
+        vmapping, faces, uv = atlas[i]
+        if not np.array_equal(vmapping[faces], local):
+            raise RuntimeError(f"Object '{name}': xatlas reordered the faces.")
+        faces_out[faces_in] = faces + start
+        charted[faces_in] = (atlas.get_mesh_vertex_assignment(i)[1][faces] != _NO_CHART).all(axis=1)
+        vertex_uv.append(uv)
+        start += len(uv)
+    return np.concatenate(vertex_uv).astype(np.float64), faces_out, charted
 
 
 def _fit(texel_uv: np.ndarray, faces: np.ndarray, target: int, padding: int, name: str, charts: int):
@@ -179,9 +226,10 @@ def _fit(texel_uv: np.ndarray, faces: np.ndarray, target: int, padding: int, nam
     scale = target / max(texel_uv.max(initial=1.0), 1.0)
     best, best_scale = None, 0.0
     uv_mesh = texel_uv.astype(np.float32)
+    whole = [(np.arange(len(faces)), None, faces)]
     for _ in range(FIT_TRIES):
-        *packed, _charts = _run_xatlas(lambda atlas: atlas.add_uv_mesh(uv_mesh, faces), _pack_options(scale, padding),
-                                       faces, name)
+        *packed, _charts = _run_xatlas(lambda atlas: atlas.add_uv_mesh(uv_mesh, faces), xatlas.ChartOptions(),
+                                       _pack_options(scale, padding), whole, name)
         longest = max(packed[3], packed[4])
         if longest <= target and scale > best_scale:
             best, best_scale = packed, scale

@@ -135,6 +135,19 @@ def test_charts_do_not_overlap_and_keep_their_padding(mesh, texels_per_metre, ma
         assert not (grown & everything & ~mask).any()
 
 
+@pytest.mark.parametrize("padding", [1, 3, 4])
+def test_every_padding_keeps_the_charts_apart(padding):
+    """xatlas is asked for half the gutter (it pads both charts): grown by ``padding`` rings, a chart still
+    touches no other chart, for odd and even paddings and a fitted size."""
+    sphere = icosphere("sphere", 1.0, 2, **MATERIAL)
+    layout = unwrap(sphere, UnwrapSettings(64, 96, padding))
+    masks = chart_masks(sphere, layout)
+    everything = np.any(masks, axis=0)
+    for mask in masks:
+        grown = dilate(mask[..., None].astype(np.float32), mask, padding)[..., 0] > 0
+        assert not (grown & everything & ~mask).any()
+
+
 def test_degenerate_triangles_get_a_point_inside_a_chart():
     quad = quad_mesh("quad", (0, 0, 0), 0.5, 0.5, **MATERIAL)
     positions = np.vstack([quad.positions, [[0.5, 0.5, 0.0]]])

@@ -137,10 +137,15 @@ def _chart_options(split: bool) -> xatlas.ChartOptions:
 
 
 def _pack_options(texels_per_unit: float, padding: int) -> xatlas.PackOptions:
+    """xatlas packing at ``texels_per_unit`` with at least ``padding`` texels between charts.
+
+    xatlas dilates each chart's texels (with the bilinear ring) by its padding and places the dilated image where
+    it overlaps no other chart's dilated image, so two charts end up more than twice its padding apart: half the
+    gutter, rounded up, keeps every chart's texels grown by ``padding`` rings off the others."""
     options = xatlas.PackOptions()
     options.texels_per_unit = texels_per_unit
     options.resolution = 0                                   # one atlas, as large as the scale needs
-    options.padding = padding
+    options.padding = -(-padding // 2)
     options.bilinear = True
     return options
 

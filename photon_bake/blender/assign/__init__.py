@@ -1,13 +1,17 @@
 """The assign stage: a finished bake → the scene (lightmap UV map, images, material copies), replacing any
 previous bake of the same objects; undone by ``assign.clear``.
 
-``assign`` first checks that the whole result can be written (``AssignError`` otherwise, nothing changed), then
-writes object by object; a failure part-way (a full disk) undoes what this bake wrote. What was changed is
-recorded on ``Object.photon_bake`` for Clear.
+``assign`` first checks that the whole result can be written and writes every EXR file to a temporary file
+in the output folder, renamed into place only when all were written (``AssignError`` otherwise, e.g. a full
+disk: the temporary files are removed, the scene and the folder are unchanged). Then it writes object by
+object; a failure part-way undoes what this bake wrote. What was changed is recorded on ``Object.photon_bake``
+for Clear.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass, field
 
 import bpy
@@ -17,7 +21,7 @@ from ..extract.materials import MaterialReader
 from ..extract.meshes import topology_of
 from ..records import SOURCE_KEY, AssignError, Extracted, Target
 from .clear import clear_object, is_baked
-from .images import make_image, probe_output_dir, save_exr_exact, unique_file
+from .images import make_image, probe_output_dir, save_exr_exact, unique_file, use_file, write_error
 from .materials import shows_albedo_times_map, wire_materials
 from .meshes import backup_mesh, split_polygons, use_evaluated_copy
 from .uv import LoopUVs, loop_uvs, write_uv_layer
@@ -43,7 +47,6 @@ class AssignContext:
     reader: MaterialReader = field(default_factory=lambda: MaterialReader([]))
     split_meshes: dict = field(default_factory=dict)  # mesh name -> (pre-split backup or None, new tri_loops)
     written_meshes: dict = field(default_factory=dict)  # mesh name -> whether the bake added its UV map
-    used_files: set = field(default_factory=set)  # EXR file names handed out (lower case)
     warnings: list = field(default_factory=list)
 
 
@@ -55,23 +58,75 @@ def assign(context, extracted: Extracted, result) -> list[str]:
     ctx = AssignContext(output_dir=extracted.output_dir,
                         show_in_materials=bool(context.scene.photon_bake.apply_materials),
                         multiply_albedo=shows_albedo_times_map(extracted.settings.method))
+    images, new_files = _write_images(ctx, items)
     for item in items:  # a re-bake: undo the previous one, but keep a split or copied mesh (this result was
         if is_baked(item.ob):  # baked on it) with its records
             clear_object(item.ob, keep_mesh=True)
     done = []
     try:
-        for item in items:
+        for item, (img, path) in zip(items, images):
             done.append(item.ob)
-            _assign_object(ctx, item)
-    except Exception as exc:  # e.g. a full disk: undo what this bake wrote, so the scene is consistent
+            img.name = f"{item.ob.name}_PhotonBake"  # the previous bake's image of that name is gone now
+            _assign_object(ctx, item, img, path)
+    except Exception as exc:  # undo what this bake wrote, so the scene is consistent
         for ob in done:
             try:
                 clear_object(ob)
             except Exception:
                 pass
+        for img, _path in images:  # those Clear did not remove (not yet assigned)
+            try:
+                bpy.data.images.remove(img)
+            except ReferenceError:
+                pass
+        for path in new_files:
+            _remove_file(path)
         raise AssignError(f"Writing the lightmaps failed and was undone ({type(exc).__name__}: {exc}); "
                           "earlier lightmaps of these objects were removed") from exc
     return ctx.warnings
+
+
+def _write_images(ctx: AssignContext, items: list[Item]):
+    """Make every object's image and, with an output folder, write all EXR files, each to a temporary file that
+    is renamed into place once all were written. Returns ([(image, EXR path or None)], the paths of files that
+    did not exist before). On a failure (a full or read-only disk) removes the images and temporary files and
+    raises ``AssignError``: the scene and the folder are as before."""
+    images, temps = [], []
+    used = set()
+    try:
+        for item in items:
+            ob = item.ob
+            img = make_image(f"{ob.name}_PhotonBake", np.asarray(item.lightmap.pixels, dtype=np.float32))
+            img[SOURCE_KEY] = ob.name
+            path = None
+            if ctx.output_dir is not None:
+                path = unique_file(ctx.output_dir, f"{ob.name}_PhotonBake", used)
+            images.append((img, path))
+            if path is not None:
+                try:
+                    fd, temp = tempfile.mkstemp(prefix=".photon_bake_", suffix=".exr", dir=ctx.output_dir)
+                    os.close(fd)
+                    temps.append(temp)
+                    save_exr_exact(img, temp)
+                except Exception as exc:
+                    raise write_error(exc, ob.name, path) from exc
+    except Exception:
+        for temp in temps:
+            _remove_file(temp)
+        for img, _path in images:
+            bpy.data.images.remove(img)
+        raise
+    new_files = [path for _img, path in images if path is not None and not os.path.exists(path)]
+    for temp, path in zip(temps, [path for _img, path in images if path is not None]):
+        os.replace(temp, path)
+    return images, new_files
+
+
+def _remove_file(path: str):
+    try:
+        os.remove(path)
+    except OSError:
+        pass
 
 
 def check(extracted: Extracted, result) -> list[Item]:
@@ -113,7 +168,7 @@ def _check_shared_uvs(per_mesh: dict, target: Target, loop_uv: LoopUVs):
                           "or bake into an existing UV map")
 
 
-def _assign_object(ctx: AssignContext, item: Item):
+def _assign_object(ctx: AssignContext, item: Item, img, path: str | None):
     ob, target, lm = item.ob, item.target, item.lightmap
     pb = ob.photon_bake
     pb.baked = True  # from here on clear_object can undo whatever part was written
@@ -131,11 +186,9 @@ def _assign_object(ctx: AssignContext, item: Item):
             ctx.written_meshes[me.name] = write_uv_layer(me, target.uv_layer, loop_uv.uv)
         if ctx.written_meshes[me.name]:  # every object on this mesh shares the layer the bake added
             pb.uv_layer = target.uv_layer
-    img = make_image(f"{ob.name}_PhotonBake", np.asarray(lm.pixels, dtype=np.float32))
-    img[SOURCE_KEY] = ob.name
     pb.image = img
-    if ctx.output_dir is not None:
-        save_exr_exact(img, unique_file(ctx.output_dir, f"{ob.name}_PhotonBake", ctx.used_files))
+    if path is not None:
+        use_file(img, path)
     else:
         img.pack()
     if ctx.show_in_materials:

@@ -5,6 +5,7 @@ object, never overwriting another's) or packed into an unsaved .blend.
 from __future__ import annotations
 
 import os
+import shutil
 
 import bpy
 import numpy as np
@@ -25,7 +26,7 @@ def unique_file(folder: str, stem: str, used: set) -> str:
 
 
 def save_exr_exact(img, path: str):
-    """Save a float image as 32-bit OpenEXR with its values unchanged, then point the image at the file.
+    """Save a float image as 32-bit OpenEXR with its values unchanged (the image itself stays as it is).
 
     ``Image.save()`` of a float image writes sRGB-encoded values, so this writes through ``save_render`` with a
     temporary scene whose image settings say EXR (no view transform is applied to EXR).
@@ -40,9 +41,26 @@ def save_exr_exact(img, path: str):
         img.save_render(path, scene=tmp)
     finally:
         bpy.data.scenes.remove(tmp)
+
+
+def use_file(img, path: str):
+    """Point an image at the EXR file it was saved to (relative to a saved .blend)."""
     img.filepath_raw = bpy.path.relpath(path) if bpy.data.filepath else path
     img.source = 'FILE'
     img.reload()
+
+
+def write_error(exc: BaseException, object_name: str, path: str) -> AssignError:
+    """The error for a lightmap file that could not be written: which file, what failed, what to do."""
+    reason = (getattr(exc, "strerror", None) or str(exc)).strip().splitlines()[0].removeprefix("Error: ")
+    try:
+        free = f"; {shutil.disk_usage(os.path.dirname(path)).free / 2**20:,.0f} MiB are free there"
+    except OSError:
+        free = ""
+    return AssignError(f"Writing the lightmap of object '{object_name}' to '{path}' failed ({reason}{free}): the "
+                       "disk may be full or read-only. Free some space or choose another Output Folder (Photon "
+                       "Bake ▸ Lightmaps), then bake again. Nothing was changed: the scene and the folder are as "
+                       "they were before the bake")
 
 
 def make_image(name: str, pixels_rgb: np.ndarray):

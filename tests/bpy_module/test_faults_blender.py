@@ -1,0 +1,168 @@
+"""Faults on the Blender side lose nothing and leave nothing behind: a disk that fills up while the EXR files are
+written.
+
+The "scene as before" checks compare ``full_snapshot()``: ``pb_helpers.snapshot()`` plus the images' files and
+every record on ``Object.photon_bake``. Linux only where a test sets RLIMIT_FSIZE."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+
+import bpy
+import pytest
+
+import pb_scenes as S
+from pb_helpers import fake_bake, fake_result, snapshot
+from photon_bake.blender.assign import assign
+from photon_bake.blender.extract import extract
+from photon_bake.blender.records import SOURCE_KEY, AssignError
+
+pytestmark = pytest.mark.blender
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(os.path.dirname(HERE))
+
+
+def full_snapshot():
+    """``snapshot()`` plus each image's file and each object's bake records, as plain data."""
+    snap = snapshot()
+    snap["image_files"] = sorted((i.name, i.source, i.filepath, str(i.get(SOURCE_KEY))) for i in bpy.data.images)
+    records = {}
+    for ob in bpy.data.objects:
+        if ob.type != 'MESH':
+            continue
+        pb = ob.photon_bake
+        records[ob.name] = {
+            "baked": pb.baked, "uv_layer": pb.uv_layer, "added_slots_from": pb.added_slots_from,
+            "slots": [(r.index, r.link, *(m.name if m else None for m in (r.object_material, r.original,
+                                                                            r.lightmap_material)))
+                      for r in pb.slots],
+            "mesh_backup": pb.mesh_backup.name if pb.mesh_backup else None,
+            "original_mesh": pb.original_mesh.name if pb.original_mesh else None,
+            "disabled_modifiers": pb.disabled_modifiers,
+            "image": pb.image.name if pb.image else None,
+        }
+    snap["records"] = records
+    return snap
+
+
+def folder_state(folder) -> dict:
+    """Every file in ``folder`` (hidden ones too) → the SHA-256 of its bytes."""
+    out = {}
+    for name in sorted(os.listdir(folder)):
+        with open(os.path.join(folder, name), "rb") as f:
+            out[name] = hashlib.sha256(f.read()).hexdigest()
+    return out
+
+
+# -- 1. the output disk fills up while the EXR files are written ------------------------------------------------
+
+DISK_FULL_SCRIPT = r"""
+import json, os, resource, signal, sys, tempfile
+os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="photon_bake_user_")
+sys.path[:0] = [{repo!r}, {here!r}]
+import bpy, addon_utils, numpy as np
+assert addon_utils.enable("photon_bake", default_set=True, handle_error=None) is not None
+import pb_scenes as S
+from pb_helpers import fake_result
+from test_faults_blender import folder_state, full_snapshot
+from photon_bake.blender.assign import assign
+from photon_bake.blender.extract import extract
+from photon_bake.blender.records import AssignError
+
+bpy.ops.wm.read_homefile(use_empty=True)
+S.light("POINT", 10.0)
+S.box("A", mat=S.material("MA"))
+S.box("B", mat=S.material("MB"), location=(3, 0, 0))
+maps = {maps!r}
+bpy.context.scene.photon_bake.output_dir = maps
+
+def result(seed):
+    extracted = extract(bpy.context)
+    res = fake_result(extracted)
+    big = res.lightmaps[1]  # B: 256 x 256 noise, far more than the file size limit; A's file is small
+    big.pixels = np.random.default_rng(seed).uniform(0, 4, (256, 256, 3)).astype(np.float32)
+    big.width = big.height = 256
+    big.covered = np.ones((256, 256), bool)
+    return extracted, res
+
+def full_disk_bake(seed):
+    before, files = full_snapshot(), folder_state(maps) if os.path.isdir(maps) else None
+    extracted, res = result(seed)
+    hard = resource.getrlimit(resource.RLIMIT_FSIZE)[1]
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG, as on a full disk
+    resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, hard))
+    try:
+        assign(bpy.context, extracted, res)
+        message = None
+    except AssignError as exc:
+        message = str(exc)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (hard, hard))
+    return dict(message=message, scene_same=full_snapshot() == before, files_before=files,
+                files_after=folder_state(maps))
+
+first = full_disk_bake(1)  # the first bake of these objects
+extracted, res = result(2)
+assign(bpy.context, extracted, res)  # a bake that succeeds, then one that fails: the first one's files stay
+with open(os.path.join(maps, "notes.txt"), "w") as f:
+    f.write("not the bake's")
+again = full_disk_bake(3)
+print("RESULT " + json.dumps(dict(first=first, again=again)))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_FSIZE stands in for a full disk")
+def test_disk_full_while_writing_leaves_scene_and_folder_as_they_were(tmp_path):
+    """A real failed write (RLIMIT_FSIZE, in a subprocess running the bpy module): B's EXR file cannot be
+    written after A's was. The error names the object, the file, what failed and what to do; the scene is as it
+    was, and the output folder holds no new or half-written file, also when an earlier bake's files are there."""
+    maps = str(tmp_path / "maps")
+    script = DISK_FULL_SCRIPT.format(repo=REPO, here=HERE, maps=maps)
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    lines = [line for line in run.stdout.splitlines() if line.startswith("RESULT ")]
+    assert run.returncode == 0 and lines, run.stdout[-3000:] + run.stderr[-3000:]
+    out = json.loads(lines[0][len("RESULT "):])
+    for case in ("first", "again"):
+        got = out[case]
+        msg = got["message"]
+        assert msg is not None, f"{case}: the write past the limit did not fail"
+        assert "object 'B'" in msg and os.path.join(maps, "B_PhotonBake.exr") in msg, msg
+        assert "disk may be full or read-only" in msg and "choose another Output Folder" in msg, msg
+        assert got["scene_same"], f"{case}: the scene changed"
+    assert out["first"]["files_after"] == {}, "a new or half-written file was left"
+    kept = out["again"]["files_before"]
+    assert sorted(kept) == ["A_PhotonBake.exr", "B_PhotonBake.exr", "notes.txt"]
+    assert out["again"]["files_after"] == kept, "the earlier bake's files or the user's file changed"
+
+
+def test_failed_write_keeps_an_earlier_bake(empty, tmp_path, monkeypatch):
+    """A re-bake whose second file fails to save (monkeypatched, ENOSPC) leaves the earlier bake in the scene,
+    its images pointing at its files, and those files as they were."""
+    from photon_bake.blender import assign as assign_stage
+
+    S.light("POINT", 10.0)
+    S.box("A", mat=S.material("MA"))
+    S.box("B", mat=S.material("MB"), location=(3, 0, 0))
+    maps = tmp_path / "maps"
+    empty.photon_bake.output_dir = str(maps)
+    fake_bake(bpy.context)
+    before, files = full_snapshot(), folder_state(maps)
+    calls, real = [], assign_stage.save_exr_exact
+
+    def fails_second(img, path):
+        calls.append(path)
+        if len(calls) == 2:
+            with open(path, "wb") as f:
+                f.write(b"half an EXR")
+            raise OSError(28, "No space left on device")
+        real(img, path)
+
+    monkeypatch.setattr(assign_stage, "save_exr_exact", fails_second)
+    extracted = extract(bpy.context)
+    with pytest.raises(AssignError, match=r"object 'B'.*B_PhotonBake\.exr.*No space left on device"):
+        assign(bpy.context, extracted, fake_result(extracted, value=(2.0, 2.0, 2.0)))
+    assert full_snapshot() == before and folder_state(maps) == files

@@ -1,22 +1,28 @@
 """Faults on the Blender side lose nothing and leave nothing behind: a disk that fills up while the EXR files are
-written.
+written, Esc in every pass of a modal bake.
 
 The "scene as before" checks compare ``full_snapshot()``: ``pb_helpers.snapshot()`` plus the images' files and
-every record on ``Object.photon_bake``. Linux only where a test sets RLIMIT_FSIZE."""
+every record on ``Object.photon_bake``. Linux only where a test reads /proc or sets RLIMIT_FSIZE."""
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import os
 import subprocess
 import sys
+import tempfile
+import threading
+import time
+import types
 
 import bpy
 import pytest
 
 import pb_scenes as S
 from pb_helpers import fake_bake, fake_result, snapshot
+from photon_bake.blender import operators
 from photon_bake.blender.assign import assign
 from photon_bake.blender.extract import extract
 from photon_bake.blender.records import SOURCE_KEY, AssignError
@@ -24,6 +30,7 @@ from photon_bake.blender.records import SOURCE_KEY, AssignError
 pytestmark = pytest.mark.blender
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(os.path.dirname(HERE))
+needs_proc = pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads processes from /proc")
 
 
 def full_snapshot():
@@ -166,3 +173,129 @@ def test_failed_write_keeps_an_earlier_bake(empty, tmp_path, monkeypatch):
     with pytest.raises(AssignError, match=r"object 'B'.*B_PhotonBake\.exr.*No space left on device"):
         assign(bpy.context, extracted, fake_result(extracted, value=(2.0, 2.0, 2.0)))
     assert full_snapshot() == before and folder_state(maps) == files
+
+
+# -- 2 and 3. Esc in every pass; a second bake while one runs ---------------------------------------------------
+
+@pytest.fixture(autouse=True)
+def no_job_left():
+    """A test that fails while its bake runs must not leave the bake running for the next test."""
+    yield
+    if operators._state["running"] is not None:
+        operators.shutdown()
+        bpy.context.window_manager.photon_bake_running = False
+
+
+def small_scene():
+    S.simple_scene()
+    for ob in bpy.data.objects:
+        if ob.type == 'MESH':
+            ob.photon_bake.resolution = 32
+
+
+def held_job(pass_prefix: str):
+    """A ``BakeJob`` of the current scene that stops in the pass whose progress message starts with
+    ``pass_prefix`` until ``release`` is set (so the pass is surely running when the test acts). Returns
+    (job, extracted, reached, release)."""
+    from photon_bake.engine.bake import BakeJob
+
+    extracted = extract(bpy.context)
+    job = BakeJob(extracted.scene, extracted.settings)
+    reached, release = threading.Event(), threading.Event()
+    report = job._progress
+
+    def hold(fraction, message):
+        report(fraction, message)
+        if message.startswith(pass_prefix) and not reached.is_set():
+            reached.set()
+            release.wait(60)
+
+    job._progress = hold  # called on the bake thread by every progress step of the engine
+    return job, extracted, reached, release
+
+
+def wait_until_held(job, reached, timeout=60) -> bool:
+    """Wait for ``held_job``'s pass; False when the job ended (failed) or the time ran out before it."""
+    deadline = time.time() + timeout
+    while not reached.wait(0.05):
+        if job.done or time.time() > deadline:
+            return False
+    return True
+
+
+class ModalDriver:
+    """Runs the bake operator's ``modal()`` the way Blender's event loop does (the bpy module never calls
+    ``invoke()``), for a job set up like ``invoke`` does."""
+
+    def __init__(self, job, extracted):
+        cls = operators.PHOTONBAKE_OT_bake
+        self.cls, self.reports = cls, []
+        self.op = types.SimpleNamespace(_job=job, _extracted=extracted, _started=time.perf_counter(), _timer=None)
+        self.op._report_warnings = lambda warnings: cls._report_warnings(self.op, warnings)
+        self.op.report = lambda kind, msg: self.reports.append((set(kind), msg))
+        self.op._end = lambda ctx: cls._end(self.op, ctx)
+        operators._state["running"] = job
+        bpy.context.window_manager.photon_bake_running = True
+        job.start()
+
+    def event(self, kind='TIMER'):
+        return self.cls.modal(self.op, bpy.context, types.SimpleNamespace(type=kind))
+
+    def run(self, timeout=120):
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            res = self.event()
+            if res != {'PASS_THROUGH'}:
+                return res
+            time.sleep(0.02)
+        raise AssertionError("the modal bake did not finish")
+
+
+def worker_processes() -> list[int]:
+    """Live child processes of this one that are photon workers."""
+    found = []
+    for stat_path in glob.glob("/proc/[0-9]*/stat"):
+        try:
+            with open(stat_path) as f:
+                state, ppid = f.read().rpartition(")")[2].split()[:2]
+            with open(os.path.join(os.path.dirname(stat_path), "cmdline"), "rb") as f:
+                cmdline = f.read()
+        except (OSError, ValueError):
+            continue
+        if int(ppid) == os.getpid() and state != "Z" and b"photon_bake" in cmdline:
+            found.append(int(os.path.basename(os.path.dirname(stat_path))))
+    return found
+
+
+def job_folders() -> list[str]:
+    from photon_bake.engine import workers
+
+    parents = {p for p in (workers.job_folder_parent(), tempfile.gettempdir()) if p}
+    return [p for parent in parents for p in glob.glob(os.path.join(parent, f"photon_bake_job_{os.getpid()}_*"))]
+
+
+@needs_proc
+@pytest.mark.parametrize("pass_prefix", ["Unwrapping", "Direct light", "Tracing photons", "Final gather"])
+def test_esc_in_every_pass_leaves_scene_as_it_was(empty, tmp_path, pass_prefix):
+    small_scene()
+    empty.photon_bake.output_dir = str(tmp_path / "maps")
+    before = full_snapshot()
+    job, extracted, reached, release = held_job(pass_prefix)
+    drive = ModalDriver(job, extracted)
+    try:
+        assert wait_until_held(job, reached), f"the bake never reached '{pass_prefix}' (last: {job.message!r})"
+        assert job.message.startswith(pass_prefix)
+        assert drive.event('ESC') == {'PASS_THROUGH'}  # Esc while the pass runs
+    finally:
+        release.set()
+    assert drive.run() == {'CANCELLED'}
+    assert any("cancelled" in msg for _kind, msg in drive.reports), drive.reports
+    assert full_snapshot() == before and not empty.photon_bake.has_stats
+    assert not os.path.exists(tmp_path / "maps")  # no file written
+    wm = bpy.context.window_manager
+    assert operators._state["running"] is None and not wm.photon_bake_running
+    assert "Cancelled" in wm.photon_bake_status
+    deadline = time.time() + 5
+    while worker_processes() and time.time() < deadline:
+        time.sleep(0.05)
+    assert worker_processes() == [] and job_folders() == []

@@ -91,7 +91,11 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and _state["running"] is None
+        if _state["running"] is not None:  # the button greys out with this tip; a script gets it as its error
+            cls.poll_message_set("A bake is already running: wait for it to finish or cancel it (Esc or "
+                                 "Cancel Bake) before starting another")
+            return False
+        return context.scene is not None
 
     def _report_warnings(self, warnings):
         for w in warnings:

@@ -1,5 +1,5 @@
 """Faults on the Blender side lose nothing and leave nothing behind: a disk that fills up while the EXR files are
-written, Esc in every pass of a modal bake.
+written, Esc in every pass of a modal bake, a second bake started while one runs.
 
 The "scene as before" checks compare ``full_snapshot()``: ``pb_helpers.snapshot()`` plus the images' files and
 every record on ``Object.photon_bake``. Linux only where a test reads /proc or sets RLIMIT_FSIZE."""
@@ -299,3 +299,25 @@ def test_esc_in_every_pass_leaves_scene_as_it_was(empty, tmp_path, pass_prefix):
     while worker_processes() and time.time() < deadline:
         time.sleep(0.05)
     assert worker_processes() == [] and job_folders() == []
+
+
+def test_second_bake_while_one_runs_is_refused(empty, tmp_path):
+    small_scene()
+    empty.photon_bake.output_dir = str(tmp_path / "maps")
+    job, extracted, reached, release = held_job("Tracing photons")
+    drive = ModalDriver(job, extracted)
+    try:
+        assert wait_until_held(job, reached), job.message
+        before = full_snapshot()
+        with pytest.raises(RuntimeError, match="A bake is already running: wait for it to finish or cancel it"):
+            bpy.ops.photon_bake.bake()
+        with pytest.raises(RuntimeError, match="poll"):  # nor can Clear pull the scene from under it
+            bpy.ops.photon_bake.clear()
+        assert full_snapshot() == before and operators._state["running"] is job
+    finally:
+        release.set()
+    assert drive.run() == {'FINISHED'}, drive.reports  # the first bake is unaffected
+    floor, cube = bpy.data.objects["Floor"], bpy.data.objects["Cube"]
+    assert floor.photon_bake.image is not None and cube.photon_bake.image is not None
+    assert empty.photon_bake.has_stats and operators._state["running"] is None
+    assert sorted(os.listdir(tmp_path / "maps")) == ["Cube_PhotonBake.exr", "Floor_PhotonBake.exr"]

@@ -178,6 +178,15 @@ def test_existing_uvs_are_used_and_sized_by_density():
     assert (unwrap(forced, UnwrapSettings(32, 64)).width, unwrap(forced, UnwrapSettings(32, 64)).height) == (100, 100)
 
 
+def test_refits_aim_along_the_line_through_the_last_two_packs():
+    def side(scale):
+        return 1500.0 * scale + 400.0                 # the charts grow with the scale, their padding does not
+
+    assert side(unwrap_module._next_scale([(1.0, side(1.0)), (0.5, side(0.5))], 1000.0)) == pytest.approx(1000.0)
+    flat = [(1.0, 1900.0), (0.5, 1900.0)]                                      # no usable line: a plain step
+    assert unwrap_module._next_scale(flat, 1000.0) == pytest.approx(0.5 * 1000.0 / 1900.0)
+
+
 def test_too_many_charts_for_a_forced_size_is_an_error(rng):
     corners = rng.random((300, 3, 3))
     mesh = MeshObject("Debris", corners.reshape(-1, 3), np.arange(900).reshape(-1, 3), resolution=16, **MATERIAL)

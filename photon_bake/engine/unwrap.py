@@ -50,6 +50,7 @@ chart for every face it adds, so its charting time grows with the chart size (a 
 CPU in 56 charts, 6.5 s in 150 charts of at most 1000)."""
 
 _FILLED_ENOUGH = 0.95
+_AIM = 0.975                                                 # the longest side a re-pack aims at, of the target
 _NO_CHART = 0xFFFFFFFF
 
 
@@ -226,9 +227,10 @@ def _read(atlas: xatlas.Atlas, parts: list, name: str):
 def _fit(texel_uv: np.ndarray, faces: np.ndarray, target: int, padding: int, name: str, charts: int):
     """Re-pack the charts (``texel_uv`` (V', 2) in texels, ``faces`` (T, 3)) to fit target × target texels.
 
-    Padding stays ``padding`` texels whatever the scale, so the scale is found by a few multiplicative steps;
-    the largest scale that fits wins. Returns (vertex UVs, faces, charted, width, height) like ``_read``."""
-    scale = target / max(texel_uv.max(initial=1.0), 1.0)
+    Padding stays ``padding`` texels whatever the scale, so the scale is searched (see ``_next_scale``); the
+    largest scale that fits wins. Returns (vertex UVs, faces, charted, width, height) like ``_read``."""
+    tried = [(1.0, max(texel_uv.max(initial=1.0), 1.0))]      # the charts as they are: scale 1
+    scale = target / tried[0][1]
     best, best_scale = None, 0.0
     uv_mesh = texel_uv.astype(np.float32)
     whole = [(np.arange(len(faces)), None, faces)]
@@ -240,11 +242,25 @@ def _fit(texel_uv: np.ndarray, faces: np.ndarray, target: int, padding: int, nam
             best, best_scale = packed, scale
             if longest >= _FILLED_ENOUGH * target:
                 break
-        scale *= 0.98 * target / longest
+        tried.append((scale, longest))
+        scale = _next_scale(tried, _AIM * target)
     if best is None:
         raise ValueError(f"Object '{name}': its {charts} charts do not fit a {target} × {target} lightmap with "
                          f"{padding} texels of padding; raise the resolution or lower the padding.")
     return best
+
+
+def _next_scale(tried: list[tuple[float, float]], aim: float) -> float:
+    """The scale expected to pack the charts into ``aim`` texels, from the (scale, longest side) of the packs
+    ``tried``: on the line through the last two (the side grows linearly with the scale, plus the padding, which
+    does not scale), or, where that line is not usable, the last scale times aim / its side."""
+    (s0, l0), (s1, l1) = tried[-2:]
+    step = s1 * aim / l1
+    if s1 != s0 and (l1 - l0) / (s1 - s0) > 0:
+        guess = s1 + (aim - l1) * (s1 - s0) / (l1 - l0)
+        if 0.5 * step < guess < 2.0 * step:
+            return guess
+    return step
 
 
 def _place_uncharted(uv: np.ndarray, charted: np.ndarray, triangles: np.ndarray, name: str) -> np.ndarray:

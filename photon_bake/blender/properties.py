@@ -88,6 +88,9 @@ class PhotonBakeObjectSettings(bpy.types.PropertyGroup):
     # meanwhile as "name<TAB>show_viewport<TAB>show_render" lines (both restored by photon_bake.clear)
     original_mesh: PointerProperty(type=bpy.types.Mesh, options={'HIDDEN'})
     disabled_modifiers: StringProperty(options={'HIDDEN'})
+    # the EXR file the last bake wrote for this object, kept by Clear as the file is: a later bake of this object
+    # may overwrite that file, never one it did not write
+    lightmap_file: StringProperty(options={'HIDDEN'})  # as the image's path: '//' = next to the .blend
 
 
 class PhotonBakeSceneSettings(bpy.types.PropertyGroup):

@@ -1,5 +1,6 @@
 """Faults on the Blender side lose nothing and leave nothing behind: a disk that fills up while the EXR files are
-written, Esc in every pass of a modal bake, a second bake started while one runs.
+written, Esc in every pass of a modal bake, a second bake started while one runs, and object names and output
+paths that are not plain ASCII or differ only in case or in characters a file name cannot hold.
 
 The "scene as before" checks compare ``full_snapshot()``: ``pb_helpers.snapshot()`` plus the images' files and
 every record on ``Object.photon_bake``. Linux only where a test reads /proc or sets RLIMIT_FSIZE."""
@@ -18,6 +19,7 @@ import time
 import types
 
 import bpy
+import numpy as np
 import pytest
 
 import pb_scenes as S
@@ -49,7 +51,7 @@ def full_snapshot():
                       for r in pb.slots],
             "mesh_backup": pb.mesh_backup.name if pb.mesh_backup else None,
             "original_mesh": pb.original_mesh.name if pb.original_mesh else None,
-            "disabled_modifiers": pb.disabled_modifiers,
+            "disabled_modifiers": pb.disabled_modifiers, "lightmap_file": pb.lightmap_file,
             "image": pb.image.name if pb.image else None,
         }
     snap["records"] = records
@@ -321,3 +323,103 @@ def test_second_bake_while_one_runs_is_refused(empty, tmp_path):
     assert floor.photon_bake.image is not None and cube.photon_bake.image is not None
     assert empty.photon_bake.has_stats and operators._state["running"] is None
     assert sorted(os.listdir(tmp_path / "maps")) == ["Cube_PhotonBake.exr", "Floor_PhotonBake.exr"]
+
+
+# -- 4. names and paths ------------------------------------------------------------------------------------------
+
+ODD_NAMES = ["Floor", "floor", "a b", "a/b", "a\\b", "a_b", "Café", "Cafè", "Straße", "日本 ü"]
+
+
+def pixels_of(img) -> np.ndarray:
+    px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
+    img.pixels.foreach_get(px)
+    return px.reshape(img.size[1], img.size[0], 4)[..., :3]
+
+
+def bake_odd_names(value_of):
+    """A hand-made bake of the current scene (see ``pb_helpers.fake_result``) in which each object's map holds
+    its own constant ``value_of(object name)``."""
+    extracted = extract(bpy.context)
+    result = fake_result(extracted, marker=False)
+    for lm in result.lightmaps:
+        lm.pixels = np.full((8, 8, 3), value_of(lm.name), np.float32)
+    assign(bpy.context, extracted, result)
+
+
+def test_odd_names_each_get_their_own_file_and_overwrite_nothing_else(empty, tmp_path):
+    """Names with spaces, non-ASCII letters, '/' and '\\', or differing only in case or in those characters,
+    in a folder with spaces and non-ASCII letters: each object gets its own file (also on a case-insensitive
+    disk), a file the bake did not write is never overwritten (here: one of a colliding name), and re-bakes,
+    also after Clear, reuse each object's own file."""
+    S.light("POINT", 10.0)
+    for k, name in enumerate(ODD_NAMES):
+        S.box(name, mat=S.material(f"M{k}"), location=(2 * k, 0, 0))
+    assert sorted(ob.name for ob in bpy.data.objects if ob.type == 'MESH') == sorted(ODD_NAMES)
+    folder = tmp_path / "light maps ü é"
+    folder.mkdir()
+    (folder / "floor_PhotonBake.exr").write_bytes(b"the user's own file")  # collides with both Floor and floor
+    (folder / "a_b_PhotonBake.exr").write_bytes(b"another file of the user's")
+    empty.photon_bake.output_dir = str(folder)
+    users = {name: (folder / name).read_bytes() for name in ("floor_PhotonBake.exr", "a_b_PhotonBake.exr")}
+
+    def check(value_of):
+        files = {}
+        for name in ODD_NAMES:
+            ob = bpy.data.objects[name]
+            path = bpy.path.abspath(ob.photon_bake.image.filepath)
+            assert os.path.dirname(path) == str(folder) and os.path.isfile(path), (name, path)
+            files[name] = os.path.basename(path)
+            loaded = bpy.data.images.load(path, check_existing=False)
+            assert np.all(pixels_of(loaded) == value_of(name)), name  # its own map, not another's
+            bpy.data.images.remove(loaded)
+        assert len({f.lower() for f in files.values()}) == len(ODD_NAMES), files
+        for name, data in users.items():
+            assert (folder / name).read_bytes() == data
+        assert not [f for f in os.listdir(folder) if f.startswith(".")]  # no temporary file left
+        return files
+
+    bake_odd_names(lambda name: ODD_NAMES.index(name) + 1.0)
+    files = check(lambda name: ODD_NAMES.index(name) + 1.0)
+    listing = sorted(os.listdir(folder))
+    assert len(listing) == len(ODD_NAMES) + len(users)
+    bake_odd_names(lambda name: ODD_NAMES.index(name) + 20.0)  # a re-bake overwrites its own files only
+    assert check(lambda name: ODD_NAMES.index(name) + 20.0) == files
+    assert bpy.ops.photon_bake.clear() == {'FINISHED'}
+    bake_odd_names(lambda name: ODD_NAMES.index(name) + 40.0)  # after Clear too (Clear keeps the files)
+    assert check(lambda name: ODD_NAMES.index(name) + 40.0) == files
+    assert sorted(os.listdir(folder)) == listing
+
+
+def test_odd_names_bake_through_the_operator(empty, tmp_path):
+    """The same kind of names with the photon engine, through the operator, into a folder with spaces and
+    non-ASCII letters."""
+    S.light("POINT", 200.0, location=(0.5, -0.5, 2.5))
+    names = ["Floor ü", "floor ü", "a/b", "a\\b"]
+    for k, name in enumerate(names):
+        S.plane(name, 1.0, mat=S.material(f"M{k}"), location=(1.2 * k, 0, 0)).photon_bake.resolution = 8
+    empty.photon_bake.output_dir = str(tmp_path / "Lightmaps für Café")
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    paths = [bpy.path.abspath(bpy.data.objects[n].photon_bake.image.filepath) for n in names]
+    assert len({p.lower() for p in paths}) == len(names) and all(os.path.isfile(p) for p in paths)
+    for name in names:
+        assert pixels_of(bpy.data.objects[name].photon_bake.image).mean() > 0, name
+
+
+def test_a_moved_project_rebakes_into_its_own_files(empty, tmp_path):
+    """The file an object's last bake wrote is remembered relative to the .blend (like the image's path): after
+    Clear, and in a copy of the project folder, the re-bake overwrites that file rather than numbering a new
+    one."""
+    import shutil
+
+    S.light("POINT", 10.0)
+    S.box("Box", mat=S.material("M"))
+    (tmp_path / "project").mkdir()
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "project" / "scene.blend"))
+    fake_bake(bpy.context)
+    assert bpy.ops.photon_bake.clear() == {'FINISHED'}
+    bpy.ops.wm.save_mainfile()
+    shutil.copytree(tmp_path / "project", tmp_path / "moved")
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "moved" / "scene.blend"))
+    fake_bake(bpy.context)
+    assert bpy.data.objects["Box"].photon_bake.image.filepath == "//lightmaps/Box_PhotonBake.exr"
+    assert os.listdir(tmp_path / "moved" / "lightmaps") == ["Box_PhotonBake.exr"]

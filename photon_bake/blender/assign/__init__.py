@@ -21,7 +21,8 @@ from ..extract.materials import MaterialReader
 from ..extract.meshes import topology_of
 from ..records import SOURCE_KEY, AssignError, Extracted, Target
 from .clear import clear_object, is_baked
-from .images import make_image, probe_output_dir, save_exr_exact, unique_file, use_file, write_error
+from .images import (folder_entries, make_image, probe_output_dir, save_exr_exact, unique_file, use_file,
+                     write_error)
 from .materials import shows_albedo_times_map, wire_materials
 from .meshes import backup_mesh, split_polygons, use_evaluated_copy
 from .uv import LoopUVs, loop_uvs, write_uv_layer
@@ -92,7 +93,7 @@ def _write_images(ctx: AssignContext, items: list[Item]):
     did not exist before). On a failure (a full or read-only disk) removes the images and temporary files and
     raises ``AssignError``: the scene and the folder are as before."""
     images, temps = [], []
-    used = set()
+    used, existing = set(), (folder_entries(ctx.output_dir) if ctx.output_dir is not None else set())
     try:
         for item in items:
             ob = item.ob
@@ -100,7 +101,8 @@ def _write_images(ctx: AssignContext, items: list[Item]):
             img[SOURCE_KEY] = ob.name
             path = None
             if ctx.output_dir is not None:
-                path = unique_file(ctx.output_dir, f"{ob.name}_PhotonBake", used)
+                path = unique_file(ctx.output_dir, f"{ob.name}_PhotonBake", used, existing,
+                                   own=ob.photon_bake.lightmap_file)
             images.append((img, path))
             if path is not None:
                 try:
@@ -189,6 +191,7 @@ def _assign_object(ctx: AssignContext, item: Item, img, path: str | None):
     pb.image = img
     if path is not None:
         use_file(img, path)
+        pb.lightmap_file = img.filepath  # kept by Clear, like the file: this object's next bake may overwrite it
     else:
         img.pack()
     if ctx.show_in_materials:

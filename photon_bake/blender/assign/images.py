@@ -1,5 +1,5 @@
 """Lightmap pixels → float images in the scene-linear space, saved as exact 32-bit OpenEXR files (one per
-object, never overwriting another's) or packed into an unsaved .blend.
+object, never overwriting another's nor any file the bake did not write) or packed into an unsaved .blend.
 """
 
 from __future__ import annotations
@@ -14,15 +14,29 @@ from .. import compat
 from ..records import AssignError
 
 
-def unique_file(folder: str, stem: str, used: set) -> str:
-    """A path ``folder/<stem>.exr`` not yet handed out in this bake (case-insensitively)."""
+def folder_entries(folder: str) -> set:
+    """The names in ``folder``, lower case (on case-insensitive disks ``a.exr`` and ``A.exr`` are one file)."""
+    try:
+        return {name.lower() for name in os.listdir(folder)}
+    except OSError:
+        return set()
+
+
+def unique_file(folder: str, stem: str, used: set, existing: set, own: str = "") -> str:
+    """A path ``folder/<stem>.exr`` that overwrites nothing the bake did not write: a name already handed out
+    in this bake, or of a file in ``existing`` (``folder_entries``) other than ``own`` (the file the bake wrote
+    for this object last time, ``//`` = next to the .blend), gets a number instead. Names compare
+    case-insensitively."""
     base = bpy.path.clean_name(stem) or "lightmap"
-    name, i = base, 1
-    while name.lower() in used:
+    own = bpy.path.abspath(own) if own else ""
+    same_folder = own and os.path.normcase(os.path.dirname(os.path.abspath(own))) == os.path.normcase(folder)
+    own_name = os.path.basename(own).lower() if same_folder else None
+    name, i = base + ".exr", 1
+    while name.lower() in used or (name.lower() in existing and name.lower() != own_name):
         i += 1
-        name = f"{base}_{i}"
+        name = f"{base}_{i}.exr"
     used.add(name.lower())
-    return os.path.join(folder, name + ".exr")
+    return os.path.join(folder, name)
 
 
 def save_exr_exact(img, path: str):

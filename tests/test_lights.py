@@ -73,7 +73,8 @@ def test_soft_sun_photons_cover_the_scene_from_every_direction_of_its_disc(rng):
     density is the chi-square test in test_sampling.py)."""
     cube_half = 0.5
     box = MeshObject("box", np.array([[x, y, z] for x in (-cube_half, cube_half) for y in (-cube_half, cube_half)
-                                      for z in (-cube_half, cube_half)]), [[0, 1, 2]], albedo=0.0, emission=0.0)
+                                      for z in (-cube_half, cube_half)]), [[0, 1, 2], [7, 6, 5]], albedo=0.0,
+                     emission=0.0)  # two opposite corners' triangles span the cube's bounds
     axis = np.array([0.3, -0.2, -0.9]) / np.linalg.norm([0.3, -0.2, -0.9])
     photons, sources = emitted(Scene([box], [SunLight(axis, 2.0, angle_rad=np.radians(10))]), rng)
     d = photons.direction.astype(np.float64)

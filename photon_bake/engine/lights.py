@@ -396,9 +396,10 @@ class LightSet:
 
 
 def scene_bounds(objects) -> tuple[np.ndarray, np.ndarray]:
-    """Centre (3,) and half extents (3,) of the objects' axis-aligned bounding box, in metres, slightly enlarged
-    (and at least 1 mm thick, so flat scenes still cast a shadow)."""
-    points = np.concatenate([o.positions for o in objects]).astype(np.float64)
+    """Centre (3,) and half extents (3,) of the axis-aligned bounding box of the objects' triangles, in metres,
+    slightly enlarged (and at least 1 mm thick, so flat scenes still cast a shadow). Vertices that no triangle
+    uses (loose ones, often far away in imported meshes) are left out: they would widen the surface offset."""
+    points = np.concatenate([o.positions[o.triangles].reshape(-1, 3) for o in objects]).astype(np.float64)
     lo, hi = points.min(axis=0), points.max(axis=0)
     half = 0.5 * (hi - lo)
     return 0.5 * (lo + hi), half * 1.01 + max(1e-3, 1e-4 * float(half.max()))

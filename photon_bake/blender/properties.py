@@ -115,7 +115,7 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     direct_samples: IntProperty(
         name="Direct Samples",
         description="Surface points per texel, each with one light sample and its shadow ray (Physical only)",
-        default=16, min=1, soft_max=256,
+        default=32, min=1, soft_max=256,
     )
     gather_samples: IntProperty(
         name="Gather Samples",

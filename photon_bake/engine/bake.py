@@ -170,9 +170,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
                                                          workers, job_dir, stage("final", "Final gather: points"),
                                                          bar.cancel)
                 gathered, final_weight, _ = _weighted_mean(tally)
-                # buried points' rays see only back faces and add 0: the open surface's mean is the mean / f_open
-                indirect = np.divide(gathered, open_fraction[:, None], out=np.zeros_like(gathered),
-                                     where=open_fraction[:, None] >= MIN_OPEN_FRACTION)
+                indirect = _over_open(gathered, open_fraction)
                 weight = np.minimum(weight, final_weight)
                 seconds["final"] = time.perf_counter() - start
 
@@ -217,13 +215,20 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
 
 
 def _weighted_mean(tally) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(texel values (texels + 1, 3), open weight (texels + 1,) m², open fraction (texels + 1,)) of a gathering
-    tally: the weighted mean over each texel's open points (0 where it has none), their total weight, and the
-    share of its points' weight that is open (1 where it has no points)."""
+    """(texel values (texels + 1, 3), weight (texels + 1,) m², open fraction (texels + 1,)) of a gathering tally
+    (``gather.CHANNELS``): the weighted mean over each texel's points that count (0 where it has none), their
+    total weight, and the share of its probed points' weight that is open (1 where none was probed)."""
     sums = tally.flux
-    weight, total = sums[:, 3], sums[:, 4]
+    weight, probed = sums[:, 3], sums[:, 5]
     mean = np.divide(sums[:, :3], weight[:, None], out=np.zeros((len(sums), 3)), where=weight[:, None] > 0)
-    return mean, weight, np.divide(weight, total, out=np.ones(len(sums)), where=total > 0)
+    return mean, weight, np.divide(sums[:, 4], probed, out=np.ones(len(sums)), where=probed > 0)
+
+
+def _over_open(mean: np.ndarray, open_fraction: np.ndarray) -> np.ndarray:
+    """A texel's mean over its open surface from the final gather's mean over all its points, whose buried ones
+    add 0."""
+    return np.divide(mean, open_fraction[:, None], out=np.zeros_like(mean),
+                     where=open_fraction[:, None] >= MIN_OPEN_FRACTION)
 
 
 class BakeJob:

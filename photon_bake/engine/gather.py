@@ -8,13 +8,14 @@
   L_o(y) = ρ(y)·E(y)/π. Escaping rays and back faces add nothing (the world is direct light, in E_d).
 
 The direct pass also finds the points buried in geometry (under a box standing on the floor, inside a wall that
-meets it): four rays along the surface, at a random angle, ``PROBE_TEXELS`` texels long; a point is buried when
-one of them hits a back face (Godot's unocclude rays and Unity's backface test do the same). Buried points are
-left out of the direct light, and the share of a texel's weight that is open is its open fraction; the final
-gather's buried points see only back faces (adding 0), so the bake divides its mean by that fraction. Both passes
-add ``weight · value`` of the open points, their weight, and the weight of all points per texel to a 5-channel
-``FluxTally``. ``PHOTON_BAKE_KEEP_BURIED=1`` in the environment keeps buried points (a switch for tests that show
-the rule's effect).
+meets it): each point casts four rays along the surface, at a random angle, ``PROBE_TEXELS`` texels long, and is
+buried when one of them hits a back face (Godot's unocclude rays and Unity's backface test do the same). Buried
+points are left out of the direct light, and the share of a texel's weight that is open is its open fraction f.
+The final gather's buried points start inside geometry and bring nothing, so the bake divides its mean (and the
+photons' indirect light) by f to get the mean over the open surface. Both passes add, per texel, ``weight ·
+value`` and the weight of the points that count, and the weights of the open and of all probed points, to a
+6-channel ``FluxTally``. ``PHOTON_BAKE_KEEP_BURIED=1`` in the environment treats every point as open (a switch
+for tests that show the rule's effect).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from .texel_samples import TexelSampler
 PASSES = ("direct", "final")
 _STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40}  # random streams apart from the photon batches'
 _FAR_M = 1e30  # "unblocked to infinity" for the occlusion query
-CHANNELS = 5  # weighted RGB of the open points, their weight, the weight of all points
+CHANNELS = 6  # weighted RGB, the points' weight, the weights of the open and of all probed points
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 
@@ -65,16 +66,16 @@ class TexelGatherer:
         n = len(points.weight)
         if n == 0:
             return 0
+        weighted = np.zeros((CHANNELS, n))
         if self.kind == "direct":
+            counted = points.weight * ~self._buried(points, rng)
             value = self._direct(points, rng)
-            open_ = ~self._buried(points, rng)
+            weighted[4], weighted[5] = counted, points.weight
         else:
+            counted = points.weight
             value = self._final(points, rng)
-            open_ = np.ones(n, bool)
-        weighted = np.empty((CHANNELS, n))
-        weighted[:3] = value * (points.weight * open_)
-        weighted[3] = points.weight * open_
-        weighted[4] = points.weight
+        weighted[:3] = value * counted
+        weighted[3] = counted
         tally.add_clustered(points.texel, weighted)
         rays, self.rays = self.rays, 0
         return rays
@@ -96,21 +97,22 @@ class TexelGatherer:
     def _buried(self, points, rng) -> np.ndarray:
         """(n,) whether each point lies inside geometry: one of four rays along its surface (at a random angle,
         ``PROBE_TEXELS`` texels of its map long) hits a back face."""
-        n = len(points.weight)
+        position, normal = points.position, points.normal
+        n = position.shape[1]
         if self.keep_buried:
             return np.zeros(n, bool)
-        e1, e2 = orthonormal_basis(points.normal)
+        e1, e2 = orthonormal_basis(normal)
         angle = uniform(rng, n) * np.float32(np.pi / 2)
         length = PROBE_TEXELS / np.sqrt(np.maximum(points.density, 1e-30))
         buried = np.zeros(n, bool)
         for quarter in range(4):
             phi = angle + quarter * (np.pi / 2)
             along = e1 * np.cos(phi) + e2 * np.sin(phi)
-            buried |= self._intersect(points.position, along, length)["back"]
+            buried |= self._intersect(position, along, length)["back"]
         return buried
 
     def _direct(self, points, rng) -> np.ndarray:
-        incident = self.lights.sample_incident(points.position, points.normal, rng)
+        incident = self.lights.sample_incident(points.position, points.normal, rng, points.u)
         cos = (incident.direction * points.normal).sum(axis=0)
         lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
         value = np.zeros((3, len(cos)))
@@ -128,8 +130,7 @@ class TexelGatherer:
 
     def _final(self, points, rng) -> np.ndarray:
         """ρ(y)·E(y) at the front-face hit y of one cosine ray per point, 0 for misses and back faces."""
-        u = uniform(rng, 2, len(points.weight))
-        direction = square_to_cosine_hemisphere(points.normal, u[0], u[1])
+        direction = square_to_cosine_hemisphere(points.normal, points.u[0], points.u[1])
         direction /= np.linalg.norm(direction, axis=0)
         hit = self._intersect(points.position, direction)
         value = np.zeros(direction.shape)

@@ -336,13 +336,15 @@ class EmissiveTriangles:
         direction += col[9:12]
         return EmittedPhotons(origin, direction, col[12:15])
 
-    def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray,
-                        rng: np.random.Generator | None = None) -> IncidentLight:
-        """A triangle picked with probability p ∝ A·mean(L) (``rng`` draws the pick), a point uniform on it:
-        value L·cos θ_light / r² · A/p, zero behind its front face."""
-        n = points.shape[1]
-        tri = self.choice.sample(rng, n)
-        b1, b2 = square_to_uniform_triangle(u[0], u[1])
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> IncidentLight:
+        """A triangle picked with probability p ∝ A·mean(L) by inverting the cumulative distribution with u[0]
+        (rescaled within the pick, so the samples stay as spread as ``u``), a point uniform on it: value
+        L·cos θ_light / r² · A/p, zero behind its front face."""
+        cdf = np.cumsum(self.choice.pmf)
+        tri = np.minimum(np.searchsorted(cdf, u[0], side="right"), len(cdf) - 1)
+        below = np.where(tri > 0, cdf[tri - 1], 0.0)
+        u0 = np.clip((u[0] - below) / self.choice.pmf[tri], 0.0, 1.0)
+        b1, b2 = square_to_uniform_triangle(u0, u[1])
         c = self.corners[tri]
         target = (c[:, 0] + b1[:, None] * (c[:, 1] - c[:, 0]) + b2[:, None] * (c[:, 2] - c[:, 0])).T
         direction, distance, d2 = _towards(points, target)
@@ -374,13 +376,15 @@ class LightSet:
         return EmittedPhotons(np.concatenate([p.origin for p in parts], axis=1),
                               np.concatenate([p.direction for p in parts], axis=1), power)
 
-    def sample_incident(self, points: np.ndarray, normals: np.ndarray, rng: np.random.Generator) -> IncidentLight:
-        """One light sample per point (``points``, ``normals`` (3, n) float64): a source picked with its
-        probability, its ``sample_incident``, the value divided by that probability."""
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, rng: np.random.Generator,
+                        u: np.ndarray | None = None) -> IncidentLight:
+        """One light sample per point (``points``, ``normals`` (3, n)): a source picked with its probability,
+        its ``sample_incident`` with the point's sample ``u`` (2, n) in [0, 1)² (drawn from ``rng`` when None),
+        the value divided by that probability."""
         n = points.shape[1]
         which = (np.zeros(n, np.intp) if len(self.sources) == 1
                  else np.searchsorted(np.cumsum(self.pmf)[:-1], rng.random(n), side="right"))
-        u = rng.random((2, n))
+        u = rng.random((2, n)) if u is None else u
         direction = np.empty((3, n), np.float32)
         distance = np.empty(n, np.float32)
         value = np.empty((3, n), np.float32)
@@ -388,8 +392,7 @@ class LightSet:
             at = np.flatnonzero(which == k)
             if len(at) == 0:
                 continue
-            extra = {"rng": rng} if isinstance(source, EmissiveTriangles) else {}
-            part = source.sample_incident(points[:, at], normals[:, at], u[:, at], **extra)
+            part = source.sample_incident(points[:, at], normals[:, at], u[:, at])
             direction[:, at], distance[at] = part.direction, part.distance
             value[:, at] = part.value / np.float32(self.pmf[k])
         return IncidentLight(direction, distance, value)

@@ -53,7 +53,7 @@ class BakeSettings:
     padding: int = 2
     batch_photons: int = 262144
     gather: str = "FULL"
-    direct_samples: int = 16
+    direct_samples: int = 32
     gather_samples: int = 128
 
     @property

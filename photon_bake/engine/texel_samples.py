@@ -1,9 +1,11 @@
 """Surface sample points of the lightmaps' texels, for the gathering passes.
 
 Every triangle with a map gets points in proportion to its area (``counts``: about ``per_texel`` points per
-covered texel, at least one per triangle), spread over it by a randomly shifted R2 low-discrepancy sequence
-(Roberts 2018) warped onto the triangle, so the points of a texel cover the real surface inside it — the pieces of
-the triangles it holds — evenly. Each point carries the weight area / count (m²): a texel's value is the
+covered texel, at least one per triangle), spread over it by a randomly shifted R2 sequence (Roberts 2018)
+warped onto the triangle, so the points of a texel cover the real surface inside it — the pieces of the
+triangles it holds — evenly. Each point also carries its pass's sample ``u`` (a gather direction, a point on a
+light): the points of one texel in a chunk, in order, take consecutive terms of a second R2 sequence shifted by a
+hash of (seed, texel, chunk), so one texel's samples are spread over their square, not independent draws. Each point carries the weight area / count (m²): a texel's value is the
 weighted mean of its points, the average over its surface. The points, numbered triangle by triangle, are cut
 into chunks of ``POINTS_PER_CHUNK``; a triangle's sequence shift comes from a hash of (seed, triangle), and chunk
 k's other random numbers from stream (seed, stream base + k), so the maps do not depend on the number of
@@ -30,14 +32,16 @@ _R2 = np.array([1.0 / _PLASTIC, 1.0 / _PLASTIC**2])
 @dataclass(frozen=True)
 class TexelPoints:
     """Sample points of one chunk: ``position`` (3, n) float32 m, lifted the plan's surface offset off the front
-    face along ``normal`` (3, n) float32, the flat ``texel`` (n,) they belong to, their ``weight`` (n,) m², and
-    the texel ``density`` (n,) per m² of their map (one over a texel's world area)."""
+    face along ``normal`` (3, n) float32, the flat ``texel`` (n,) they belong to, their ``weight`` (n,) m², the
+    texel ``density`` (n,) per m² of their map (one over a texel's world area), and ``u`` (2, n) float32 in
+    [0, 1)² the point's own sample for its pass."""
 
     position: np.ndarray
     normal: np.ndarray
     texel: np.ndarray
     weight: np.ndarray
     density: np.ndarray
+    u: np.ndarray
 
 
 def triangle_counts(plan: TracePlan, per_texel: int) -> np.ndarray:
@@ -76,7 +80,7 @@ class TexelSampler:
             [c[:, 0] + normal * plan.surface_offset_m, c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], normal],
             axis=1).T.astype(np.float32))
         self.weight = np.divide(_areas(plan), self.counts, out=np.zeros(len(c)), where=self.counts > 0)
-        self.shift = _hashed_uniforms(plan.rules.seed, np.arange(len(c)))
+        self.shift = _hashed_uniforms(plan.rules.seed, np.arange(len(c)), 2)
         self.table_rows = np.ascontiguousarray(plan.table.T)  # (COLUMNS, T + 1), for the texel mapping
         self.uncovered = ~plan.covered
 
@@ -102,16 +106,28 @@ class TexelSampler:
         col = np.take(self.table_rows, rows, axis=1)
         texel = hit_texels(col, b1, b2, rows, self.uncovered, self.plan.fallback_texel)
         return TexelPoints(position, np.ascontiguousarray(per[9:12]), texel, self.weight[tri],
-                           self.plan.sample_density[rows])
+                           self.plan.sample_density[rows], self._texel_samples(texel, chunk))
+
+    def _texel_samples(self, texel: np.ndarray, chunk: int) -> np.ndarray:
+        """(2, n) float32 in [0, 1)²: for the points of each texel, in order, consecutive R2 terms shifted by a
+        hash of (seed, texel, chunk)."""
+        order = np.argsort(texel, kind="stable")
+        ordered = texel[order]
+        starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
+        rank = np.arange(len(texel)) - np.repeat(starts, np.diff(np.r_[starts, len(texel)]))
+        key = ordered.astype(np.int64) * 1_000_003 + chunk
+        u = np.empty((2, len(texel)))
+        u[:, order] = (rank[None, :] * _R2[:, None] + _hashed_uniforms(self.plan.rules.seed, key, 2)) % 1.0
+        return np.minimum(u.astype(np.float32), np.float32(1 - 2**-24))
 
 
-def _hashed_uniforms(seed: int, index: np.ndarray) -> np.ndarray:
-    """Two uniform numbers in [0, 1) per ``index`` (2, n), a fixed function of (seed, index): SplitMix64's
-    finaliser of two counters."""
-    out = np.empty((2, len(index)))
+def _hashed_uniforms(seed: int, index: np.ndarray, count: int) -> np.ndarray:
+    """``count`` uniform numbers in [0, 1) per ``index`` (count, n), a fixed function of (seed, index):
+    SplitMix64's finaliser of ``count`` counters."""
+    out = np.empty((count, len(index)))
     with np.errstate(over="ignore"):
-        for row in range(2):
-            z = (np.asarray(index, np.uint64) * np.uint64(2) + np.uint64(row)
+        for row in range(count):
+            z = (np.asarray(index, np.uint64) * np.uint64(count) + np.uint64(row)
                  + np.uint64((seed * 0x9E3779B97F4A7C15) % 2**64))
             z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
             z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)

@@ -1,4 +1,5 @@
-"""Tracing in parallel OS processes: start workers, stream their progress, cancel, and merge their tallies.
+"""The passes in parallel OS processes: start workers, feed them work, stream their progress, cancel, and merge
+their tallies.
 
 Cores are used through processes, each with its own Embree scene: embreex's ``run`` releases the GIL, but the numpy
 work between its calls is many short GIL-holding operations, so two tracer threads in one process gave only ×1.15

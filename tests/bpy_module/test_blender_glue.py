@@ -663,7 +663,8 @@ def test_cli_gather_flags_reach_bake_settings(empty, tmp_path, monkeypatch, caps
     assert cli.main([str(blend), "--gather", "NONE", "--gather-samples", "9", "--method", "paper"]) == 0
     assert (baked[-1].gather, baked[-1].gather_samples, baked[-1].method) == ("NONE", 9, "PAPER")
     assert cli.main([str(blend)]) == 0  # nothing given: the file's own settings
-    assert (baked[-1].gather, baked[-1].direct_samples, baked[-1].gather_samples) == ("FULL", 16, 40)
+    default = BakeSettings().direct_samples
+    assert (baked[-1].gather, baked[-1].direct_samples, baked[-1].gather_samples) == ("FULL", default, 40)
 
 
 def test_ui_features_detected(empty):

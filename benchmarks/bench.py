@@ -14,6 +14,9 @@ memory. Then the quality figures, each printed beside its target:
 * the classroom at the default settings: per-texel relative noise between two seeds, and the bake time;
 * the classroom at 10 texels/m against Cycles in the same UVs (``cycles_classroom.py``, run in a subprocess: it
   needs the ``bpy`` module).
+* the unwrap of the big single meshes (the Stanford bunny and dragon scans, read from ``--scenes``): seconds of
+  unwrap + exact texel areas, texel stretch and wasted map area (``layout_quality``), and with ``--unwrap-before``
+  the same with the whole mesh charted at xatlas's default options, as before the split into parts.
 
 The last line is JSON: ``tracer_efficiency``, ``worker_scaling``, ``peak_rss_mb``, ``texels`` (of the large
 scene) and every figure per part. Usage: ``make bench`` (or ``python benchmarks/bench.py [--photons N] [--scenes
@@ -45,9 +48,11 @@ from photon_bake.engine.gather import CHANNELS, PASSES, TexelGatherer  # noqa: E
 from photon_bake.engine.object_map import ObjectMap, per_triangle_map  # noqa: E402
 from photon_bake.engine.plan import TracePlan, TraceRules  # noqa: E402
 from photon_bake.engine.rasterize import rasterize  # noqa: E402
-from photon_bake.engine.settings import BakeSettings  # noqa: E402
+from photon_bake.engine.scene import MeshObject  # noqa: E402
+from photon_bake.engine.settings import BakeSettings, UnwrapSettings  # noqa: E402
 from photon_bake.engine.tally import FluxTally  # noqa: E402
 from photon_bake.engine.transport import PhotonTracer  # noqa: E402
+from photon_bake.engine import unwrap as unwrap_module  # noqa: E402
 from photon_bake.engine.unwrap import unwrap  # noqa: E402
 from photon_bake.engine.workers import default_worker_count, job_folder_parent, trace_in_workers  # noqa: E402
 
@@ -460,7 +465,87 @@ def classroom_scene(scenes: str):
                    world_radiance=np.array([0.3, 0.35, 0.45]))
 
 
-PARTS = ("cornell", "classroom", "classroom-noise", "cycles", "cornell-quality")
+UNWRAP_MESHES = (("Stanford bunny", "stanford-bunny/bunny.ply"), ("Stanford dragon", "stanford-dragon/dragon_vrip.ply"))
+UNWRAP_SETTINGS = UnwrapSettings(texels_per_unit=4000, max_resolution=1024)
+"""4 texels per cm: both 20 cm scans fill about a 1024² map (the dragon is fitted down to it)."""
+
+
+def read_ply(path: pathlib.Path) -> MeshObject:
+    """A binary little-endian PLY of float x, y, z vertices and triangle faces (uchar count, int indices), as the
+    shared scans are stored, in its file coordinates."""
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    counts = dict(line.split()[1:3] for line in data[:end].decode("ascii").splitlines()
+                  if line.startswith("element "))
+    vertices, faces = int(counts["vertex"]), int(counts["face"])
+    positions = np.frombuffer(data, "<f4", vertices * 3, end).reshape(-1, 3)
+    rows = np.frombuffer(data, np.dtype([("n", "u1"), ("index", "<i4", 3)]), faces, end + positions.nbytes)
+    if not (rows["n"] == 3).all():
+        raise ValueError(f"{path}: only triangle faces are read")
+    return MeshObject(path.stem, positions.astype(np.float64), rows["index"].astype(np.int64), albedo=0.5,
+                      emission=0.0)
+
+
+def layout_quality(mesh: MeshObject, atlas, grid) -> dict:
+    """Texel stretch and wasted map area of one unwrap: ``stretch_rms``, the area-weighted RMS of
+    ln(texels per m² of a triangle / the object's mean), 0 for a layout of even density; ``stretch_p99``, the
+    99th percentile of |ln| (area-weighted); ``wasted``, 1 − covered texels / all texels; ``area_error``, the
+    relative error of the texel areas' sum against the mesh area (the invariant: ~1e-12)."""
+    uv = atlas.uv.astype(np.float64) * (atlas.width, atlas.height)
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    texels = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    world = mesh.triangle_areas()
+    keep = (world > 0) & (texels > 0)
+    log_stretch = np.abs(np.log(texels[keep] / world[keep] * world[keep].sum() / texels[keep].sum()))
+    weight = world[keep] / world[keep].sum()
+    order = np.argsort(log_stretch)
+    p99 = log_stretch[order][np.searchsorted(np.cumsum(weight[order]), 0.99)]
+    return {"stretch_rms": float(np.sqrt((weight * log_stretch**2).sum())), "stretch_p99": float(p99),
+            "wasted": float(1.0 - grid.covered.mean()), "area_error": float(grid.area_m2.sum() / world.sum() - 1.0),
+            "width": atlas.width, "height": atlas.height}
+
+
+def timed_unwrap(mesh: MeshObject, settings: UnwrapSettings, before: bool) -> dict:
+    """Unwrap and exact texel areas of ``mesh``, timed, with their ``layout_quality``. ``before``: as before the
+    split (xatlas's default chart options on the whole mesh as one part)."""
+    saved = unwrap_module.PART_FACES, unwrap_module.MAX_CHART_TRIANGLES
+    if before:
+        unwrap_module.PART_FACES, unwrap_module.MAX_CHART_TRIANGLES = sys.maxsize, 0.0
+    try:
+        start, cpu = time.perf_counter(), time.process_time()
+        atlas = unwrap(mesh, settings)
+        grid = rasterize(mesh, atlas)
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+    finally:
+        unwrap_module.PART_FACES, unwrap_module.MAX_CHART_TRIANGLES = saved
+    return {"seconds": seconds, "cpu_seconds": cpu, **layout_quality(mesh, atlas, grid)}
+
+
+def unwrap_speed(scenes: str, before: bool) -> dict | None:
+    """Unwrap (xatlas + exact texel areas) of the two big single meshes: seconds (wall and CPU, all threads),
+    texel stretch and wasted map area, now and (``before``) with xatlas's defaults on the whole mesh."""
+    print(f"\n== Unwrap of big single meshes ({UNWRAP_SETTINGS.texels_per_unit:g} texels/m, at most "
+          f"{UNWRAP_SETTINGS.max_resolution}², padding {UNWRAP_SETTINGS.padding}; load average "
+          f"{os.getloadavg()[0]:.2f})")
+    figures = {}
+    for name, relative in UNWRAP_MESHES:
+        path = pathlib.Path(scenes) / relative
+        if not path.exists():
+            print(f"error: {path} not found (pass --scenes DIR)", file=sys.stderr)
+            return None
+        mesh = read_ply(path)
+        figures[path.stem] = {"triangles": len(mesh.triangles)}
+        for label in ("before", "after") if before else ("after",):
+            run = timed_unwrap(mesh, UNWRAP_SETTINGS, label == "before")
+            figures[path.stem][label] = run
+            print(f"  {name:<16} {len(mesh.triangles):>8,} triangles {label:<6} {run['seconds']:6.1f} s "
+                  f"(CPU {run['cpu_seconds']:5.1f} s)  stretch RMS {run['stretch_rms']:.3f} "
+                  f"(p99 {run['stretch_p99']:.2f})  wasted {run['wasted'] * 100:4.1f} % of "
+                  f"{run['width']} × {run['height']}  area error {run['area_error']:.1e}", flush=True)
+    return figures
+
+
+PARTS = ("cornell", "classroom", "classroom-noise", "cycles", "cornell-quality", "unwrap")
 
 
 def main(argv=None) -> int:
@@ -470,6 +555,9 @@ def main(argv=None) -> int:
                         help="photons for each 1-worker and all-workers run (default 16 M)")
     parser.add_argument("--scenes", default=str(REPO.parent / "shared" / "scenes"),
                         help="folder of the shared test scenes")
+    parser.add_argument("--unwrap-before", action="store_true",
+                        help="in the unwrap part, also unwrap the scans as before the split into parts (whole "
+                             "mesh, xatlas's default chart options; the dragon then takes many minutes)")
     parser.add_argument("--parts", default=",".join(PARTS),
                         help=f"comma-separated parts to run (default all: {','.join(PARTS)})")
     args = parser.parse_args(argv)
@@ -500,6 +588,9 @@ def main(argv=None) -> int:
         status = status or int(figures["cycles_classroom"] is None)
     if "cornell-quality" in parts:  # at the engine's default photons and samples, in the benchmark's layout
         figures["cornell_quality"] = cornell_quality(BakeSettings(texels_per_unit=200, max_resolution=256))
+    if "unwrap" in parts:
+        figures["unwrap"] = unwrap_speed(args.scenes, before=args.unwrap_before)
+        status = status or int(figures["unwrap"] is None)
     print("load average at the end: " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
     big = figures.get("japanese_classroom", {})
     print(json.dumps({"tracer_efficiency": big.get("tracer_efficiency"), "worker_scaling": big.get("worker_scaling"),

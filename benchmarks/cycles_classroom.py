@@ -11,9 +11,10 @@ Figures on interior texels (covered texels whose 8 neighbours are covered; Cycle
 photon_bake the average over its surface, so chart borders differ by convention), per object and in total:
 the relative noise of one bake (RMS of the two seeds' difference / √2, over texels and RGB, divided by the
 mean), noise-per-time 1 / (noise² · seconds), and the ratio of the means (photon_bake / Cycles, per texel, RGB
-summed). The summary noise is the median over objects with at least ``MIN_TEXELS`` interior texels. The last
-line printed is JSON. Usage: ``.venv/bin/python benchmarks/cycles_classroom.py [--scenes DIR]`` (``make
-bench`` runs it).
+summed). Texels that Cycles bakes (about) 0 in both seeds where photon_bake does not are left out: its DIFFUSE
+bake without COLOR is 0 where the diffuse colour is (black and metallic materials). The summary noise is the
+median over objects with at least ``MIN_TEXELS`` of those texels. The last line printed is JSON. Usage:
+``.venv/bin/python benchmarks/cycles_classroom.py [--scenes DIR]`` (``make bench`` runs it).
 """
 
 from __future__ import annotations
@@ -33,9 +34,9 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 SKY = (0.3, 0.35, 0.45)
-MIN_TEXELS = 1000
-"""Objects with fewer interior texels are listed but left out of the median noise and the per-object means
-check: with Cycles' per-texel noise of about 60 % at 16 samples, their means are uncertain by more than 3 %."""
+MIN_TEXELS = 200
+"""Objects with fewer compared texels are listed but left out of the median noise and the per-object means check:
+with both bakes' per-texel noise of 20–40 %, a mean of 200 texels and two seeds is uncertain by 1–2 %."""
 CYCLES = {"device": 'CPU', "use_denoising": False, "use_adaptive_sampling": False, "light_sampling_threshold": 0.0,
           "max_bounces": 64, "diffuse_bounces": 64, "glossy_bounces": 0, "transmission_bounces": 0,
           "volume_bounces": 0, "transparent_max_bounces": 0, "sample_clamp_direct": 0.0,
@@ -157,6 +158,10 @@ def report(photon: list, cycles: list, texels_per_unit: float, samples: int) -> 
     rows, pooled = [], {k: [] for k in ("p1", "p2", "c1", "c2")}
     for name, (p1, covered) in photon[0][0].items():
         mask = interior(covered & photon[1][0][name][1])
+        # Cycles' DIFFUSE bake without COLOR divides by the diffuse colour and gives 0 where it is 0 (black or
+        # metallic materials); photon_bake gives E/π there. Such texels are left out.
+        cycles_max = np.maximum(cycles[0][0][name].sum(axis=2), cycles[1][0][name].sum(axis=2))
+        mask &= ~(cycles_max < 1e-6 * (p1 + photon[1][0][name][0]).sum(axis=2))
         values = {"p1": p1[mask], "p2": photon[1][0][name][0][mask], "c1": cycles[0][0][name][mask],
                   "c2": cycles[1][0][name][mask]}
         n = int(mask.sum())
@@ -186,7 +191,8 @@ def report(photon: list, cycles: list, texels_per_unit: float, samples: int) -> 
         print(f"  {r['object'][:28]:<28} {r['interior']:>9,} {r['photon_noise'] * 100:7.1f}% "
               f"{r['cycles_noise'] * 100:7.1f}% {r['means_ratio']:7.3f}{mark}")
     texels = sum(r["interior"] for r in rows)
-    print(f"  interior   {texels:,} texels in {len(rows)} objects ({len(big)} with ≥ {MIN_TEXELS:,}); "
+    print(f"  interior   {texels:,} texels in {len(rows)} objects ({len(big)} with ≥ {MIN_TEXELS:,}; those Cycles "
+          "bakes 0 left out); "
           f"{texels_per_unit:g} texels/m")
     print(f"  noise      photon_bake {p_noise * 100:.1f} % in {p_s:.1f} s, Cycles {c_noise * 100:.1f} % in "
           f"{c_s:.1f} s (median over objects); all interior texels pooled: photon_bake "

@@ -443,7 +443,8 @@ def cycles_comparison(scenes: str) -> dict | None:
     for line in process.stdout:
         if line.startswith("{"):
             last = line
-        elif not line.startswith(("Info: Baking map saved", "Info: Baking map written")):  # one per image
+        elif not line.startswith(("Info: Baking map saved", "Info: Baking map written")) and "| INFO:" not in line:
+            # (Cycles says one per image, the glTF importer one per node)
             print(line, end="", flush=True)
     if process.wait() != 0 or last is None:
         print(f"error: {script.name} failed (exit code {process.returncode})", file=sys.stderr)

@@ -46,8 +46,8 @@ charts side by side on its task threads."""
 
 MAX_CHART_TRIANGLES = 1000.0
 """In a mesh charted in parts, no chart grows beyond this many median triangles of area: xatlas re-fits a whole
-chart for every face it adds, so its charting time grows with the chart size (a 69 k-triangle scan took 65 s of
-CPU in 56 charts, 6.5 s in 150 charts of at most 1000)."""
+chart for every face it adds, so its charting time grows with the chart size (the 69 k-triangle bunny scan took
+54 s of CPU to unwrap as one mesh in 56 charts, 11.5 s in 4 parts and 150 charts of at most 1000)."""
 
 _FILLED_ENOUGH = 0.95
 _AIM = 0.975                                                 # the longest side a re-pack aims at, of the target

@@ -1,0 +1,163 @@
+"""The three real scenes of ``../shared/scenes`` bake end to end through the add-on, as a user would bake them:
+a fresh empty scene, Blender's glTF importer, an output folder, ``bpy.ops.photon_bake.bake()`` and no hand repair.
+
+Checked per scene: the bake finishes; every mesh object that renders has a lightmap wired into its materials (an
+EXR on disk, the lightmap UV map, object-linked material copies that show the image) or is named in a warning;
+every map is finite and non-negative; and no object's map is all black unless a warning names it.
+
+The scenes are read where they lie, from ``$PHOTON_BAKE_SCENES`` or else ``<repo>/../shared/scenes``; they are
+never copied into the repository. A missing folder or file is a skip that names the path.
+
+Settings: the classroom bakes with the defaults (the scene issue 10 measured). The staircase and Sponza bake
+with the defaults but for a lower ``texels_per_unit`` (8 and 6 instead of 20): at the defaults the three bakes
+took 188, 111 and 428 CPU seconds (486 s, 230 s and 1642 s on 2 cores at load 7-16), over 6 minutes on 2 idle
+cores, and CI runs the suite three times on 2 cores within 25-30 minutes each. The bake's time follows the texel
+count (direct and final-gather rays per texel); the photon count stays at its default. Each test prints its
+wall and CPU seconds, the pass times and what it baked (``pytest -s``).
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import time
+from pathlib import Path
+
+import bpy
+import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.blender, pytest.mark.slow]
+
+REPO = Path(__file__).resolve().parents[2]
+WARNING_PREFIX = "Photon Bake: warning: "
+
+SCENES = {
+    # name: (file under the scenes folder, settings that differ from the defaults)
+    "classroom": ("japanese-classroom/japanese_classroom.glb", {}),
+    "staircase": ("wooden-staircase/wooden_staircase.glb", {"texels_per_unit": 8.0}),
+    "sponza": ("sponza-dabrovic/sponza_dabrovic.glb", {"texels_per_unit": 6.0}),
+}
+
+BLACK_OBJECTS_TOLERATED = 0.10
+"""Known bug (issue 10): a face whose rendered side is its back face (flipped normals, which Cycles and the
+scenes' two-sided Mitsuba materials hide) gets no light, so some objects bake black without a warning. Up to this
+fraction of the baked objects that happens to is an expected failure (xfail, named in the reason); more fails."""
+
+
+def scenes_dir() -> Path:
+    return Path(os.environ.get("PHOTON_BAKE_SCENES") or REPO.parent / "shared" / "scenes")
+
+
+def rendered_meshes(scene) -> list:
+    """The mesh objects a render shows: in the view layer and not disabled in renders."""
+    view_layer = bpy.context.view_layer
+    return [ob for ob in scene.objects
+            if ob.type == 'MESH' and not ob.hide_render and view_layer.objects.get(ob.name) is not None]
+
+
+def wiring_problem(ob, uv_name: str, out_dir: Path) -> str | None:
+    """Why ``ob``'s lightmap is not wired as a bake leaves it, or None."""
+    img = ob.photon_bake.image
+    if not img.is_float or img.source != 'FILE' or not img.filepath.endswith(".exr"):
+        return f"image {img.name!r} is not a float EXR file ({img.source}, {img.filepath!r})"
+    path = Path(bpy.path.abspath(img.filepath))
+    if not path.is_file() or out_dir.resolve() not in path.resolve().parents:
+        return f"its EXR {path} is not in the output folder {out_dir}"
+    if uv_name not in ob.data.uv_layers:
+        return f"its mesh has no UV map {uv_name!r}"
+    if not ob.material_slots:
+        return "it has no material slot"
+    for slot in ob.material_slots:
+        mat = slot.material
+        if slot.link != 'OBJECT' or mat is None or mat.node_tree is None:
+            return f"slot {slot.name!r} is not an object-linked material copy"
+        nodes = mat.node_tree.nodes
+        if not any(n.type == 'TEX_IMAGE' and n.image == img for n in nodes):
+            return f"material {mat.name!r} does not show its lightmap"
+        if not any(n.type == 'UVMAP' and n.uv_map == uv_name for n in nodes):
+            return f"material {mat.name!r} does not read the lightmap through UV map {uv_name!r}"
+    return None
+
+
+def rgb_pixels(img) -> np.ndarray:
+    w, h = img.size
+    px = np.empty(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    return px.reshape(-1, 4)[:, :3]
+
+
+def cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished children (the bake's workers)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def named_in(name: str, warnings: list[str]) -> bool:
+    return any(f"'{name}'" in w for w in warnings)
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_real_scene_bakes_with_the_defaults(addon, tmp_path, capsys, name):
+    rel, overrides = SCENES[name]
+    folder = scenes_dir()
+    if not folder.is_dir():
+        pytest.skip(f"the scenes folder {folder} is missing (set PHOTON_BAKE_SCENES to where the scenes are)")
+    path = folder / rel
+    if not path.is_file():
+        pytest.skip(f"the scene file {path} is missing")
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    try:
+        assert bpy.ops.import_scene.gltf(filepath=str(path)) == {'FINISHED'}
+        scene = bpy.context.scene
+        s = scene.photon_bake
+        out_dir = tmp_path / "lightmaps"
+        s.output_dir = str(out_dir) + os.sep
+        for key, value in overrides.items():
+            setattr(s, key, value)
+        meshes = rendered_meshes(scene)
+        assert meshes, f"{path} imported no mesh objects"
+        capsys.readouterr()
+
+        started, cpu_started = time.perf_counter(), cpu_seconds()
+        result = bpy.ops.photon_bake.bake()  # raises RuntimeError with the message when the bake fails
+        seconds, cpu = time.perf_counter() - started, cpu_seconds() - cpu_started
+        out = capsys.readouterr().out
+        warnings = [line[len(WARNING_PREFIX):] for line in out.splitlines() if line.startswith(WARNING_PREFIX)]
+        assert result == {'FINISHED'}, out[-2000:]
+
+        baked = [ob for ob in meshes if ob.photon_bake.image is not None]
+        skipped = [ob.name for ob in meshes if ob.photon_bake.image is None]
+        silent = [n for n in skipped if not named_in(n, warnings)]
+        assert not silent, f"{len(silent)} rendered mesh objects got no lightmap and no warning: {silent[:20]}"
+        assert s.stat_objects == len(baked)
+
+        unwired = {ob.name: why for ob in baked if (why := wiring_problem(ob, s.uv_layer, out_dir)) is not None}
+        assert not unwired, f"{len(unwired)} lightmaps are not wired: {dict(list(unwired.items())[:10])}"
+
+        means, bad = {}, []
+        for ob in baked:
+            rgb = rgb_pixels(ob.photon_bake.image)
+            if not np.isfinite(rgb).all() or (rgb < 0).any():
+                bad.append(ob.name)
+            means[ob.name] = float(rgb.mean())
+        assert not bad, f"maps with non-finite or negative texels: {bad[:20]}"
+        lit = [n for n, m in means.items() if m > 0]
+        black = sorted(n for n, m in means.items() if m == 0 and not named_in(n, warnings))
+        passes = ", ".join(f"{p} {getattr(s, 'stat_seconds_' + p):.0f}"
+                           for p in ("unwrap", "direct", "photons", "final", "assign"))
+        print(f"\n{name}: bake {seconds:.1f} s, {cpu:.0f} CPU s (load {os.getloadavg()[0]:.1f} on "
+              f"{os.cpu_count()} CPUs; passes {passes} s), "
+              f"{len(meshes)} rendered meshes: {len(baked)} baked ({len(lit)} lit), {len(skipped)} warned "
+              f"without a map; {len(warnings)} warnings; {int(s.stat_texels):,} texels; "
+              f"settings {overrides or 'defaults'}")
+        assert len(lit) > len(baked) / 2, f"most maps are black: only {len(lit)} of {len(baked)} have light"
+        if black:
+            message = (f"{len(black)} of {len(baked)} objects baked black without a warning (faces whose rendered "
+                       f"side is the back face, issue 10): {black[:12]}")
+            if len(black) > BLACK_OBJECTS_TOLERATED * len(baked):
+                pytest.fail(message)
+            pytest.xfail(message)
+    finally:
+        bpy.ops.wm.read_homefile(use_empty=True)

@@ -19,6 +19,7 @@ from .errors import BakeCancelled
 from .estimators import estimator
 from .memory import check_memory
 from .object_map import ObjectMap, per_triangle_map
+from .photon_density import smoothed_irradiance
 from .plan import TracePlan, TraceRules
 from .scene import Scene
 from .settings import BakeSettings
@@ -162,11 +163,13 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         # -- final gather: one bounce over the known irradiance, from points on every texel (workers) -----------
         if settings.gathers_direct:
             open_area = area * open_fraction  # photons land on the open part of a texel only
-            indirect = np.divide(photons.flux, (photons.photons * open_area)[:, None],
-                                 out=np.zeros_like(photons.flux), where=open_area[:, None] > 0)
+            flux = photons.flux[:, :3]
+            indirect = np.divide(flux, (photons.photons * open_area)[:, None], out=np.zeros_like(flux),
+                                 where=open_area[:, None] > 0)
             if settings.gathers_final:
                 start = time.perf_counter()
-                tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples, direct + indirect,
+                lookup = direct + _photon_density(maps, photons, open_area, indirect)
+                tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples, lookup,
                                                          workers, job_dir, stage("final", "Final gather: points"),
                                                          bar.cancel)
                 gathered, final_weight, _ = _weighted_mean(tally)
@@ -190,8 +193,8 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         valid = [maps[i].grid.covered & usable[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
         opened = [open_fraction[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
     else:
-        values = method.lightmaps([photons.flux[slices[i]] for i in baked], [maps[i].grid.area_m2 for i in baked],
-                                  photons.photons)
+        values = method.lightmaps([photons.flux[slices[i], :3] for i in baked],
+                                  [maps[i].grid.area_m2 for i in baked], photons.photons)
         valid = [maps[i].grid.covered for i in baked]
         opened = [np.ones(maps[i].grid.covered.shape) for i in baked]
     seconds["normalize"] = time.perf_counter() - start
@@ -214,6 +217,33 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     return BakeResult(lightmaps, stats)
 
 
+def _photon_density(maps: dict[int, ObjectMap], photons, open_area: np.ndarray,
+                    histogram: np.ndarray) -> np.ndarray:
+    """(texels + 1, 3) W/m² the photons' indirect irradiance as the final gather reads it: over a window of
+    texels per lightmap (``photon_density``), per triangle (the ``histogram`` itself) for one-texel-per-triangle
+    maps, whose texels are whole triangles already."""
+    out = histogram.copy()
+    first = 0
+    for i in sorted(maps):
+        grid = maps[i].grid
+        size = grid.width * grid.height
+        if not maps[i].per_triangle:
+            part = slice(first, first + size)
+            shape = (grid.height, grid.width)
+            out[part] = smoothed_irradiance(photons.flux[part, :3].reshape(*shape, 3),
+                                            photons.flux[part, 3].reshape(shape), open_area[part].reshape(shape),
+                                            photons.photons).reshape(size, 3)
+        first += size
+    return out
+
+
+def _over_open(mean: np.ndarray, open_fraction: np.ndarray) -> np.ndarray:
+    """A texel's mean over its open surface from the final gather's mean over all its points, whose buried ones
+    add 0."""
+    return np.divide(mean, open_fraction[:, None], out=np.zeros_like(mean),
+                     where=open_fraction[:, None] >= MIN_OPEN_FRACTION)
+
+
 def _weighted_mean(tally) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(texel values (texels + 1, 3), weight (texels + 1,) m², open fraction (texels + 1,)) of a gathering tally
     (``gather.CHANNELS``): the weighted mean over each texel's points that count (0 where it has none), their
@@ -222,13 +252,6 @@ def _weighted_mean(tally) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     weight, probed = sums[:, 3], sums[:, 5]
     mean = np.divide(sums[:, :3], weight[:, None], out=np.zeros((len(sums), 3)), where=weight[:, None] > 0)
     return mean, weight, np.divide(sums[:, 4], probed, out=np.ones(len(sums)), where=probed > 0)
-
-
-def _over_open(mean: np.ndarray, open_fraction: np.ndarray) -> np.ndarray:
-    """A texel's mean over its open surface from the final gather's mean over all its points, whose buried ones
-    add 0."""
-    return np.divide(mean, open_fraction[:, None], out=np.zeros_like(mean),
-                     where=open_fraction[:, None] >= MIN_OPEN_FRACTION)
 
 
 class BakeJob:

@@ -3,7 +3,8 @@
 * **direct**: one light sample per point (``LightSet.sample_incident``) and its shadow ray (Embree's occlusion
   query): E_d(x) = mean of value · cos θ · visible, the irradiance from the lights at the front face, W/m².
 * **final gather**: one cosine-distributed ray per point; a ray that hits the front face of a surface y adds
-  ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons' indirect light), so
+  ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons' indirect light, as
+  ``photon_density`` estimates it), so
   E_g(x) = mean over rays of ρ(y)·E(y) estimates the indirect irradiance ∫ L_o cos θ dω = π·mean(L_o) with
   L_o(y) = ρ(y)·E(y)/π. Escaping rays and back faces add nothing (the world is direct light, in E_d).
 

@@ -42,6 +42,12 @@ class TraceRules:
     batch_photons: int = 262144
     deposit_from_bounce: int = 0
 
+    @property
+    def tally_channels(self) -> int:
+        """Channels of the photon tally: RGB, and a count of the deposits when the final gather smooths them
+        (``photon_density``)."""
+        return 4 if self.deposit_from_bounce else 3
+
     @classmethod
     def from_settings(cls, settings: BakeSettings) -> "TraceRules":
         """The rules of ``settings``; photons deposit from their second hit on when the direct light is

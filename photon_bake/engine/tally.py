@@ -28,7 +28,8 @@ class FluxTally:
         self._pending = 0
 
     def add(self, texel: np.ndarray, rgb: np.ndarray, where: np.ndarray) -> None:
-        """Deposit ``rgb`` (channels, n) into flat texels ``texel`` (n,) where ``where`` (n,) is true."""
+        """Deposit ``rgb`` (channels, n) into flat texels ``texel`` (n,) where ``where`` (n,) is true. Given one
+        row fewer than the tally has channels, the last channel counts the deposits."""
         n = len(texel)
         if self._texel is None:
             self._texel = np.empty(self._BUFFER_DEPOSITS, np.intp)
@@ -39,7 +40,9 @@ class FluxTally:
             self._flush()
         end = self._pending + n
         self._texel[self._pending:end] = texel
-        np.multiply(rgb, where, out=self._rgb[:, self._pending:end])
+        np.multiply(rgb, where, out=self._rgb[:len(rgb), self._pending:end])
+        if len(rgb) < len(self._flux):
+            self._rgb[-1, self._pending:end] = where
         self._pending = end
 
     def add_clustered(self, texel: np.ndarray, values: np.ndarray) -> None:

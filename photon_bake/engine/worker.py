@@ -152,7 +152,7 @@ def trace_task(plan_path: str, photons: str, tally_path: str) -> None:
     plan = TracePlan.load(plan_path)
     tracer = PhotonTracer(plan)
     sizes = batch_sizes(int(photons), plan.rules.batch_photons)
-    tally = FluxTally(plan.texel_count)
+    tally = FluxTally(plan.texel_count, plan.rules.tally_channels)
     for batch in _work_items():
         before = tally.segments
         tracer.trace_batch(batch, sizes[batch], tally)

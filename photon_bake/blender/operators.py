@@ -39,9 +39,10 @@ class StdoutProgress:
 
 
 def finish(context, extracted, result, started: float):
-    """Assign a successful result to the scene and fill the statistics. Returns (message, assign warnings)."""
+    """Assign a successful result to the scene and fill the statistics. Returns (message, the bake's and the
+    assign stage's warnings)."""
     t0 = time.perf_counter()
-    warnings = assign(context, extracted, result)
+    warnings = [*result.warnings, *assign(context, extracted, result)]
     store_stats(context.scene, result.stats, time.perf_counter() - t0, len(extracted.targets))
     total = time.perf_counter() - started
     msg = f"Baked {len(extracted.targets)} lightmap(s), {result.stats.photons:,} photons in {total:.1f} s"

@@ -63,8 +63,12 @@ class BakeStats:
 
 @dataclass(frozen=True)
 class BakeResult:
+    """The baked maps, the figures of the bake, and what the user should know about the result (``warnings``,
+    one line each)."""
+
     lightmaps: list[Lightmap]
     stats: BakeStats
+    warnings: tuple[str, ...] = ()
 
 
 def _unwrap_objects(scene: Scene, baked: list[int]) -> list:
@@ -214,7 +218,31 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     stats = BakeStats(photons=photons.photons, ray_segments=photons.segments, seconds=seconds, rays=rays,
                       photons_per_second=photons.photons / max(seconds["photons"], 1e-9), texels=texels,
                       workers=workers)
-    return BakeResult(lightmaps, stats)
+    return BakeResult(lightmaps, stats, _dark_objects(lightmaps))
+
+
+DARK_SHARE = 0.01
+"""An object whose mean map value is below this share of the median object's is reported as dark."""
+
+
+def _dark_objects(lightmaps: list[Lightmap]) -> tuple[str, ...]:
+    """One warning naming the objects whose front faces get almost no light (most often faces whose normals
+    point away from the light, which the bake does not light, or surfaces enclosed by other geometry)."""
+    means = {}
+    for lm in lightmaps:
+        area = lm.texel_area_m2 * lm.valid
+        means[lm.name] = float((lm.pixels.mean(axis=-1) * area).sum() / area.sum()) if area.sum() > 0 else 0.0
+    lit = [m for m in means.values() if m > 0]
+    if not lit:
+        return ()
+    floor = DARK_SHARE * float(np.median(lit))
+    dark = sorted((m, name) for name, m in means.items() if m < floor)
+    if not dark:
+        return ()
+    names = ", ".join(f"'{name}'" for _, name in dark[:5]) + (f" and {len(dark) - 5} more" if len(dark) > 5 else "")
+    return (f"{len(dark)} object(s) get almost no light on the front of their faces ({names}): only the side a "
+            "face's normal points to is baked, so if one renders black, its normals probably point away from the "
+            "light (Mesh ▸ Normals ▸ Recalculate Outside, or Flip) or it is enclosed by other geometry.",)
 
 
 def _photon_density(maps: dict[int, ObjectMap], photons, open_area: np.ndarray,

@@ -300,3 +300,19 @@ def test_degenerate_faces_modifiers_and_empty_meshes_bake(empty):
     assert len(cube.data.polygons) > 12 and not cube.modifiers["Subdivision"].show_render
     assert bpy.ops.photon_bake.clear() == {'FINISHED'}
     assert snapshot() == before
+
+
+def test_an_object_lit_from_behind_is_reported(empty):
+    """A plane whose normals point away from the sun bakes black (only the front is baked): the operator's
+    warnings name it."""
+    import photon_bake.blender.operators as operators
+
+    S.plane("Lit")
+    S.plane("Flipped", flip=True, location=(4, 0, 0))  # its front faces the ground
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", 'SUN'))
+    bpy.context.collection.objects.link(sun)
+    s = bpy.context.scene.photon_bake
+    s.photons, s.texels_per_unit, s.output_dir = 20_000, 4.0, "//maps/"
+    _, warnings = operators.run_bake(bpy.context)
+    named = [w for w in warnings if "almost no light" in w]
+    assert len(named) == 1 and "'Flipped'" in named[0] and "'Lit'" not in named[0], warnings

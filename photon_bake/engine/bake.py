@@ -239,7 +239,7 @@ def _dark_objects(lightmaps: list[Lightmap]) -> tuple[str, ...]:
     dark = sorted((m, name) for name, m in means.items() if m < floor)
     if not dark:
         return ()
-    names = ", ".join(f"'{name}'" for _, name in dark[:5]) + (f" and {len(dark) - 5} more" if len(dark) > 5 else "")
+    names = ", ".join(f"'{name}'" for _, name in dark[:50]) + (f" and {len(dark) - 50} more" if len(dark) > 50 else "")
     return (f"{len(dark)} object(s) get almost no light on the front of their faces ({names}): only the side a "
             "face's normal points to is baked, so if one renders black, its normals probably point away from the "
             "light (Mesh ▸ Normals ▸ Recalculate Outside, or Flip) or it is enclosed by other geometry.",)

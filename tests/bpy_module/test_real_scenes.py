@@ -11,7 +11,8 @@ never copied into the repository. A missing folder or file is a skip that names 
 Settings: the classroom bakes with the defaults (the scene issue 10 measured). The staircase and Sponza bake
 with the defaults but for a lower ``texels_per_unit`` (8 and 6 instead of 20): at the defaults the three bakes
 took 188, 111 and 428 CPU seconds (486 s, 230 s and 1642 s on 2 cores at load 7-16), over 6 minutes on 2 idle
-cores, and CI runs the suite three times on 2 cores within 25-30 minutes each. The bake's time follows the texel
+cores. CI runs these tests in the default suite (bpy 4.5) and leaves them out of the other bpy versions' runs
+(``-m "not real_scenes"``): they test the scenes' content, which does not change with the bpy version. The bake's time follows the texel
 count (direct and final-gather rays per texel); the photon count stays at its default. Each test prints its
 wall and CPU seconds, the pass times and what it baked (``pytest -s``).
 """
@@ -27,7 +28,7 @@ import bpy
 import numpy as np
 import pytest
 
-pytestmark = [pytest.mark.blender, pytest.mark.slow]
+pytestmark = [pytest.mark.blender, pytest.mark.slow, pytest.mark.real_scenes]
 
 REPO = Path(__file__).resolve().parents[2]
 WARNING_PREFIX = "Photon Bake: warning: "
@@ -40,9 +41,10 @@ SCENES = {
 }
 
 BLACK_OBJECTS_TOLERATED = 0.10
-"""Known bug (issue 10): a face whose rendered side is its back face (flipped normals, which Cycles and the
-scenes' two-sided Mitsuba materials hide) gets no light, so some objects bake black without a warning. Up to this
-fraction of the baked objects that happens to is an expected failure (xfail, named in the reason); more fails."""
+"""A face whose rendered side is its back face (flipped normals, which Cycles and the scenes' two-sided Mitsuba
+materials hide) gets no light, since the bake lights the side the normal points to; the bake names such objects
+in one warning. An object black without a warning is a bug: up to this fraction of the baked objects is an
+expected failure (xfail, named in the reason); more fails."""
 
 
 def scenes_dir() -> Path:

@@ -158,6 +158,7 @@ def test_lightmaps_are_tagged_with_the_working_space(empty, tmp_path, rng):
             assert img.colorspace_settings.name == space
             path = str(tmp_path / f"{space}.exr")
             images.save_exr_exact(img, path)
+            images.use_file(img, path)  # as the assign stage does: the image now shows the saved file
             for im in (img, bpy.data.images.load(path, check_existing=False)):
                 px = np.empty(4 * 6 * 4, np.float32)
                 im.pixels.foreach_get(px)

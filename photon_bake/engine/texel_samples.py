@@ -44,10 +44,11 @@ class TexelPoints:
     u: np.ndarray
 
 
-def triangle_counts(plan: TracePlan, per_texel: int) -> np.ndarray:
+def triangle_counts(plan: TracePlan, per_texel: int, area: np.ndarray | None = None) -> np.ndarray:
     """Sample points per triangle (T,) int64: about ``per_texel`` per covered texel of its map, at least one for
-    every triangle of positive area with a map, none for the others."""
-    area = _areas(plan)
+    every triangle of positive area with a map, none for the others. ``area``: the triangles' areas (m²) when
+    already known."""
+    area = _areas(plan) if area is None else area
     density = plan.sample_density[1:] * per_texel
     counts = np.ceil(area * density - 1e-9).astype(np.int64)
     return np.where((area > 0) & (density > 0), np.maximum(counts, 1), 0)
@@ -70,7 +71,8 @@ class TexelSampler:
 
     def __init__(self, plan: TracePlan, per_texel: int):
         self.plan = plan
-        self.counts = triangle_counts(plan, per_texel)
+        area = _areas(plan)
+        self.counts = triangle_counts(plan, per_texel, area)
         self.ends = np.cumsum(self.counts)
         self.bounds = chunk_bounds(self.counts)
         c = plan.corners.astype(np.float64)
@@ -79,7 +81,7 @@ class TexelSampler:
         self.rows = np.ascontiguousarray(np.concatenate(
             [c[:, 0] + normal * plan.surface_offset_m, c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], normal],
             axis=1).T.astype(np.float32))
-        self.weight = np.divide(_areas(plan), self.counts, out=np.zeros(len(c)), where=self.counts > 0)
+        self.weight = np.divide(area, self.counts, out=np.zeros(len(c)), where=self.counts > 0)
         self.shift = _hashed_uniforms(plan.rules.seed, np.arange(len(c)), 2)
         self.table_rows = np.ascontiguousarray(plan.table.T)  # (COLUMNS, T + 1), for the texel mapping
         self.uncovered = ~plan.covered

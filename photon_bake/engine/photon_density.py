@@ -47,8 +47,9 @@ def smoothed_irradiance(flux: np.ndarray, count: np.ndarray, open_area: np.ndarr
 
 
 def _window_sum(values: np.ndarray, r: int) -> np.ndarray:
-    """Sum of ``values`` (H, W) over the (2r + 1)² window around each texel (clipped at the map's edge), from a
-    summed-area table."""
+    """Sum of ``values`` (H, W), all >= 0, over the (2r + 1)² window around each texel (clipped at the map's
+    edge), from a summed-area table. The table's differences round (to about 1e-16 of the map's total), which can
+    leave a window of zeros slightly below 0; such a sum is clamped to its true floor, 0."""
     h, w = values.shape
     table = np.zeros((h + 1, w + 1))
     table[1:, 1:] = values.cumsum(axis=0).cumsum(axis=1)
@@ -56,4 +57,5 @@ def _window_sum(values: np.ndarray, r: int) -> np.ndarray:
     y1 = np.clip(np.arange(h) + r + 1, 0, h)
     x0 = np.clip(np.arange(w) - r, 0, w)
     x1 = np.clip(np.arange(w) + r + 1, 0, w)
-    return (table[y1][:, x1] - table[y0][:, x1] - table[y1][:, x0] + table[y0][:, x0])
+    total = table[y1][:, x1] - table[y0][:, x1] - table[y1][:, x0] + table[y0][:, x0]
+    return np.maximum(total, 0.0, out=total)

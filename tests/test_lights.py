@@ -264,3 +264,42 @@ def test_paper_photons_carry_their_lights_colour_without_reweighting(rng):
     assert np.all(is_red | np.all(np.abs(paper - blue.color[:, None]) < 1e-6, axis=0))
     p_red = 30.0 * red.color.mean() / (30.0 * red.color.mean() + 10.0 * blue.color.mean())
     assert abs(is_red.sum() - N * p_red) < 5 * np.sqrt(N * p_red * (1 - p_red))
+
+
+def test_incident_samples_take_every_distant_source_at_every_point(rng):
+    # A sun and the world: one sample of each at every point, so the sun's part carries no pick noise: at an
+    # upward point it is E·cos θ exactly, sample by sample.
+    sun = SunLight((0.6, 0.0, -0.8), 3.0, (1.0, 0.8, 0.5))
+    scene = Scene([floor], [sun], world_radiance=(0.2, 0.3, 0.4))
+    lights = SceneLights.from_scene(scene).light_set(1e-6)
+    n = 10_000
+    points = np.zeros((3, n))
+    normals = np.tile(np.array([[0.0], [0.0], [1.0]]), n)
+    samples = lights.sample_incident(points, normals, rng.random((2, n), dtype=np.float32))
+    assert len(samples) == 2
+    on_surface = [(s.value * np.maximum((s.direction * normals).sum(axis=0), 0.0)) for s in samples]
+    np.testing.assert_allclose(on_surface[0], (3.0 * 0.8 * np.array([1.0, 0.8, 0.5]))[:, None] * np.ones(n),
+                               rtol=1e-5)
+    np.testing.assert_allclose(on_surface[1], (np.pi * np.array([0.2, 0.3, 0.4]))[:, None] * np.ones(n), rtol=1e-4)
+
+
+def test_one_picked_local_source_per_point_is_unbiased(rng):
+    # Two point lights of different power and a disk light above a point: the picked sample, divided by its pick
+    # probability, averages to the sum of their irradiances (closed forms: I·cos θ/r² for the points, and the
+    # disk's on-axis form L·π·R²/(R² + h²) at 1 m). Bound: normal_bound(3) ≈ 5.3 standard errors per channel.
+    lamps = [PointLight((0.5, 0.0, 1.0), 100.0, (1.0, 1.0, 1.0)), PointLight((-1.0, 1.0, 2.0), 400.0, (1.0, 0.5, 0.2)),
+             AreaLight((0, 0, 1), (1, 0, 0), (0, 1, 0), 50.0, "DISK", 0.4, 0.4)]
+    lights = SceneLights.from_scene(Scene([floor], lamps)).light_set(1e-6)
+    n = N
+    points = np.zeros((3, n))
+    normals = np.tile(np.array([[0.0], [0.0], [1.0]]), n)
+    (sample,) = lights.sample_incident(points, normals, rng.random((2, n), dtype=np.float32))
+    e = sample.value * np.maximum((sample.direction * normals).sum(axis=0), 0.0)
+    expected = np.zeros(3)
+    for lamp in lamps[:2]:
+        offset = np.asarray(lamp.position, float)
+        r2 = offset @ offset
+        expected += lamp.power_w * np.asarray(lamp.color) / (4 * np.pi) * (offset[2] / np.sqrt(r2)) / r2
+    radius, height = 0.2, 1.0  # the disk: 0.4 m across, at 1 m
+    expected += 50.0 / (np.pi * np.pi * radius**2) * np.pi * radius**2 / (radius**2 + height**2)
+    assert_mean(e, expected)

@@ -1,7 +1,8 @@
 """The two gathering passes, per texel sample point (``texel_samples``), against one Embree scene per process.
 
-* **direct**: one light sample per point (``LightSet.sample_incident``) and its shadow ray (Embree's occlusion
-  query): E_d(x) = mean of value · cos θ · visible, the irradiance from the lights at the front face, W/m².
+* **direct**: light samples per point (``LightSet.sample_incident``: one per distant source, one for the local
+  ones) and their shadow rays (Embree's occlusion query): E_d(x) = mean over points of the sum of value · cos θ ·
+  visible, the irradiance from the lights at the front face, W/m².
 * **final gather**: one cosine-distributed ray per point; a ray that hits the front face of a surface y adds
   ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons' indirect light, as
   ``photon_density`` estimates it), so
@@ -70,11 +71,11 @@ class TexelGatherer:
         weighted = np.zeros((CHANNELS, n))
         if self.kind == "direct":
             counted = points.weight * ~self._buried(points, rng)
-            value = self._direct(points, rng)
+            value = self._direct(points)
             weighted[4], weighted[5] = counted, points.weight
         else:
             counted = points.weight
-            value = self._final(points, rng)
+            value = self._final(points)
         weighted[:3] = value * counted
         weighted[3] = counted
         tally.add_clustered(points.texel, weighted)
@@ -112,24 +113,26 @@ class TexelGatherer:
             buried |= self._intersect(position, along, length)["back"]
         return buried
 
-    def _direct(self, points, rng) -> np.ndarray:
-        incident = self.lights.sample_incident(points.position, points.normal, rng, points.u)
-        cos = (incident.direction * points.normal).sum(axis=0)
-        lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
-        value = np.zeros((3, len(cos)))
-        if len(lit) == 0:
-            return value
-        reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
-        reach = np.where(np.isfinite(reach), np.maximum(reach, 0.0), _FAR_M).astype(np.float32)
-        origin = points.position[:, lit].T
-        direction = incident.direction[:, lit].T
-        blocked = self.embree.run(origin, direction, dists=reach, query="OCCLUDED") != -1
-        self.rays += len(origin)
-        visible = np.flatnonzero(~blocked)
-        value[:, lit[visible]] = incident.value[:, lit[visible]] * cos[lit[visible]]
+    def _direct(self, points) -> np.ndarray:
+        """E_d per point (3, n) W/m²: the sum over its light samples (``LightSet.sample_incident``) of value ·
+        cos θ where the shadow ray is clear."""
+        value = np.zeros((3, points.position.shape[1]))
+        for incident in self.lights.sample_incident(points.position, points.normal, points.u):
+            cos = (incident.direction * points.normal).sum(axis=0)
+            lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
+            if len(lit) == 0:
+                continue
+            reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
+            reach = np.where(np.isfinite(reach), np.maximum(reach, 0.0), _FAR_M).astype(np.float32)
+            origin = points.position[:, lit].T
+            direction = incident.direction[:, lit].T
+            blocked = self.embree.run(origin, direction, dists=reach, query="OCCLUDED") != -1
+            self.rays += len(origin)
+            visible = lit[~blocked]
+            value[:, visible] += incident.value[:, visible] * cos[visible]
         return value
 
-    def _final(self, points, rng) -> np.ndarray:
+    def _final(self, points) -> np.ndarray:
         """ρ(y)·E(y) at the front-face hit y of one cosine ray per point, 0 for misses and back faces."""
         direction = square_to_cosine_hemisphere(points.normal, points.u[0], points.u[1])
         direction /= np.linalg.norm(direction, axis=0)

@@ -7,8 +7,8 @@ u)`` samples the light arriving at surface points: an ``IncidentLight`` record w
 light, the distance a shadow ray must stay clear for, and the irradiance estimate E·(value / pdf) it brings to a
 surface facing it (W/m², RGB; the caller multiplies by the cosine at its own surface). Averaging ``value ·
 max(0, cos θ)`` over many samples gives the irradiance that light alone puts on an unshadowed surface.
-``LightSet`` picks sources in proportion to their flux and divides by that probability, for photons and for
-incident samples alike.
+``LightSet`` picks photon sources in proportion to their flux and divides by that probability; for incident light it
+samples every distant source (sun, world) and picks one local source.
 
 Conventions (Cycles'): point and spot I = P·colour/(4π) W/sr; area L = P·colour/(π·A), one-sided towards the
 light's −Z; sun E = strength·colour W/m² on a facing surface; emissive triangles and the world are given as
@@ -355,8 +355,12 @@ class EmissiveTriangles:
 
 
 class LightSet:
-    """All light sources of a scene; photons are drawn from a source with probability ∝ its mean RGB flux, and
-    each photon's power is divided by that probability."""
+    """All light sources of a scene.
+
+    Photons are drawn from a source with probability ∝ its mean RGB flux, and each photon's power is divided by
+    that probability. Incident light is sampled in strata: every distant source (a sun, the world) at every point,
+    since each lights most of a scene at once and a pick between them would put the pick's noise into every
+    texel, and one local source (point, spot, area, the emissive triangles) per point, picked ∝ flux."""
 
     def __init__(self, sources: list):
         self.sources = [s for s in sources if float(np.mean(s.flux_w)) > 0.0]
@@ -364,6 +368,10 @@ class LightSet:
             raise ValueError("the scene emits no light: add a light, an emissive material or a world colour")
         flux = np.array([float(np.mean(s.flux_w)) for s in self.sources])
         self.pmf = flux / flux.sum()
+        self.distant = [s for s in self.sources if isinstance(s, (SunSource, WorldSource))]
+        self.local = [s for s in self.sources if not isinstance(s, (SunSource, WorldSource))]
+        local_flux = np.array([float(np.mean(s.flux_w)) for s in self.local])
+        self.local_pmf = local_flux / local_flux.sum() if len(self.local) else local_flux
 
     def sample_emission(self, n: int, rng: np.random.Generator) -> EmittedPhotons:
         """``n`` photons; each one's ``power`` is its flux estimate divided by its source's probability (W)."""
@@ -376,26 +384,33 @@ class LightSet:
         return EmittedPhotons(np.concatenate([p.origin for p in parts], axis=1),
                               np.concatenate([p.direction for p in parts], axis=1), power)
 
-    def sample_incident(self, points: np.ndarray, normals: np.ndarray, rng: np.random.Generator,
-                        u: np.ndarray | None = None) -> IncidentLight:
-        """One light sample per point (``points``, ``normals`` (3, n)): a source picked with its probability,
-        its ``sample_incident`` with the point's sample ``u`` (2, n) in [0, 1)² (drawn from ``rng`` when None),
-        the value divided by that probability."""
+    def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> list[IncidentLight]:
+        """Light samples at each point (``points``, ``normals`` (3, n)) from the point's sample ``u`` (2, n) in
+        [0, 1)²: one ``IncidentLight`` per distant source, and one for the local sources, picked with their
+        probability by inverting the cumulative distribution with u[0] (rescaled within the pick, so the samples
+        stay as spread as ``u``) and divided by it. The samples' values add up to the irradiance estimate."""
+        samples = [source.sample_incident(points, normals, u) for source in self.distant]
+        if not self.local:
+            return samples
+        if len(self.local) == 1:
+            return samples + [self.local[0].sample_incident(points, normals, u)]
         n = points.shape[1]
-        which = (np.zeros(n, np.intp) if len(self.sources) == 1
-                 else np.searchsorted(np.cumsum(self.pmf)[:-1], rng.random(n), side="right"))
-        u = rng.random((2, n)) if u is None else u
-        direction = np.empty((3, n), np.float32)
-        distance = np.empty(n, np.float32)
-        value = np.empty((3, n), np.float32)
-        for k, source in enumerate(self.sources):
+        cdf = np.cumsum(self.local_pmf)
+        which = np.minimum(np.searchsorted(cdf, u[0], side="right"), len(cdf) - 1)
+        below = np.where(which > 0, cdf[which - 1], 0.0)
+        top = np.nextafter(np.float32(1.0), np.float32(0.0))  # below 1 in float32 too
+        picked = np.vstack([np.clip((u[0] - below) / self.local_pmf[which], 0.0, top), u[1]])
+        direction = np.zeros((3, n), np.float32)
+        distance = np.zeros(n, np.float32)
+        value = np.zeros((3, n), np.float32)
+        for k, source in enumerate(self.local):
             at = np.flatnonzero(which == k)
             if len(at) == 0:
                 continue
-            part = source.sample_incident(points[:, at], normals[:, at], u[:, at])
+            part = source.sample_incident(points[:, at], normals[:, at], picked[:, at].astype(u.dtype))
             direction[:, at], distance[at] = part.direction, part.distance
-            value[:, at] = part.value / np.float32(self.pmf[k])
-        return IncidentLight(direction, distance, value)
+            value[:, at] = part.value / np.float32(self.local_pmf[k])
+        return samples + [IncidentLight(direction, distance, value)]
 
 
 def scene_bounds(objects) -> tuple[np.ndarray, np.ndarray]:

@@ -117,13 +117,13 @@ class RecordingCalls:
 
 
 def gather_efficiency(plan: TracePlan, kind: str, per_texel: int, irradiance: np.ndarray | None,
-                      chunks: int = 3, rounds: int = 5) -> dict:
+                      open_fraction: np.ndarray | None, chunks: int = 3, rounds: int = 5) -> dict:
     """Rays/s of one gathering pass (``TexelGatherer.run_chunk`` on ``chunks`` chunks spread over the maps) vs raw
     ``embree.run`` with the very same arguments (the direct pass: its buried-point probes, closest-hit queries,
     and its shadow rays, occlusion queries; the final gather: closest hits), alternately in this process's CPU
     time; medians of ``rounds``. A chunk's random stream is fixed by its index, so the rays recorded in the
     warm-up are exactly those of every timed round."""
-    gatherer = TexelGatherer(plan, kind, per_texel, irradiance)
+    gatherer = TexelGatherer(plan, kind, per_texel, irradiance, open_fraction)
     bounds = gatherer.sampler.bounds
     picked = [int(c) for c in np.unique(np.linspace(0, len(bounds) - 2, chunks).round())]
     recorder = RecordingCalls(gatherer.embree)
@@ -256,7 +256,8 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
         for kind in kinds:
             per_texel = settings.direct_samples if kind == "direct" else settings.gather_samples
             energy = np.ones((gather_plan.texel_count + 1, 3)) if kind == "final" else None
-            gathering[kind] = gather_efficiency(gather_plan, kind, per_texel, energy)
+            opened = np.ones(gather_plan.texel_count + 1) if kind == "final" else None  # no probes: open texels
+            gathering[kind] = gather_efficiency(gather_plan, kind, per_texel, energy, opened)
             print_gather_efficiency(kind, gathering[kind])
         del gather_plan
     workers = default_worker_count()

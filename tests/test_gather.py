@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analytic_scenes import box_mesh, normal_bound, planar_uv, quad_mesh, texel_centres
+from analytic_scenes import box_mesh, normal_bound, planar_uv, quad_mesh, t_bound, texel_centres
 from photon_bake.engine.bake import bake
 from photon_bake.engine.object_map import per_triangle_map
 from photon_bake.engine.plan import TracePlan, TraceRules
-from photon_bake.engine.scene import AreaLight, PointLight, Scene, SunLight
+from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, SunLight
 from photon_bake.engine.settings import BakeSettings
 from photon_bake.engine.tally import FluxTally
 from photon_bake.engine.transport import PhotonTracer
@@ -131,12 +131,22 @@ def lifted_blocks(scene: Scene, lift_m: float) -> Scene:
     return replace(scene, objects=objects)
 
 
-def test_the_three_gather_modes_agree_on_the_cornell_box(streams):
+def open_to_the_sky(scene: Scene) -> Scene:
+    """The Cornell box without its ceiling and light, under a uniform sky: the world's light enters from above."""
+    objects = [o for o in scene.objects if o.name not in ("ceiling", "light")]
+    return replace(scene, objects=objects, world_radiance=np.array([1.0, 0.9, 0.8]))
+
+
+@pytest.mark.parametrize("lighting", ["ceiling light", "open to the sky"])
+def test_the_three_gather_modes_agree_on_the_cornell_box(streams, lighting):
     """FULL, DIRECT and NONE estimate the same irradiance: their per-object means agree within their combined
     noise, measured from three independent seeds per mode (Student's t with 2 degrees of freedom would need
     ~1000σ at 1e-6, so the band is 5 combined standard errors plus 0.5 %: each mode's own seed-to-seed spread
-    stays below 0.3 % here, and a 2 % bias of any mode fails)."""
+    stays below 0.3 % here, and a 2 % bias of any mode fails). Under the sky, FULL shows the world's light from
+    its final gather's escaping rays, DIRECT from its light samples and NONE from photons."""
     scene = lifted_blocks(cornell_box_scene(), 0.01)
+    if lighting == "open to the sky":
+        scene = open_to_the_sky(scene)
     seeds = [int(g.integers(1 << 30)) for g in streams(3)]
     means = {}
     for mode in ("FULL", "DIRECT", "NONE"):
@@ -202,3 +212,38 @@ def test_an_object_lit_only_from_behind_is_named_in_one_warning(seed):
                   BakeSettings(photons=1000, seed=seed, workers=1))
     assert len(result.warnings) == 1 and "'Flipped'" in result.warnings[0] and "'Lit'" not in result.warnings[0]
     assert result.lightmaps[1].pixels.max() == 0.0
+
+
+@pytest.mark.parametrize("rule", [True, False], ids=["buried points left out", "rule switched off"])
+def test_floor_texels_a_wall_splits_show_only_the_room_side(seed, monkeypatch, rule):
+    """A black floor under a uniform sky, a roof over x > x0 and a single-sided wall at x0 facing into that room;
+    the texels the wall crosses are 40 % outside, where the floor sees much more sky than inside. The final
+    gather brings the sky's light: it probes the points of those texels and leaves the outside ones out, so they
+    match a floor cut at the wall (same texel layout, no surface outside). Band: the 16 per-row differences of
+    the two bakes (rows of the same y, away from the room's open ends) have a mean within t_bound(15) of their
+    standard error, measured from them. With the rule off the outside points' sky makes them about 4 times
+    brighter."""
+    if not rule:
+        monkeypatch.setenv("PHOTON_BAKE_KEEP_BURIED", "1")
+    half, res, height = 1.0, 32, 0.5
+    texel = 2 * half / res
+    x0 = -0.5 + 0.4 * texel  # crosses the texels of x in [-0.5, -0.5 + texel] at 40 % of their width
+    roof = quad_mesh("roof", ((x0 + half) / 2, 0, height), (half - x0) / 2, half, facing_up=False, albedo=0.0,
+                     emission=0.0, bake=False)
+    wall = MeshObject("wall", np.array([[x0, -half, 0], [x0, half, 0], [x0, half, height], [x0, -half, height]]),
+                      np.array([[0, 1, 2], [0, 2, 3]]), albedo=0.0, emission=0.0, bake=False)  # faces +x
+    column = int(round((-0.5 + half) / texel))  # the texels the wall crosses
+    rows = slice(res // 4, 3 * res // 4)
+    split = []
+    for centre_x, half_x in ((0.0, half), ((x0 + half) / 2, (half - x0) / 2)):  # whole floor, floor cut at x0
+        floor = quad_mesh("floor", (centre_x, 0, 0), half_x, half, albedo=0.0, emission=0.0, resolution=res)
+        floor = replace(floor, lightmap_uv=planar_uv(floor, half))
+        result = bake(Scene([floor, roof, wall], world_radiance=np.ones(3)),
+                      BakeSettings(photons=20_000, seed=seed, workers=1, gather_samples=512))
+        split.append(result.lightmaps[0].pixels[rows, column, 0].astype(np.float64))  # E/π in units of L
+    difference = split[0] - split[1]
+    stderr = difference.std(ddof=1) / np.sqrt(len(difference))
+    if rule:
+        assert abs(difference.mean()) < t_bound(len(difference) - 1) * stderr, (split, stderr)
+    else:
+        assert np.all(split[0] > 2 * split[1]), split

@@ -153,9 +153,11 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         direct = None
         if settings.gathers_direct:
             start = time.perf_counter()
-            tally, rays["direct"] = gather_in_workers(plan, "direct", settings.direct_samples, None, workers,
-                                                      job_dir, stage("direct", "Direct light: points"), bar.cancel)
+            tally, rays["direct"] = gather_in_workers(plan, "direct", settings.direct_samples, None, None,
+                                                      workers, job_dir, stage("direct", "Direct light: points"),
+                                                      bar.cancel)
             direct, weight, open_fraction = _weighted_mean(tally)
+            world = _weighted_mean(tally, WORLD_RGB)[0]
             seconds["direct"] = time.perf_counter() - start
 
         # -- photons: traced in worker processes ---------------------------------------------------------------
@@ -170,16 +172,17 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
             flux = photons.flux[:, :3]
             indirect = np.divide(flux, (photons.photons * open_area)[:, None], out=np.zeros_like(flux),
                                  where=open_area[:, None] > 0)
-            if settings.gathers_final:
+            if settings.gathers_final:  # the world's light is shown from the final gather's escaping rays
                 start = time.perf_counter()
-                lookup = direct + _photon_density(maps, photons, open_area, indirect)
+                lookup = direct + world + _photon_density(maps, photons, open_area, indirect)
                 tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples, lookup,
-                                                         workers, job_dir, stage("final", "Final gather: points"),
-                                                         bar.cancel)
-                gathered, final_weight, _ = _weighted_mean(tally)
-                indirect = _over_open(gathered, open_fraction)
+                                                         open_fraction, workers, job_dir,
+                                                         stage("final", "Final gather: points"), bar.cancel)
+                indirect, final_weight, _ = _weighted_mean(tally)  # over the open points: buried ones left out
                 weight = np.minimum(weight, final_weight)
                 seconds["final"] = time.perf_counter() - start
+            else:
+                direct = direct + world
 
     # -- normalize: the estimator's map values, or the gathered irradiance E/π -----------------------------------
     start = time.perf_counter()
@@ -265,20 +268,18 @@ def _photon_density(maps: dict[int, ObjectMap], photons, open_area: np.ndarray,
     return out
 
 
-def _over_open(mean: np.ndarray, open_fraction: np.ndarray) -> np.ndarray:
-    """A texel's mean over its open surface from the final gather's mean over all its points, whose buried ones
-    add 0."""
-    return np.divide(mean, open_fraction[:, None], out=np.zeros_like(mean),
-                     where=open_fraction[:, None] >= MIN_OPEN_FRACTION)
+WORLD_RGB = slice(6, 9)
+"""The direct pass's tally channels of the world's light (``gather.CHANNELS``)."""
 
 
-def _weighted_mean(tally) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _weighted_mean(tally, rgb: slice = slice(0, 3)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(texel values (texels + 1, 3), weight (texels + 1,) m², open fraction (texels + 1,)) of a gathering tally
-    (``gather.CHANNELS``): the weighted mean over each texel's points that count (0 where it has none), their
-    total weight, and the share of its probed points' weight that is open (1 where none was probed)."""
+    (``gather.CHANNELS``): the weighted mean of the channels ``rgb`` over each texel's points that count (0 where
+    it has none), their total weight, and the share of its probed points' weight that is open (1 where none was
+    probed)."""
     sums = tally.flux
     weight, probed = sums[:, 3], sums[:, 5]
-    mean = np.divide(sums[:, :3], weight[:, None], out=np.zeros((len(sums), 3)), where=weight[:, None] > 0)
+    mean = np.divide(sums[:, rgb], weight[:, None], out=np.zeros((len(sums), 3)), where=weight[:, None] > 0)
     return mean, weight, np.divide(sums[:, 4], probed, out=np.ones(len(sums)), where=probed > 0)
 
 

@@ -2,22 +2,26 @@
 
 * **direct**: light samples per point (``LightSet.sample_incident``: one per distant source, one for the local
   ones) and their shadow rays (Embree's occlusion query): E_d(x) = mean over points of the sum of value · cos θ ·
-  visible, the irradiance from the lights at the front face, W/m².
+  visible, the irradiance from the lights at the front face, W/m², kept in two parts: from the world, and from
+  the other lights.
 * **final gather**: one cosine-distributed ray per point; a ray that hits the front face of a surface y adds
   ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons' indirect light, as
-  ``photon_density`` estimates it), so
-  E_g(x) = mean over rays of ρ(y)·E(y) estimates the indirect irradiance ∫ L_o cos θ dω = π·mean(L_o) with
-  L_o(y) = ρ(y)·E(y)/π. Escaping rays and back faces add nothing (the world is direct light, in E_d).
+  ``photon_density`` estimates it), and a ray that leaves the scene adds π·L, the world's radiance L, so
+  E_g(x) = mean over rays of π·L_in estimates ∫ L_in cos θ dω: the indirect irradiance plus the world's direct
+  light (L_o(y) = ρ(y)·E(y)/π). Back faces add nothing. The final gather has several times the direct pass's
+  rays per texel, and a point indoors sees the sky through windows along only a few of them, so the shown map
+  takes the world's light from here and the other lights' from the direct pass; the lookups E(y) hold both.
 
 The direct pass also finds the points buried in geometry (under a box standing on the floor, inside a wall that
 meets it): each point casts four rays along the surface, at a random angle, ``PROBE_TEXELS`` texels long, and is
 buried when one of them hits a back face (Godot's unocclude rays and Unity's backface test do the same). Buried
 points are left out of the direct light, and the share of a texel's weight that is open is its open fraction f.
-The final gather's buried points start inside geometry and bring nothing, so the bake divides its mean (and the
-photons' indirect light) by f to get the mean over the open surface. Both passes add, per texel, ``weight ·
-value`` and the weight of the points that count, and the weights of the open and of all probed points, to a
-6-channel ``FluxTally``. ``PHOTON_BAKE_KEEP_BURIED=1`` in the environment treats every point as open (a switch
-for tests that show the rule's effect).
+The final gather probes its points the same way where the direct pass found a texel partly buried (f < 1) and
+leaves the buried ones out too: a point outside a wall that meets the floor would otherwise see the sky or the
+sunlit outside. The photons' indirect light is divided by the open part of the texel's area. Both passes add, per
+texel, ``weight · value`` and the weight of the points that count, the direct pass also the weights of the open
+and of all probed points and the weighted world part, to a ``CHANNELS``-channel ``FluxTally``. ``PHOTON_BAKE_KEEP_BURIED=1`` in
+the environment treats every point as open (a switch for tests that show the rule's effect).
 """
 
 from __future__ import annotations
@@ -35,7 +39,9 @@ from .texel_samples import TexelSampler
 PASSES = ("direct", "final")
 _STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40}  # random streams apart from the photon batches'
 _FAR_M = 1e30  # "unblocked to infinity" for the occlusion query
-CHANNELS = 6  # weighted RGB, the points' weight, the weights of the open and of all probed points
+CHANNELS = 9
+"""Tally channels: weighted RGB (the direct pass: from the lights but the world), the points' weight, the weights
+of the open and of all probed points, and the direct pass's weighted RGB from the world."""
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 
@@ -43,9 +49,11 @@ PROBE_TEXELS = 1.5
 class TexelGatherer:
     """Runs one gathering pass (``kind``: one of ``PASSES``) on chunks of a plan's texel sample points.
 
-    ``irradiance``: (texel_count + 1, 3) W/m² E = E_d + E_i per texel, for the final gather."""
+    ``irradiance``: (texel_count + 1, 3) W/m² E = E_d + E_i per texel, and ``open_fraction`` (texel_count + 1,)
+    each texel's open share as the direct pass found it, for the final gather."""
 
-    def __init__(self, plan: TracePlan, kind: str, per_texel: int, irradiance: np.ndarray | None = None):
+    def __init__(self, plan: TracePlan, kind: str, per_texel: int, irradiance: np.ndarray | None = None,
+                 open_fraction: np.ndarray | None = None):
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
@@ -55,7 +63,9 @@ class TexelGatherer:
         self.sampler = TexelSampler(plan, per_texel)
         self.normals = np.ascontiguousarray(plan.table[:, columns.NORMAL])  # (T + 1, 3), row 0 for misses
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
-        self.irradiance = irradiance
+        self.irradiance, self.open_fraction = irradiance, open_fraction
+        world = np.pi * np.asarray(plan.lights.world_radiance, np.float64)
+        self.world_irradiance = world if kind == "final" and world.max() > 0 else None  # π·L, W/m²
         self.uncovered = ~plan.covered
         self.keep_buried = os.environ.get("PHOTON_BAKE_KEEP_BURIED") == "1"
         self.rays = 0
@@ -70,11 +80,14 @@ class TexelGatherer:
             return 0
         weighted = np.zeros((CHANNELS, n))
         if self.kind == "direct":
-            counted = points.weight * ~self._buried(points, rng)
-            value = self._direct(points)
+            counted = points.weight * ~self._buried(points, np.arange(n), rng)
+            value, world = self._direct(points)
             weighted[4], weighted[5] = counted, points.weight
-        else:
-            counted = points.weight
+            weighted[6:9] = world * counted
+        else:  # probe only the points of texels the direct pass found partly buried
+            probe = np.flatnonzero(self.open_fraction[points.texel] < 1.0)
+            counted = points.weight.copy()
+            counted[probe[self._buried(points, probe, rng)]] = 0.0
             value = self._final(points)
         weighted[:3] = value * counted
         weighted[3] = counted
@@ -96,16 +109,16 @@ class TexelGatherer:
         hit["back"] = (rows > 0) & (facing >= 0)
         return hit
 
-    def _buried(self, points, rng) -> np.ndarray:
-        """(n,) whether each point lies inside geometry: one of four rays along its surface (at a random angle,
-        ``PROBE_TEXELS`` texels of its map long) hits a back face."""
-        position, normal = points.position, points.normal
-        n = position.shape[1]
-        if self.keep_buried:
+    def _buried(self, points, which: np.ndarray, rng) -> np.ndarray:
+        """(len(which),) whether each of the points ``which`` lies inside geometry: one of four rays along its
+        surface (at a random angle, ``PROBE_TEXELS`` texels of its map long) hits a back face."""
+        n = len(which)
+        if self.keep_buried or n == 0:
             return np.zeros(n, bool)
+        position, normal = points.position[:, which], points.normal[:, which]
         e1, e2 = orthonormal_basis(normal)
         angle = uniform(rng, n) * np.float32(np.pi / 2)
-        length = PROBE_TEXELS / np.sqrt(np.maximum(points.density, 1e-30))
+        length = PROBE_TEXELS / np.sqrt(np.maximum(points.density[which], 1e-30))
         buried = np.zeros(n, bool)
         for quarter in range(4):
             phi = angle + quarter * (np.pi / 2)
@@ -113,10 +126,11 @@ class TexelGatherer:
             buried |= self._intersect(position, along, length)["back"]
         return buried
 
-    def _direct(self, points) -> np.ndarray:
-        """E_d per point (3, n) W/m²: the sum over its light samples (``LightSet.sample_incident``) of value ·
-        cos θ where the shadow ray is clear."""
-        value = np.zeros((3, points.position.shape[1]))
+    def _direct(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the sum over its
+        light samples (``LightSet.sample_incident``) of value · cos θ where the shadow ray is clear."""
+        n = points.position.shape[1]
+        lights, world = np.zeros((3, n)), np.zeros((3, n))
         for incident in self.lights.sample_incident(points.position, points.normal, points.u):
             cos = (incident.direction * points.normal).sum(axis=0)
             lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
@@ -129,15 +143,19 @@ class TexelGatherer:
             blocked = self.embree.run(origin, direction, dists=reach, query="OCCLUDED") != -1
             self.rays += len(origin)
             visible = lit[~blocked]
-            value[:, visible] += incident.value[:, visible] * cos[visible]
-        return value
+            (world if incident.background else lights)[:, visible] += incident.value[:, visible] * cos[visible]
+        return lights, world
 
     def _final(self, points) -> np.ndarray:
-        """ρ(y)·E(y) at the front-face hit y of one cosine ray per point, 0 for misses and back faces."""
+        """ρ(y)·E(y) at the front-face hit y of one cosine ray per point, π·L for a ray that leaves the scene
+        (the world's radiance L), 0 for back faces."""
         direction = square_to_cosine_hemisphere(points.normal, points.u[0], points.u[1])
         direction /= np.linalg.norm(direction, axis=0)
         hit = self._intersect(points.position, direction)
         value = np.zeros(direction.shape)
+        if self.world_irradiance is not None:
+            escaped = hit["rows"] == 0
+            value[:, escaped] = self.world_irradiance[:, None]
         found = np.flatnonzero(hit["front"] & (hit["rows"] > 0))
         if len(found) == 0:
             return value

@@ -40,11 +40,13 @@ class EmittedPhotons:
 class IncidentLight:
     """Light arriving at n surface points, as float32 arrays: ``direction`` (3, n) unit vectors towards the light,
     ``distance`` (n,) metres a shadow ray must travel unblocked (inf: to infinity), ``value`` (3, n) W/m² the
-    irradiance estimate on a surface facing the light (0 where the sample carries nothing)."""
+    irradiance estimate on a surface facing the light (0 where the sample carries nothing). ``background``: the
+    light is the world, what every ray that leaves the scene sees (a final gather can estimate it too)."""
 
     direction: np.ndarray
     distance: np.ndarray
     value: np.ndarray
+    background: bool = False
 
 
 def _towards(origin: np.ndarray, target: np.ndarray):
@@ -302,7 +304,7 @@ class WorldSource:
         cos = np.maximum((direction * normals).sum(axis=0), 1e-6)
         value = (np.pi * self.radiance)[:, None] / cos
         return IncidentLight(direction.astype(np.float32), np.full(points.shape[1], np.inf, np.float32),
-                             value.astype(np.float32))
+                             value.astype(np.float32), background=True)
 
 
 class EmissiveTriangles:

@@ -6,8 +6,9 @@ Started by ``workers`` as ``python -I -c <boot> <paths> TASK ARGS...``:
   wrote the file), writing ``OUT_DIR/map_<i>.npz`` each;
 * ``trace plan.npz PHOTONS tally.npy``: trace the batches of a saved ``TracePlan`` whose indices arrive on stdin,
   one per line, until stdin closes; then write the tally;
-* ``gather plan.npz KIND PER_TEXEL irradiance.npy|- tally.npy``: run the gathering pass KIND (``gather.PASSES``)
-  on the chunks of texel sample points whose indices arrive on stdin; then write its tally.
+* ``gather plan.npz KIND PER_TEXEL irradiance.npy|- open.npy|- tally.npy``: run the gathering pass KIND
+  (``gather.PASSES``), with the final gather's lookups and the texels' open fractions, on the chunks of texel
+  sample points whose indices arrive on stdin; then write its tally.
 
 Progress goes to stdout as one JSON object per line; any failure ends the process with a non-zero exit code and a
 traceback on stderr.
@@ -161,15 +162,18 @@ def trace_task(plan_path: str, photons: str, tally_path: str) -> None:
     tally.save(tally_path)
 
 
-def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str, tally_path: str) -> None:
+def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str, open_path: str,
+                tally_path: str) -> None:
     """Gather the chunks of texel sample points named on stdin and write the sum of their tallies."""
     import numpy as np
 
     from .gather import CHANNELS, TexelGatherer
 
+    def array(path: str):
+        return None if path == "-" else np.load(path, mmap_mode="r", allow_pickle=False)
+
     plan = TracePlan.load(plan_path)
-    irradiance = None if irradiance_path == "-" else np.load(irradiance_path, mmap_mode="r", allow_pickle=False)
-    gatherer = TexelGatherer(plan, kind, int(per_texel), irradiance)
+    gatherer = TexelGatherer(plan, kind, int(per_texel), array(irradiance_path), array(open_path))
     tally = FluxTally(plan.texel_count, CHANNELS)
     for chunk in _work_items():
         rays = gatherer.run_chunk(chunk, tally)

@@ -442,11 +442,12 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
     return _tally_pass(args, job_dir, len(sizes), plan.texel_count, plan.rules.tally_channels, on_event, cancel)[0]
 
 
-def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, workers: int, job_dir: str,
-                      progress: Callable[[int, int], None] | None = None,
+def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, open_fraction, workers: int,
+                      job_dir: str, progress: Callable[[int, int], None] | None = None,
                       cancel: Callable[[], bool] | None = None) -> tuple[FluxTally, int]:
     """Run the gathering pass ``kind`` (``gather.PASSES``) with ``per_texel`` points per texel in ``workers``
-    processes; ``irradiance`` (texel_count + 1, 3) W/m² is what the final gather looks up. Returns the tally
+    processes; ``irradiance`` (texel_count + 1, 3) W/m² is what the final gather looks up, and ``open_fraction``
+    (texel_count + 1,) each texel's open share from the direct pass (both None for it). Returns the tally
     (``gather.CHANNELS``) and the number of rays cast. The plan is read from ``job_dir``'s
     plan.npz (``trace_in_workers`` wrote it) or written there first."""
     from .gather import CHANNELS
@@ -459,10 +460,11 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, wo
     plan_path = os.path.join(job_dir, "plan.npz")
     if not os.path.exists(plan_path):
         plan.save(plan_path)
-    energy = "-"
-    if irradiance is not None:
-        energy = os.path.join(job_dir, "irradiance.npy")
-        np.save(energy, np.asarray(irradiance, np.float32))
+    inputs = []
+    for name, values in (("irradiance", irradiance), ("open_fraction", open_fraction)):
+        inputs.append("-" if values is None else os.path.join(job_dir, f"{name}.npy"))
+        if values is not None:
+            np.save(inputs[-1], np.asarray(values, np.float32))
     done = [0]
 
     def on_event(worker: int, event: dict) -> None:
@@ -470,7 +472,7 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, wo
         if progress is not None:
             progress(done[0], total)
 
-    args = [["gather", plan_path, kind, per_texel, energy, os.path.join(job_dir, f"{kind}_{k}.npy")]
+    args = [["gather", plan_path, kind, per_texel, *inputs, os.path.join(job_dir, f"{kind}_{k}.npy")]
             for k in range(workers)]
     tally, counted = _tally_pass(args, job_dir, chunks, plan.texel_count, CHANNELS, on_event, cancel)
     return tally, sum(c[1] for c in counted)

@@ -4,7 +4,7 @@
   ones) and their shadow rays (Embree's occlusion query): E_d(x) = mean over points of the sum of value · cos θ ·
   visible, the irradiance from the lights at the front face, W/m², kept in two parts: from the world, and from
   the other lights.
-* **final gather**: one cosine-distributed ray per point; a ray that hits the front face of a surface y adds
+* **final gather**: ``RAYS_PER_POINT`` cosine-distributed rays per point; a ray that hits the front face of a surface y adds
   ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons' indirect light, as
   ``photon_density`` estimates it), and a ray that leaves the scene adds π·L, the world's radiance L, so
   E_g(x) = mean over rays of π·L_in estimates ∫ L_in cos θ dω: the indirect irradiance plus the world's direct
@@ -45,6 +45,17 @@ of the open and of all probed points, and the direct pass's weighted RGB from th
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 
+RAYS_PER_POINT = {"direct": 1, "final": 4}
+"""Samples (light samples, gather rays) per texel sample point. Making a point (its position, texel and sample
+numbers) costs several rays' worth of work, and the final gather's light varies slowly over a texel, so it casts
+four rays from each point, which halves the pass's time at no cost in noise. The direct light
+keeps one sample per point: a sun's shadow edges need points, and a point's second sun sample adds nothing."""
+
+
+def points_per_texel(kind: str, samples: int) -> int:
+    """Sample points per texel of the pass ``kind`` for ``samples`` samples per texel."""
+    return max(1, -(-samples // RAYS_PER_POINT[kind]))
+
 
 class TexelGatherer:
     """Runs one gathering pass (``kind``: one of ``PASSES``) on chunks of a plan's texel sample points.
@@ -60,7 +71,7 @@ class TexelGatherer:
         self.plan, self.kind = plan, kind
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
-        self.sampler = TexelSampler(plan, per_texel)
+        self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel), RAYS_PER_POINT[kind])
         self.normals = np.ascontiguousarray(plan.table[:, columns.NORMAL])  # (T + 1, 3), row 0 for misses
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
         self.irradiance, self.open_fraction = irradiance, open_fraction
@@ -127,40 +138,43 @@ class TexelGatherer:
         return buried
 
     def _direct(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the sum over its
-        light samples (``LightSet.sample_incident``) of value · cos θ where the shadow ray is clear."""
-        n = points.position.shape[1]
-        lights, world = np.zeros((3, n)), np.zeros((3, n))
-        for incident in self.lights.sample_incident(points.position, points.normal, points.u):
-            cos = (incident.direction * points.normal).sum(axis=0)
+        """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the mean over the
+        point's ``RAYS_PER_POINT`` samples of the sum over their light samples (``LightSet.sample_incident``) of
+        value · cos θ where the shadow ray is clear."""
+        m, n = self.sampler.samples_per_point, points.position.shape[1]
+        position, normal = np.tile(points.position, m), np.tile(points.normal, m)  # sample j·n + i: point i
+        lights, world = np.zeros((3, m * n)), np.zeros((3, m * n))
+        for incident in self.lights.sample_incident(position, normal, points.u):
+            cos = (incident.direction * normal).sum(axis=0)
             lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
             if len(lit) == 0:
                 continue
             reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
             reach = np.where(np.isfinite(reach), np.maximum(reach, 0.0), _FAR_M).astype(np.float32)
-            origin = points.position[:, lit].T
-            direction = incident.direction[:, lit].T
-            blocked = self.embree.run(origin, direction, dists=reach, query="OCCLUDED") != -1
-            self.rays += len(origin)
+            blocked = self.embree.run(position[:, lit].T, incident.direction[:, lit].T, dists=reach,
+                                      query="OCCLUDED") != -1
+            self.rays += len(lit)
             visible = lit[~blocked]
             (world if incident.background else lights)[:, visible] += incident.value[:, visible] * cos[visible]
-        return lights, world
+        return lights.reshape(3, m, n).mean(axis=1), world.reshape(3, m, n).mean(axis=1)
 
     def _final(self, points) -> np.ndarray:
-        """ρ(y)·E(y) at the front-face hit y of one cosine ray per point, π·L for a ray that leaves the scene
-        (the world's radiance L), 0 for back faces."""
-        direction = square_to_cosine_hemisphere(points.normal, points.u[0], points.u[1])
+        """The mean over each point's cosine rays (``RAYS_PER_POINT``) of ρ(y)·E(y) at the ray's front-face hit
+        y, π·L for a ray that leaves the scene (the world's radiance L), 0 for back faces."""
+        m, n = self.sampler.samples_per_point, points.position.shape[1]
+        normal = np.tile(points.normal, m)  # ray j·n + i leaves point i
+        direction = square_to_cosine_hemisphere(normal, points.u[0], points.u[1])
         direction /= np.linalg.norm(direction, axis=0)
-        hit = self._intersect(points.position, direction)
+        hit = self._intersect(np.tile(points.position, m), direction)
         value = np.zeros(direction.shape)
         if self.world_irradiance is not None:
             escaped = hit["rows"] == 0
             value[:, escaped] = self.world_irradiance[:, None]
         found = np.flatnonzero(hit["front"] & (hit["rows"] > 0))
         if len(found) == 0:
-            return value
+            return value.reshape(3, m, n).mean(axis=1)
         rows = hit["rows"][found]
         col = np.take(self.sampler.table_rows, rows, axis=1)
         texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered, self.plan.fallback_texel)
         value[:, found] = col[columns.ALBEDO].astype(np.float64) * self.irradiance[texel].T
-        return value
+        return value.reshape(3, m, n).mean(axis=1)

@@ -33,8 +33,8 @@ _R2 = np.array([1.0 / _PLASTIC, 1.0 / _PLASTIC**2])
 class TexelPoints:
     """Sample points of one chunk: ``position`` (3, n) float32 m, lifted the plan's surface offset off the front
     face along ``normal`` (3, n) float32, the flat ``texel`` (n,) they belong to, their ``weight`` (n,) m², the
-    texel ``density`` (n,) per m² of their map (one over a texel's world area), and ``u`` (2, n) float32 in
-    [0, 1)² the point's own sample for its pass."""
+    texel ``density`` (n,) per m² of their map (one over a texel's world area), and ``u`` (2, m·n) float32 in
+    [0, 1)² the points' own m samples for their pass, sample j of point i at column j·n + i."""
 
     position: np.ndarray
     normal: np.ndarray
@@ -66,11 +66,13 @@ def _areas(plan: TracePlan) -> np.ndarray:
 
 
 class TexelSampler:
-    """The sample points of a plan at ``per_texel`` points per texel, chunk by chunk; what every point of a
-    triangle shares (its lifted first corner, edges, normal, weight, sequence shift) is computed once."""
+    """The sample points of a plan at ``per_texel`` points per texel, each with ``samples_per_point`` samples,
+    chunk by chunk; what every point of a triangle shares (its lifted first corner, edges, normal, weight,
+    sequence shift) is computed once."""
 
-    def __init__(self, plan: TracePlan, per_texel: int):
+    def __init__(self, plan: TracePlan, per_texel: int, samples_per_point: int = 1):
         self.plan = plan
+        self.samples_per_point = samples_per_point
         area = _areas(plan)
         self.counts = triangle_counts(plan, per_texel, area)
         self.ends = np.cumsum(self.counts)
@@ -111,16 +113,20 @@ class TexelSampler:
                            self.plan.sample_density[rows], self._texel_samples(texel, chunk))
 
     def _texel_samples(self, texel: np.ndarray, chunk: int) -> np.ndarray:
-        """(2, n) float32 in [0, 1)²: for the points of each texel, in order, consecutive R2 terms shifted by a
-        hash of (seed, texel, chunk)."""
+        """(2, m·n) float32 in [0, 1)²: for the points of each texel, in order, m consecutive R2 terms each,
+        shifted by a hash of (seed, texel, chunk); sample j of point i at column j·n + i."""
+        n, m = len(texel), self.samples_per_point
         order = np.argsort(texel, kind="stable")
         ordered = texel[order]
         starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
-        rank = np.arange(len(texel)) - np.repeat(starts, np.diff(np.r_[starts, len(texel)]))
-        key = ordered.astype(np.int64) * 1_000_003 + chunk
-        u = np.empty((2, len(texel)))
-        u[:, order] = (rank[None, :] * _R2[:, None] + _hashed_uniforms(self.plan.rules.seed, key, 2)) % 1.0
-        return np.minimum(u.astype(np.float32), np.float32(1 - 2**-24))
+        runs = np.diff(np.r_[starts, n])
+        rank = np.arange(n) - np.repeat(starts, runs)
+        key = ordered[starts].astype(np.int64) * 1_000_003 + chunk
+        shift = np.repeat(_hashed_uniforms(self.plan.rules.seed, key, 2), runs, axis=1)
+        terms = rank[None, :] * m + np.arange(m)[:, None]  # (m, n)
+        u = np.empty((2, m, n))
+        u[:, :, order] = (terms[None] * _R2[:, None, None] + shift[:, None, :]) % 1.0
+        return np.minimum(u.reshape(2, m * n).astype(np.float32), np.float32(1 - 2**-24))
 
 
 def _hashed_uniforms(seed: int, index: np.ndarray, count: int) -> np.ndarray:

@@ -450,10 +450,10 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, op
     (texel_count + 1,) each texel's open share from the direct pass (both None for it). Returns the tally
     (``gather.CHANNELS``) and the number of rays cast. The plan is read from ``job_dir``'s
     plan.npz (``trace_in_workers`` wrote it) or written there first."""
-    from .gather import CHANNELS
+    from .gather import CHANNELS, points_per_texel
     from .texel_samples import chunk_bounds, triangle_counts
 
-    counts = triangle_counts(plan, per_texel)
+    counts = triangle_counts(plan, points_per_texel(kind, per_texel))
     chunks = len(chunk_bounds(counts)) - 1
     total = int(counts.sum())
     workers = max(1, min(workers, chunks))

@@ -1,61 +1,64 @@
 """The photons' indirect irradiance as the final gather reads it: a density estimate over a window of texels.
 
 Where photons are sparse (a room lit through its windows: well under one deposit per texel) the histogram is a
-few bright texels among empty ones, and a gather ray that happens to hit one brings a speckle. Photon mapping
-estimates density over a neighbourhood instead of one bin; here the neighbourhood is a square window of
-(2r + 1)² texels of the same map, r chosen per map so that the window holds about ``DEPOSITS_PER_WINDOW``
-deposits on average (at most ``MAX_RADIUS``): E_i = Σ flux / (photons · Σ open area) over the window. Only the
-final gather's lookups use it (one more bounce away from what the map shows, where blur costs little); the
-``DIRECT`` mode shows the plain histogram.
+few bright texels among empty ones, and a gather ray that happens to hit one brings a speckle; a texel with a
+sliver of open surface that catches one photon is a firefly (one over its tiny area). Photon mapping estimates
+density over the nearest photons instead of one bin; here each texel takes the smallest square window of
+(2r + 1)² texels of its own map that holds at least ``DEPOSITS_PER_WINDOW`` deposits (r at most ``MAX_RADIUS``):
+E = Σ flux / (photons · Σ open area) over the window. Bright, densely hit texels keep their own value; sparse
+ones are averaged over a wider window. Only the final gather's lookups use it (one more bounce away from what the
+map shows, where blur costs little); the ``DIRECT`` mode shows the plain histogram.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 DEPOSITS_PER_WINDOW = 16
-"""Deposits a window should hold on average: the lookups' relative noise is then about 1/4."""
+"""Deposits a window holds at least (where ``MAX_RADIUS`` allows): the lookups' relative noise is then at most
+about 1/4."""
 
 MAX_RADIUS = 8
 """Largest window radius, texels."""
 
 
-def window_radius(deposits: float, covered_texels: int) -> int:
-    """The radius r (texels) of the window that holds about ``DEPOSITS_PER_WINDOW`` of a map's ``deposits``."""
-    per_texel = deposits / max(covered_texels, 1)
-    if per_texel <= 0:
-        return MAX_RADIUS
-    side = math.sqrt(DEPOSITS_PER_WINDOW / per_texel)
-    return int(min(MAX_RADIUS, max(0, math.ceil((side - 1) / 2))))
-
-
 def smoothed_irradiance(flux: np.ndarray, count: np.ndarray, open_area: np.ndarray, photons: int) -> np.ndarray:
     """(H, W, 3) W/m² indirect irradiance of one map from its summed deposits ``flux`` (H, W, 3) W, their
-    ``count`` (H, W) and each texel's ``open_area`` (H, W) m², over the window ``window_radius`` picks; 0 where
-    no surface is open."""
-    covered = open_area > 0
-    r = window_radius(float(count.sum()), int(covered.sum()))
-    if r == 0:
-        return np.divide(flux, photons * open_area[..., None], out=np.zeros_like(flux),
-                         where=covered[..., None])
-    total_flux = np.stack([_window_sum(flux[..., c], r) for c in range(3)], axis=-1)
-    total_area = _window_sum(open_area, r)
-    return np.divide(total_flux, photons * total_area[..., None], out=np.zeros_like(flux),
-                     where=covered[..., None] & (total_area[..., None] > 0))
+    ``count`` (H, W) and each texel's ``open_area`` (H, W) m², each texel over its own window (see the module);
+    0 where no surface is open."""
+    out = np.zeros_like(flux)
+    y, x = np.nonzero(open_area > 0)
+    tables = SummedArea(np.concatenate([count[..., None], open_area[..., None], flux], axis=-1))
+    for r in range(MAX_RADIUS + 1):
+        if len(y) == 0:
+            break
+        deposits = tables.window(y, x, r, channels=slice(0, 1))[:, 0]
+        done = np.flatnonzero((deposits >= DEPOSITS_PER_WINDOW) | (r == MAX_RADIUS))
+        sums = tables.window(y[done], x[done], r, channels=slice(1, 5))
+        out[y[done], x[done]] = np.divide(sums[:, 1:], photons * sums[:, :1], out=np.zeros((len(done), 3)),
+                                          where=sums[:, :1] > 0)
+        keep = np.ones(len(y), bool)
+        keep[done] = False
+        y, x = y[keep], x[keep]
+    return out
 
 
-def _window_sum(values: np.ndarray, r: int) -> np.ndarray:
-    """Sum of ``values`` (H, W), all >= 0, over the (2r + 1)² window around each texel (clipped at the map's
-    edge), from a summed-area table. The table's differences round (to about 1e-16 of the map's total), which can
-    leave a window of zeros slightly below 0; such a sum is clamped to its true floor, 0."""
-    h, w = values.shape
-    table = np.zeros((h + 1, w + 1))
-    table[1:, 1:] = values.cumsum(axis=0).cumsum(axis=1)
-    y0 = np.clip(np.arange(h) - r, 0, h)
-    y1 = np.clip(np.arange(h) + r + 1, 0, h)
-    x0 = np.clip(np.arange(w) - r, 0, w)
-    x1 = np.clip(np.arange(w) + r + 1, 0, w)
-    total = table[y1][:, x1] - table[y0][:, x1] - table[y1][:, x0] + table[y0][:, x0]
-    return np.maximum(total, 0.0, out=total)
+class SummedArea:
+    """Summed-area tables of ``values`` (H, W, C), all >= 0, for sums over square windows of texels."""
+
+    def __init__(self, values: np.ndarray):
+        h, w, c = values.shape
+        self.shape = (h, w)
+        self.table = np.zeros((h + 1, w + 1, c))
+        self.table[1:, 1:] = values.cumsum(axis=0).cumsum(axis=1)
+
+    def window(self, y: np.ndarray, x: np.ndarray, r: int, channels: slice = slice(None)) -> np.ndarray:
+        """(n, C') sums of the ``channels`` over the (2r + 1)² window around each texel (y, x) (clipped at the
+        map's edge). The table's differences round (to about 1e-16 of the map's total), which can leave a window
+        of zeros slightly below 0; such a sum is clamped to its true floor, 0."""
+        h, w = self.shape
+        y0, y1 = np.clip(y - r, 0, h), np.clip(y + r + 1, 0, h)
+        x0, x1 = np.clip(x - r, 0, w), np.clip(x + r + 1, 0, w)
+        t = self.table[..., channels]
+        total = t[y1, x1] - t[y0, x1] - t[y1, x0] + t[y0, x0]
+        return np.maximum(total, 0.0, out=total)

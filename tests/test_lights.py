@@ -303,3 +303,26 @@ def test_one_picked_local_source_per_point_is_unbiased(rng):
     radius, height = 0.2, 1.0  # the disk: 0.4 m across, at 1 m
     expected += 50.0 / (np.pi * np.pi * radius**2) * np.pi * radius**2 / (radius**2 + height**2)
     assert_mean(e, expected)
+
+
+@pytest.mark.parametrize("where", ["close under it", "off to the side", "far away", "behind it"])
+def test_emissive_triangle_incident_light_is_lamberts_irradiance(rng, where):
+    # An emissive quad (two triangles) facing down, and upward surface points: the mean of value · cos θ is the
+    # irradiance Lambert's polygon formula gives (0 behind the quad's front). Close by, each sample is a direction
+    # uniform in a triangle's solid angle; far away (Ω < 1e-5 sr) a point uniform on its area. Bound:
+    # normal_bound(3) ≈ 5.3 standard errors per channel, measured from the samples.
+    half, height, radiance = 0.5, 1.0, 4.0
+    lamp = quad_mesh("lamp", (0, 0, height), half, half, facing_up=False, albedo=0.0, emission=radiance,
+                     bake=False)
+    point = {"close under it": (0.0, 0.0, height - 0.3), "off to the side": (1.5, 0.3, 0.2),
+             "far away": (0.0, 0.0, height - 400.0), "behind it": (0.1, 0.0, height + 0.3)}[where]
+    lights = SceneLights.from_scene(Scene([floor, lamp])).light_set(1e-6)
+    n = N
+    points = np.tile(np.array(point, np.float64)[:, None], n)
+    normals = np.tile(np.array([[0.0], [0.0], [1.0]]), n)
+    (sample,) = lights.sample_incident(points, normals, rng.random((2, n), dtype=np.float32))
+    e = sample.value * np.maximum((sample.direction * normals).sum(axis=0), 0.0)
+    exact = 0.0 if where == "behind it" else polygon_irradiance(lamp.positions, np.array([point]), radiance)[0]
+    assert_mean(e.astype(np.float64), np.full(3, exact))
+    if where == "close under it":  # solid-angle sampling: only the receiver's cosine varies (area sampling's
+        assert e[0].std() < 0.5 * exact  # spread here is about its mean: 9.4 W/m² for 9.7)

@@ -29,9 +29,11 @@ from photon_bake.engine.object_map import ObjectMap
 from photon_bake.engine.plan import TracePlan, TraceRules
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.sampling import (cosine_hemisphere_pdf, orthonormal_basis, random_generator,
-                                         square_to_cosine_hemisphere, square_to_uniform_cone, square_to_uniform_disk,
-                                         square_to_uniform_sphere, square_to_uniform_triangle, uniform,
-                                         uniform_cone_pdf, uniform_disk_pdf, uniform_sphere_pdf)
+                                         spherical_triangle_pdf, spherical_triangle_solid_angle,
+                                         square_to_cosine_hemisphere, square_to_spherical_triangle,
+                                         square_to_uniform_cone, square_to_uniform_disk, square_to_uniform_sphere,
+                                         square_to_uniform_triangle, uniform, uniform_cone_pdf, uniform_disk_pdf,
+                                         uniform_sphere_pdf)
 from photon_bake.engine.scene import AreaLight, PointLight, Scene, SpotLight, SunLight
 from photon_bake.engine.settings import UnwrapSettings
 from photon_bake.engine.tally import FluxTally
@@ -39,7 +41,7 @@ from photon_bake.engine.transport import PhotonTracer
 from photon_bake.engine.unwrap import unwrap
 
 N = 1_000_000
-CHI2_TESTS = 25  # the chi2_test calls below, for the multiple-test correction
+CHI2_TESTS = 27  # the chi2_test calls below, for the multiple-test correction
 SIGNIFICANCE = 1.0 - (1.0 - 1e-4) ** (1.0 / CHI2_TESTS)
 MIN_EXPECTED = 5.0  # cells expecting fewer samples are pooled (Pearson's χ² needs about 5 per cell)
 ROUNDING = 1e-5  # float32 origins a few metres from the world origin: points this far past a shape's edge are on it
@@ -220,6 +222,41 @@ def test_uniform_disk(rng):
 def test_uniform_triangle(rng):
     u = rng.random((2, N))
     check_triangle(*square_to_uniform_triangle(u[0], u[1]))
+
+
+def subdivided_spherical_triangle(a, b, c, levels: int) -> list:
+    """The 4^levels spherical triangles of repeated midpoint subdivision of (a, b, c), corners (3,) unit."""
+    cells = [(a, b, c)]
+    for _ in range(levels):
+        finer = []
+        for p, q, r in cells:
+            pq, qr, rp = ((x + y) / np.linalg.norm(x + y) for x, y in ((p, q), (q, r), (r, p)))
+            finer += [(p, pq, rp), (pq, q, qr), (rp, qr, r), (pq, qr, rp)]
+        cells = finer
+    return cells
+
+
+@pytest.mark.parametrize("corners", [((0.3, 0.1, 1.0), (-0.2, 0.5, 1.0), (0.4, 0.7, 0.8)),  # about 9 sr %
+                                     ((1.0, 0.0, 0.05), (-0.5, 0.9, 0.1), (-0.4, -0.8, 0.3))],  # nearly 1 sr
+                         ids=["small", "wide"])
+def test_spherical_triangle(rng, corners):
+    """Directions uniform in solid angle: cells of a 3-level midpoint subdivision (64 spherical triangles)
+    expect N · Ω_cell / Ω (each Ω from the Van Oosterom–Strackee formula, tested against the sum of cells)."""
+    a, b, c = (np.array(x, np.float64) / np.linalg.norm(x) for x in corners)
+    u = rng.random((2, N))
+    d = square_to_spherical_triangle(*(np.repeat(x[:, None], N, axis=1) for x in (a, b, c)), u[0], u[1])
+    cells = subdivided_spherical_triangle(a, b, c, 3)
+    solid = np.array([spherical_triangle_solid_angle(*(x[:, None] for x in cell))[0] for cell in cells])
+    total = spherical_triangle_solid_angle(a[:, None], b[:, None], c[:, None])[0]
+    assert solid.sum() == pytest.approx(total, rel=1e-9)
+    counts = []
+    for p, q, r in cells:  # inside: on the same side of all three great circles
+        sides = [np.cross(x, y) @ d for x, y in ((p, q), (q, r), (r, p))]
+        counts.append(np.count_nonzero((sides[0] >= 0) & (sides[1] >= 0) & (sides[2] >= 0) |
+                                       (sides[0] <= 0) & (sides[1] <= 0) & (sides[2] <= 0)))
+    counts = np.array(counts)
+    chi2_test(np.append(counts, N - counts.sum()), np.append(N * solid / total, 0.0))
+    np.testing.assert_allclose(spherical_triangle_pdf(total), 1 / total)
 
 
 # ---- light sources ------------------------------------------------------------------------------------------

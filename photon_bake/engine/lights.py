@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sampling import (TWO_PI, AliasTable, orthonormal_basis, smoothstep, square_to_cosine_hemisphere,
+from .sampling import (TWO_PI, AliasTable, dot, normalized, orthonormal_basis, smoothstep,
+                       spherical_triangle_solid_angle, square_to_cosine_hemisphere, square_to_spherical_triangle,
                        square_to_uniform_cone, square_to_uniform_disk, square_to_uniform_sphere,
                        square_to_uniform_triangle, uniform)
 from .scene import AreaLight, PointLight, Scene, SpotLight, SunLight
@@ -322,6 +323,8 @@ class EmissiveTriangles:
         weight = area * radiance.mean(axis=1)
         self.choice = AliasTable(weight)
         self.corners, self.normal, self.area, self.radiance = corners, normal, area, radiance
+        self.corner_rows = np.ascontiguousarray(corners.transpose(1, 2, 0))  # (corner, xyz, E), for gathers
+        self.normal_rows = np.ascontiguousarray(normal.T)
         self.flux_w = np.pi * (area[:, None] * radiance).sum(axis=0)
         power = np.pi * float(weight.sum()) * radiance / radiance.mean(axis=1, keepdims=True)  # π·A·L / p, W
         # one column per triangle: lifted first corner, edges, normal, photon power
@@ -340,20 +343,41 @@ class EmissiveTriangles:
 
     def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> IncidentLight:
         """A triangle picked with probability p ∝ A·mean(L) by inverting the cumulative distribution with u[0]
-        (rescaled within the pick, so the samples stay as spread as ``u``), a point uniform on it: value
-        L·cos θ_light / r² · A/p, zero behind its front face."""
+        (rescaled within the pick, so the samples stay as spread as ``u``), then a direction uniform in the solid
+        angle Ω it subtends (value L·Ω/p: no variance from its distance or tilt, which dominates close to a
+        lamp), or, where Ω is outside [``SOLID_ANGLE_SAMPLED_SR``], a point uniform on its area (value
+        L·cos θ_light / r² · A/p); zero behind its front face."""
         cdf = np.cumsum(self.choice.pmf)
         tri = np.minimum(np.searchsorted(cdf, u[0], side="right"), len(cdf) - 1)
         below = np.where(tri > 0, cdf[tri - 1], 0.0)
         u0 = np.clip((u[0] - below) / self.choice.pmf[tri], 0.0, 1.0)
-        b1, b2 = square_to_uniform_triangle(u0, u[1])
-        c = self.corners[tri]
-        target = (c[:, 0] + b1[:, None] * (c[:, 1] - c[:, 0]) + b2[:, None] * (c[:, 2] - c[:, 0])).T
-        direction, distance, d2 = _towards(points, target)
-        cos_light = np.maximum(-(self.normal[tri].T * direction).sum(axis=0), 0.0)
-        scale = cos_light / d2 * self.area[tri] / self.choice.pmf[tri]
-        value = self.radiance[tri].T * scale
+        u1 = np.asarray(u[1], np.float64)
+        c = np.take(self.corner_rows, tri, axis=2)  # (3 corners, 3, n)
+        p = np.asarray(points, np.float64)
+        normal = np.take(self.normal_rows, tri, axis=1)
+        in_front = dot(p - c[0], normal) > 0
+        a, b, cc = (normalized(corner - p) for corner in c)
+        solid_angle = spherical_triangle_solid_angle(a, b, cc)
+        by_angle = in_front & (solid_angle > SOLID_ANGLE_SAMPLED_SR[0]) & (solid_angle < SOLID_ANGLE_SAMPLED_SR[1])
+        with np.errstate(invalid="ignore", divide="ignore"):  # the others are replaced below
+            direction = square_to_spherical_triangle(a, b, cc, u0, u1)
+            distance = dot(c[0] - p, normal) / np.minimum(dot(direction, normal), -1e-300)
+        scale = solid_angle / self.choice.pmf[tri]
+        k = np.flatnonzero(~by_angle)
+        if len(k):
+            b1, b2 = square_to_uniform_triangle(u0[k], u1[k])
+            target = c[0][:, k] + b1 * (c[1][:, k] - c[0][:, k]) + b2 * (c[2][:, k] - c[0][:, k])
+            direction[:, k], distance[k], d2 = _towards(p[:, k], target)
+            cos_light = np.maximum(-dot(normal[:, k], direction[:, k]), 0.0)
+            scale[k] = cos_light / d2 * self.area[tri[k]] / self.choice.pmf[tri[k]]
+        value = self.radiance[tri].T * (scale * in_front)
         return IncidentLight(direction.astype(np.float32), distance.astype(np.float32), value.astype(np.float32))
+
+
+SOLID_ANGLE_SAMPLED_SR = (1e-5, 6.0)
+"""Solid angles (sr) of an emissive triangle seen from a point within which its incident light is sampled by
+solid angle: a smaller one (far, tiny) has little variance from area sampling, and the spherical warp loses
+precision on it; a larger one nearly touches the point."""
 
 
 class LightSet:

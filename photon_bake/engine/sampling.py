@@ -136,6 +136,65 @@ def uniform_triangle_pdf(area_m2: float) -> float:
     return 1.0 / area_m2
 
 
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products (n,) of the vectors ``a`` and ``b`` (3, n)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products (3, n) of the vectors ``a`` and ``b`` (3, n) (``np.cross`` on axis 0 copies
+    through a transpose and is several times slower)."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def normalized(v: np.ndarray) -> np.ndarray:
+    """The vectors ``v`` (3, n) scaled to unit length (zero vectors stay zero)."""
+    return v / np.maximum(np.sqrt(dot(v, v)), 1e-300)
+
+
+def _angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (n,) between the vectors ``a`` and ``b`` (3, n), accurate at 0 and π."""
+    c = cross(a, b)
+    return np.arctan2(np.sqrt(dot(c, c)), dot(a, b))
+
+
+def spherical_triangle_solid_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Solid angle (n,) sr of the spherical triangles with unit corners ``a``, ``b``, ``c`` (3, n)
+    (Van Oosterom and Strackee 1983: tan(Ω/2) = |a·(b×c)| / (1 + a·b + b·c + c·a), exact for small ones too)."""
+    return 2.0 * np.arctan2(np.abs(dot(a, cross(b, c))), 1.0 + dot(a, b) + dot(b, c) + dot(c, a))
+
+
+def square_to_spherical_triangle(a: np.ndarray, b: np.ndarray, c: np.ndarray, u1: np.ndarray,
+                                 u2: np.ndarray) -> np.ndarray:
+    """Directions (3, n) uniform in solid angle over the spherical triangles with unit corners ``a``, ``b``, ``c``
+    (3, n) (Arvo 1995, "Stratified sampling of spherical triangles"): u1 picks the sub-triangle A, B, C' of area
+    u1·Ω (C' on the arc AC), u2 a point on the arc from B to C'. Area preserving, so stratified u stay stratified;
+    density ``spherical_triangle_pdf``. Work in float64: the corners of a triangle a few degrees wide differ by
+    little."""
+    n_ab, n_bc, n_ca = normalized(cross(a, b)), normalized(cross(b, c)), normalized(cross(c, a))
+    alpha = _angle_between(n_ab, -n_ca)  # the triangle's inner angles at a, b, c
+    beta = _angle_between(n_bc, -n_ab)
+    gamma = _angle_between(n_ca, -n_bc)
+    area = np.maximum(alpha + beta + gamma - np.pi, 0.0)
+    s, t = np.sin(u1 * area - alpha), np.cos(u1 * area - alpha)  # of Â − α, the sub-triangle's area Â = u1·Ω
+    cos_alpha, sin_alpha = np.cos(alpha), np.sin(alpha)
+    p = t - cos_alpha
+    q = s + sin_alpha * dot(a, b)
+    denominator = (q * s + p * t) * sin_alpha
+    cos_b = np.divide((q * t - p * s) * cos_alpha - q, denominator, out=np.ones_like(t), where=denominator != 0)
+    cos_b = np.clip(cos_b, -1.0, 1.0)  # cos of the arc from a to C'
+    sin_b = np.sqrt(np.maximum(1.0 - cos_b * cos_b, 0.0))
+    c_prime = cos_b * a + sin_b * normalized(c - dot(c, a) * a)
+    cos_theta = 1.0 - u2 * (1.0 - dot(c_prime, b))
+    sin_theta = np.sqrt(np.maximum(1.0 - cos_theta * cos_theta, 0.0))
+    return cos_theta * b + sin_theta * normalized(c_prime - dot(c_prime, b) * b)
+
+
+def spherical_triangle_pdf(solid_angle: np.ndarray) -> np.ndarray:
+    """Density of ``square_to_spherical_triangle`` per steradian: 1/Ω."""
+    return 1.0 / solid_angle
+
+
 def orthonormal_basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors completing each unit ``direction`` ((3,) or (3, n), rows x, y, z) to a right-handed
     orthonormal basis, of the same shape. Branch-free (Duff et al. 2017, "Building an orthonormal basis,

@@ -305,18 +305,24 @@ def test_one_picked_local_source_per_point_is_unbiased(rng):
     assert_mean(e, expected)
 
 
+@pytest.mark.parametrize("emitter", ["emissive quad", "rectangle light"])
 @pytest.mark.parametrize("where", ["close under it", "off to the side", "far away", "behind it"])
-def test_emissive_triangle_incident_light_is_lamberts_irradiance(rng, where):
-    # An emissive quad (two triangles) facing down, and upward surface points: the mean of value · cos θ is the
-    # irradiance Lambert's polygon formula gives (0 behind the quad's front). Close by, each sample is a direction
-    # uniform in a triangle's solid angle; far away (Ω < 1e-5 sr) a point uniform on its area. Bound:
-    # normal_bound(3) ≈ 5.3 standard errors per channel, measured from the samples.
+def test_quad_emitter_incident_light_is_lamberts_irradiance(rng, where, emitter):
+    # A quad facing down (an emissive mesh of two triangles, or a rectangle area light) and upward surface
+    # points: the mean of value · cos θ is the irradiance Lambert's polygon formula gives (0 behind the quad's
+    # front). Close by, each sample is a direction uniform in a triangle's solid angle; far away (Ω < 1e-5 sr) a
+    # point uniform on its area. Bound: normal_bound(3) ≈ 5.3 standard errors per channel, from the samples.
     half, height, radiance = 0.5, 1.0, 4.0
     lamp = quad_mesh("lamp", (0, 0, height), half, half, facing_up=False, albedo=0.0, emission=radiance,
                      bake=False)
     point = {"close under it": (0.0, 0.0, height - 0.3), "off to the side": (1.5, 0.3, 0.2),
              "far away": (0.0, 0.0, height - 400.0), "behind it": (0.1, 0.0, height + 0.3)}[where]
-    lights = SceneLights.from_scene(Scene([floor, lamp])).light_set(1e-6)
+    if emitter == "emissive quad":
+        scene = Scene([floor, lamp])
+    else:  # Φ = L·π·A, emitting towards its local −Z: axes x, y give +Z up, so it faces down
+        scene = Scene([floor], [AreaLight((0, 0, height), (1, 0, 0), (0, 1, 0), radiance * np.pi * (2 * half)**2,
+                                          "RECTANGLE", 2 * half, 2 * half)])
+    lights = SceneLights.from_scene(scene).light_set(1e-6)
     n = N
     points = np.tile(np.array(point, np.float64)[:, None], n)
     normals = np.tile(np.array([[0.0], [0.0], [1.0]]), n)

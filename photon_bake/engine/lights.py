@@ -227,19 +227,31 @@ class AreaSource:
         return EmittedPhotons(origin, direction, _constant(self.flux_w, n))
 
     def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> IncidentLight:
-        """A point uniform on the shape (pdf 1/A): value L·A·cos θ_light / r², zero behind the light."""
+        """A square or rectangle: one of its two triangles picked by u[0] (rescaled), then
+        ``_triangle_incident`` (value L·Ω·2). A disk or ellipse: a point uniform on it (pdf 1/A), value
+        L·A·cos θ_light / r². Zero behind the light."""
         light = self.light
-        if light.shape in ("DISK", "ELLIPSE"):
-            x, y = square_to_uniform_disk(u[0], u[1])
-            x, y = 0.5 * x, 0.5 * y
-        else:
-            x, y = u[0] - 0.5, u[1] - 0.5
-        target = (light.position[:, None] + x * (light.axis_x * light.size_x_m)[:, None]
-                  + y * (light.axis_y * light.size_y_m)[:, None])
-        direction, distance, d2 = _towards(points, target)
-        cos_light = np.maximum(-(light.normal @ direction), 0.0)
         radiance = self.flux_w / (np.pi * light.area_m2)
-        value = radiance[:, None] * (light.area_m2 * cos_light / d2)
+        half_x = 0.5 * light.size_x_m * light.axis_x
+        half_y = 0.5 * light.size_y_m * light.axis_y
+        if light.shape not in ("DISK", "ELLIPSE"):
+            n = points.shape[1]
+            second = np.asarray(u[0]) >= 0.5
+            u0 = np.where(second, 2.0 * u[0] - 1.0, 2.0 * u[0])
+            rectangle = [light.position + sx * half_x + sy * half_y for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+            corners = np.empty((3, 3, n))
+            for k, (first, other) in enumerate(((0, 0), (1, 2), (2, 3))):  # triangles (0, 1, 2) and (0, 2, 3)
+                corners[k] = np.where(second, rectangle[other][:, None], rectangle[first][:, None])
+            normal = np.repeat(light.normal[:, None], n, axis=1)
+            direction, distance, scale = _triangle_incident(points, corners, normal,
+                                                            np.full(n, 0.5 * light.area_m2), u0, u[1])
+            value = radiance[:, None] * (2.0 * scale)
+        else:
+            x, y = square_to_uniform_disk(u[0], u[1])
+            target = light.position[:, None] + x * half_x[:, None] + y * half_y[:, None]
+            direction, distance, d2 = _towards(points, target)
+            cos_light = np.maximum(-(light.normal @ direction), 0.0)
+            value = radiance[:, None] * (light.area_m2 * cos_light / d2)
         return IncidentLight(direction.astype(np.float32), distance.astype(np.float32), value.astype(np.float32))
 
 
@@ -343,39 +355,50 @@ class EmissiveTriangles:
 
     def sample_incident(self, points: np.ndarray, normals: np.ndarray, u: np.ndarray) -> IncidentLight:
         """A triangle picked with probability p ∝ A·mean(L) by inverting the cumulative distribution with u[0]
-        (rescaled within the pick, so the samples stay as spread as ``u``), then a direction uniform in the solid
-        angle Ω it subtends (value L·Ω/p: no variance from its distance or tilt, which dominates close to a
-        lamp), or, where Ω is outside [``SOLID_ANGLE_SAMPLED_SR``], a point uniform on its area (value
-        L·cos θ_light / r² · A/p); zero behind its front face."""
+        (rescaled within the pick, so the samples stay as spread as ``u``), then ``_triangle_incident``: value
+        L·Ω/p, zero behind its front face."""
         cdf = np.cumsum(self.choice.pmf)
         tri = np.minimum(np.searchsorted(cdf, u[0], side="right"), len(cdf) - 1)
         below = np.where(tri > 0, cdf[tri - 1], 0.0)
         u0 = np.clip((u[0] - below) / self.choice.pmf[tri], 0.0, 1.0)
-        u1 = np.asarray(u[1], np.float64)
-        c = np.take(self.corner_rows, tri, axis=2)  # (3 corners, 3, n)
-        p = np.asarray(points, np.float64)
-        normal = np.take(self.normal_rows, tri, axis=1)
-        in_front = dot(p - c[0], normal) > 0
-        a, b, cc = (normalized(corner - p) for corner in c)
-        solid_angle = spherical_triangle_solid_angle(a, b, cc)
-        by_angle = in_front & (solid_angle > SOLID_ANGLE_SAMPLED_SR[0]) & (solid_angle < SOLID_ANGLE_SAMPLED_SR[1])
-        with np.errstate(invalid="ignore", divide="ignore"):  # the others are replaced below
-            direction = square_to_spherical_triangle(a, b, cc, u0, u1)
-            distance = dot(c[0] - p, normal) / np.minimum(dot(direction, normal), -1e-300)
-        scale = solid_angle / self.choice.pmf[tri]
-        k = np.flatnonzero(~by_angle)
-        if len(k):
-            b1, b2 = square_to_uniform_triangle(u0[k], u1[k])
-            target = c[0][:, k] + b1 * (c[1][:, k] - c[0][:, k]) + b2 * (c[2][:, k] - c[0][:, k])
-            direction[:, k], distance[k], d2 = _towards(p[:, k], target)
-            cos_light = np.maximum(-dot(normal[:, k], direction[:, k]), 0.0)
-            scale[k] = cos_light / d2 * self.area[tri[k]] / self.choice.pmf[tri[k]]
-        value = self.radiance[tri].T * (scale * in_front)
+        corners = np.take(self.corner_rows, tri, axis=2)
+        direction, distance, scale = _triangle_incident(points, corners, np.take(self.normal_rows, tri, axis=1),
+                                                        self.area[tri], u0, u[1])
+        value = self.radiance[tri].T * (scale / self.choice.pmf[tri])
         return IncidentLight(direction.astype(np.float32), distance.astype(np.float32), value.astype(np.float32))
 
 
+def _triangle_incident(points: np.ndarray, corners: np.ndarray, normal: np.ndarray, area_m2: np.ndarray,
+                       u0: np.ndarray, u1: np.ndarray):
+    """Light from one-sided Lambertian triangles (``corners`` (3 corners, 3, n) m, front ``normal`` (3, n),
+    ``area_m2`` (n,)) at ``points`` (3, n): a direction uniform in the solid angle Ω the triangle subtends
+    (``square_to_spherical_triangle``: no variance from its distance or tilt, which dominates close to a lamp),
+    or, where Ω is outside ``SOLID_ANGLE_SAMPLED_SR``, towards a point uniform on its area. Returns the unit
+    directions (3, n), the distances to the triangle (n,) m and the irradiance per unit radiance on a facing
+    surface (n,) sr: Ω, or cos θ_light · A / r² for area samples; 0 behind the front face."""
+    p = np.asarray(points, np.float64)
+    u1 = np.asarray(u1, np.float64)
+    in_front = dot(p - corners[0], normal) > 0
+    a, b, c = (normalized(corner - p) for corner in corners)
+    solid_angle = spherical_triangle_solid_angle(a, b, c)
+    by_angle = in_front & (solid_angle > SOLID_ANGLE_SAMPLED_SR[0]) & (solid_angle < SOLID_ANGLE_SAMPLED_SR[1])
+    with np.errstate(invalid="ignore", divide="ignore"):  # the others are replaced below
+        direction = square_to_spherical_triangle(a, b, c, u0, u1)
+        distance = dot(corners[0] - p, normal) / np.minimum(dot(direction, normal), -1e-300)
+    scale = solid_angle
+    k = np.flatnonzero(~by_angle)
+    if len(k):
+        b1, b2 = square_to_uniform_triangle(u0[k], u1[k])
+        c0 = corners[0][:, k]
+        target = c0 + b1 * (corners[1][:, k] - c0) + b2 * (corners[2][:, k] - c0)
+        direction[:, k], distance[k], d2 = _towards(p[:, k], target)
+        cos_light = np.maximum(-dot(normal[:, k], direction[:, k]), 0.0)
+        scale[k] = cos_light / d2 * area_m2[k]
+    return direction, distance, scale * in_front
+
+
 SOLID_ANGLE_SAMPLED_SR = (1e-5, 6.0)
-"""Solid angles (sr) of an emissive triangle seen from a point within which its incident light is sampled by
+"""Solid angles (sr) of a light's triangle seen from a point within which its incident light is sampled by
 solid angle: a smaller one (far, tiny) has little variance from area sampling, and the spherical warp loses
 precision on it; a larger one nearly touches the point."""
 

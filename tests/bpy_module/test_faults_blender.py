@@ -148,6 +148,84 @@ def test_disk_full_while_writing_leaves_scene_and_folder_as_they_were(tmp_path):
     assert out["again"]["files_after"] == kept, "the earlier bake's files or the user's file changed"
 
 
+READ_ONLY_SCRIPT = r"""
+import ctypes, json, os, sys, tempfile
+if os.geteuid() == 0:  # root writes anywhere: drop the capabilities that override file modes (DAC_OVERRIDE 1,
+    class Header(ctypes.Structure):  # DAC_READ_SEARCH 2), so a mode 0555 folder is read-only to this process
+        _fields_ = [("version", ctypes.c_uint32), ("pid", ctypes.c_int)]
+    class Data(ctypes.Structure):
+        _fields_ = [("effective", ctypes.c_uint32), ("permitted", ctypes.c_uint32), ("inheritable", ctypes.c_uint32)]
+    libc = ctypes.CDLL(None, use_errno=True)
+    header, data = Header(0x20080522, 0), (Data * 2)()  # _LINUX_CAPABILITY_VERSION_3
+    assert libc.capget(ctypes.byref(header), data) == 0, ctypes.get_errno()
+    for field in ("effective", "permitted", "inheritable"):
+        setattr(data[0], field, getattr(data[0], field) & ~0b110)
+    assert libc.capset(ctypes.byref(header), data) == 0, ctypes.get_errno()
+home = tempfile.mkdtemp(prefix="photon_bake_ro_")
+os.environ["HOME"] = home
+os.environ["BLENDER_USER_RESOURCES"] = os.path.join(home, "blender")
+sys.path[:0] = [{repo!r}, {here!r}]
+import bpy, addon_utils
+assert addon_utils.enable("photon_bake", default_set=True, handle_error=None) is not None
+import pb_scenes as S
+from pb_helpers import fake_result
+from test_faults_blender import folder_state, full_snapshot
+from photon_bake.blender.assign import assign
+from photon_bake.blender.extract import extract
+from photon_bake.blender.records import AssignError
+
+bpy.ops.wm.read_homefile(use_empty=True)
+S.light("POINT", 10.0)
+S.box("A", mat=S.material("MA"))
+maps = os.path.join(home, "maps")
+os.makedirs(maps)
+with open(os.path.join(maps, "notes.txt"), "w") as f:
+    f.write("the user's")
+bpy.context.scene.photon_bake.output_dir = maps
+out = {{}}
+
+os.chmod(maps, 0o555)  # read-only before the bake: refused before any work
+before, files = full_snapshot(), folder_state(maps)
+try:
+    bpy.ops.photon_bake.bake()
+    out["before"] = None
+except RuntimeError as exc:
+    out["before"] = str(exc)
+out["before_same"] = full_snapshot() == before and folder_state(maps) == files
+
+os.chmod(maps, 0o755)  # read-only once the bake has run, when its maps are to be written
+extracted = extract(bpy.context)
+os.chmod(maps, 0o555)
+try:
+    assign(bpy.context, extracted, fake_result(extracted))
+    out["after"] = None
+except AssignError as exc:
+    out["after"] = str(exc)
+out["after_same"] = full_snapshot() == before and folder_state(maps) == files
+out["writable"] = os.access(maps, os.W_OK)
+print("RESULT " + json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="drops root's file capabilities (Linux capset)")
+def test_read_only_output_folder_is_refused_and_changes_nothing():
+    """An output folder the user cannot write (mode 0555, in a bpy subprocess without root's override): before
+    the bake it is refused with the folder named and what to do, before any work; when it turns read-only after
+    the bake ran, writing the maps fails the same way. Either time the scene and the folder are as they were."""
+    script = READ_ONLY_SCRIPT.format(repo=REPO, here=HERE)
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                         cwd=tempfile.gettempdir())
+    lines = [line for line in run.stdout.splitlines() if line.startswith("RESULT ")]
+    assert run.returncode == 0 and lines, run.stdout[-3000:] + run.stderr[-3000:]
+    out = json.loads(lines[0][len("RESULT "):])
+    assert out["writable"] is False, "the folder was writable after all: the test proves nothing"
+    for case in ("before", "after"):
+        msg = out[case]
+        assert msg is not None, f"{case}: a read-only output folder was not refused"
+        assert "cannot be written" in msg and "maps" in msg and "choose another Output Folder" in msg, msg
+        assert out[f"{case}_same"], f"{case}: the scene or the folder changed"
+
+
 def test_failed_write_keeps_an_earlier_bake(empty, tmp_path, monkeypatch):
     """A re-bake whose second file fails to save (monkeypatched, ENOSPC) leaves the earlier bake in the scene,
     its images pointing at its files, and those files as they were."""

@@ -102,4 +102,7 @@ def probe_output_dir(folder: str):
             f.write(b"ok")
         os.remove(probe)
     except OSError as exc:
-        raise AssignError(f"The output folder '{folder}' cannot be written: {exc.strerror or exc}") from None
+        raise AssignError(f"The output folder '{folder}' cannot be written ({exc.strerror or exc}): choose "
+                          "another Output Folder (Photon Bake ▸ Lightmaps) or make this one writable, then bake "
+                          "again. Nothing was changed: the scene and the folder are as they were before the "
+                          "bake") from None

@@ -36,5 +36,6 @@ def resolve_output_dir(raw: str):
         probe = parent
     if not os.path.isdir(probe) or not os.access(probe, os.W_OK | os.X_OK):
         raise ExtractError(f"The output folder '{folder}' cannot be written ('{probe}' is not a writable "
-                           "folder): choose another Output Folder")
+                           "folder): choose another Output Folder (Photon Bake ▸ Lightmaps) or make this one "
+                           "writable")
     return folder, None

@@ -174,12 +174,16 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
                                  where=open_area[:, None] > 0)
             if settings.gathers_final:  # the world's light is shown from the final gather's escaping rays
                 start = time.perf_counter()
-                lookup = direct + world + _photon_density(maps, photons, open_area, indirect)
-                tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples, lookup,
-                                                         open_fraction, workers, job_dir,
-                                                         stage("final", "Final gather: points"), bar.cancel)
+                density = _photon_density(maps, photons, open_area, indirect)
+                tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples,
+                                                         direct + world + density, open_fraction, workers,
+                                                         job_dir, stage("final", "Final gather: points"),
+                                                         bar.cancel)
                 indirect, final_weight, _ = _weighted_mean(tally)  # over the open points: buried ones left out
-                weight = np.minimum(weight, final_weight)
+                # a texel with direct-light points but no open final-gather point (a sliver of a triangle at a
+                # chart's edge: the final gather has fewer points per texel) reads what the lookups hold there
+                missed = (final_weight <= 0) & (weight > 0)
+                indirect[missed] = world[missed] + density[missed]
                 seconds["final"] = time.perf_counter() - start
             else:
                 direct = direct + world

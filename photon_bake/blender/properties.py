@@ -114,12 +114,12 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
                                      "(Physical only)")
     direct_samples: IntProperty(
         name="Direct Samples",
-        description="Surface points per texel, each with one light sample and its shadow ray (Physical only)",
+        description="Surface points per texel, each with light samples and their shadow rays (Physical only)",
         default=32, min=1, soft_max=256,
     )
     gather_samples: IntProperty(
         name="Gather Samples",
-        description="Surface points per texel, each casting one final-gather ray (Physical, Direct + Final Gather)",
+        description="Final-gather rays per texel, four from each surface point (Physical, Direct + Final Gather)",
         default=128, min=1, soft_max=1024,
     )
     max_bounces: IntProperty(name="Max Bounces", description="Longest photon path (diffuse bounces)",

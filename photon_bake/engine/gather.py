@@ -4,11 +4,11 @@
   ones) and their shadow rays (Embree's occlusion query): E_d(x) = mean over points of the sum of value · cos θ ·
   visible, the irradiance from the lights at the front face, W/m², kept in two parts: from the world, and from
   the other lights.
-* **final gather**: ``RAYS_PER_POINT`` cosine-distributed rays per point; a ray that hits the front face of a surface y adds
-  ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons' indirect light, as
-  ``photon_density`` estimates it), and a ray that leaves the scene adds π·L, the world's radiance L, so
-  E_g(x) = mean over rays of π·L_in estimates ∫ L_in cos θ dω: the indirect irradiance plus the world's direct
-  light (L_o(y) = ρ(y)·E(y)/π). Back faces add nothing. The final gather has several times the direct pass's
+* **final gather**: ``RAYS_PER_POINT`` cosine-distributed rays per point; a ray that hits the front face of a
+  surface y adds ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons'
+  indirect light, as ``photon_density`` estimates it), and a ray that leaves the scene adds π·L, the world's
+  radiance L, so E_g(x) = mean over rays of π·L_in estimates ∫ L_in cos θ dω: the indirect irradiance plus the
+  world's direct light (L_o(y) = ρ(y)·E(y)/π). Back faces add nothing. The final gather has several times the direct pass's
   rays per texel, and a point indoors sees the sky through windows along only a few of them, so the shown map
   takes the world's light from here and the other lights' from the direct pass; the lookups E(y) hold both.
 
@@ -20,8 +20,9 @@ The final gather probes its points the same way where the direct pass found a te
 leaves the buried ones out too: a point outside a wall that meets the floor would otherwise see the sky or the
 sunlit outside. The photons' indirect light is divided by the open part of the texel's area. Both passes add, per
 texel, ``weight · value`` and the weight of the points that count, the direct pass also the weights of the open
-and of all probed points and the weighted world part, to a ``CHANNELS``-channel ``FluxTally``. ``PHOTON_BAKE_KEEP_BURIED=1`` in
-the environment treats every point as open (a switch for tests that show the rule's effect).
+and of all probed points and the weighted world part, to a ``CHANNELS``-channel ``FluxTally``.
+``PHOTON_BAKE_KEEP_BURIED=1`` in the environment treats every point as open (a switch for tests that show the
+rule's effect).
 """
 
 from __future__ import annotations
@@ -48,8 +49,8 @@ PROBE_TEXELS = 1.5
 RAYS_PER_POINT = {"direct": 1, "final": 4}
 """Samples (light samples, gather rays) per texel sample point. Making a point (its position, texel and sample
 numbers) costs several rays' worth of work, and the final gather's light varies slowly over a texel, so it casts
-four rays from each point, which halves the pass's time at no cost in noise. The direct light
-keeps one sample per point: a sun's shadow edges need points, and a point's second sun sample adds nothing."""
+four rays from each point, which halves the pass's time at no cost in noise. The direct light keeps one sample
+per point: a sun's shadow edges need points, and a point's second sun sample adds nothing."""
 
 
 def points_per_texel(kind: str, samples: int) -> int:

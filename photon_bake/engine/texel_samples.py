@@ -3,13 +3,13 @@
 Every triangle with a map gets points in proportion to its area (``counts``: about ``per_texel`` points per
 covered texel, at least one per triangle), spread over it by a randomly shifted R2 sequence (Roberts 2018)
 warped onto the triangle, so the points of a texel cover the real surface inside it — the pieces of the
-triangles it holds — evenly. Each point also carries its pass's sample ``u`` (a gather direction, a point on a
+triangles it holds — evenly. Each point also carries its pass's samples ``u`` (gather directions, points on a
 light): the points of one texel in a chunk, in order, take consecutive terms of a second R2 sequence shifted by a
-hash of (seed, texel, chunk), so one texel's samples are spread over their square, not independent draws. Each point carries the weight area / count (m²): a texel's value is the
-weighted mean of its points, the average over its surface. The points, numbered triangle by triangle, are cut
-into chunks of ``POINTS_PER_CHUNK``; a triangle's sequence shift comes from a hash of (seed, triangle), and chunk
-k's other random numbers from stream (seed, stream base + k), so the maps do not depend on the number of
-workers.
+hash of (seed, texel, chunk), m terms each for m samples per point, so one texel's samples are spread over their
+square, not independent draws. Each point carries the weight area / count (m²): a texel's value is the weighted
+mean of its points, the average over its surface. The points, numbered triangle by triangle, are cut into chunks
+of ``POINTS_PER_CHUNK``; a triangle's sequence shift comes from a hash of (seed, triangle), and chunk k's other
+random numbers from stream (seed, stream base + k), so the maps do not depend on the number of workers.
 """
 
 from __future__ import annotations

@@ -8,9 +8,10 @@
   surface y adds ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons'
   indirect light, as ``photon_density`` estimates it), and a ray that leaves the scene adds π·L, the world's
   radiance L, so E_g(x) = mean over rays of π·L_in estimates ∫ L_in cos θ dω: the indirect irradiance plus the
-  world's direct light (L_o(y) = ρ(y)·E(y)/π). Back faces add nothing. The final gather has several times the direct pass's
-  rays per texel, and a point indoors sees the sky through windows along only a few of them, so the shown map
-  takes the world's light from here and the other lights' from the direct pass; the lookups E(y) hold both.
+  world's direct light (L_o(y) = ρ(y)·E(y)/π). Back faces add nothing. The final gather has several times the
+  direct pass's rays per texel, and a point indoors sees the sky through windows along only a few of them, so
+  the shown map takes the world's light from here and the other lights' from the direct pass; the lookups E(y)
+  hold both.
 
 The direct pass also finds the points buried in geometry (under a box standing on the floor, inside a wall that
 meets it): each point casts four rays along the surface, at a random angle, ``PROBE_TEXELS`` texels long, and is

@@ -335,6 +335,22 @@ def covered_texels(result) -> tuple[np.ndarray, np.ndarray]:
     return values, areas
 
 
+def pass_noise(first, second) -> dict:
+    """The per-texel noise of each gathered pass (``Lightmap.direct`` and ``indirect``) from two seeds' bakes, over
+    the texels valid in both: the RMS of its difference / √2 divided by the mean of the whole map there, so the
+    passes' squares add up to the whole map's."""
+    out = {}
+    both = [a.valid & b.valid for a, b in zip(first.lightmaps, second.lightmaps)]
+    whole = [np.concatenate([np.asarray(lm.pixels, np.float64)[ok] for lm, ok in zip(r.lightmaps, both)])
+             for r in (first, second)]
+    mean = float(np.mean((whole[0] + whole[1]) / 2))
+    for name in ("direct", "indirect"):
+        a, b = (np.concatenate([np.asarray(getattr(lm, name), np.float64)[ok] for lm, ok in zip(r.lightmaps, both)])
+                for r in (first, second))
+        out[name] = float(np.sqrt(np.mean((a - b) ** 2) / 2) / mean)
+    return out
+
+
 def relative_rmse(values: np.ndarray, reference: np.ndarray, weight: np.ndarray) -> float:
     """Area-weighted RMS of (value − reference) over texels and RGB channels, divided by the area-weighted mean
     of the reference."""
@@ -412,21 +428,28 @@ def classroom_noise(scene, settings: BakeSettings) -> dict:
     print(f"\n== Japanese classroom noise at the default settings ({settings.photons:,} photons, "
           f"{settings.texels_per_unit:g} texels/m, {settings.direct_samples} direct / {settings.gather_samples} "
           "gather samples per texel), two seeds")
-    runs = []
+    runs, results = [], []
     for seed in (0, 1):
         result, seconds, cpu = timed_bake(scene, replace(settings, seed=seed))
         runs.append((covered_texels(result)[0], seconds, result.stats, cpu))
+        results.append(result)
         passes = ", ".join(f"{k} {v:.1f}" for k, v in result.stats.seconds.items())
         print(f"  seed {seed}     {seconds:6.1f} s, {cpu:.1f} CPU s ({passes} s)", flush=True)
     (a, ta, stats, ca), (b, tb, _, cb) = runs
     noise = seed_noise(a, b)
+    split = pass_noise(*results) if results[0].lightmaps[0].direct is not None else {}
+    del results
     zeros = float(np.mean((a.sum(axis=1) == 0) | (b.sum(axis=1) == 0)))
     seconds = max(ta, tb)
     met = "met" if noise <= TARGET_CLASSROOM_NOISE and seconds <= TARGET_CLASSROOM_S else "NOT met"
     print(f"  noise      {noise * 100:6.2f} % per texel ({len(a):,} covered texels; {zeros * 100:.2f} % zero in "
           f"one of the bakes), {seconds:.1f} s per bake (the slower)")
+    if split:
+        print(f"  passes     direct {split['direct'] * 100:.2f} %, indirect {split['indirect'] * 100:.2f} % of the "
+              "mean (texels valid in both bakes; with gather FULL the sky is in the indirect pass)")
     print(f"  target     ≤ {TARGET_CLASSROOM_NOISE * 100:.0f} % in ≤ {TARGET_CLASSROOM_S / 60:.0f} min: {met}")
-    return {"noise": noise, "seconds": [ta, tb], "cpu_seconds": [ca, cb], "pass_seconds": stats.seconds,
+    return {"noise": noise, "pass_noise": split, "seconds": [ta, tb], "cpu_seconds": [ca, cb],
+            "pass_seconds": stats.seconds,
             "rays": stats.rays,
             "texels": stats.texels, "covered_texels": len(a), "zero_share": zeros}
 

@@ -55,7 +55,36 @@ def test_uniform_world_over_an_open_plane_is_pi_radiance(seed):
     result = bake(Scene([black_plane(1.0, 8)], world_radiance=radiance),
                   BakeSettings(photons=1000, seed=seed, workers=1))
     # every cosine ray escapes and brings exactly πL: E/π = L in every texel, up to float32
-    np.testing.assert_allclose(result.lightmaps[0].pixels, np.broadcast_to(radiance, (8, 8, 3)), rtol=1e-5)
+    lm = result.lightmaps[0]
+    np.testing.assert_allclose(lm.pixels, np.broadcast_to(radiance, (8, 8, 3)), rtol=1e-5)
+    # the sky is shown from the final gather's escaping rays: the passes hold it there, and nothing as direct
+    assert lm.valid.all() and (lm.direct == 0).all()
+    np.testing.assert_allclose(lm.indirect, lm.pixels, rtol=1e-6)
+
+
+@pytest.mark.parametrize("gather", ["FULL", "DIRECT", "NONE"])
+def test_the_passes_add_up_to_the_map(seed, gather):
+    """Under a point light, a black plane beside a white wall: the result's direct and indirect passes (E/π,
+    valid texels, 0 elsewhere) add up to the map; the direct pass is the lamp's light alone, texel by texel what
+    the plane bakes without the wall (same seed, same points; the wall shadows none of them), and the indirect
+    one holds the wall's bounce. NONE has no passes."""
+    plane = black_plane(1.0, 16)
+    wall = quad_mesh("wall", (0, 0, 0), 1.0, 1.0, albedo=0.8, emission=0.0, bake=False)
+    wall = replace(wall, positions=wall.positions[:, [2, 1, 0]] + (1.0, 0, 1.0))  # the plane x = 1, facing −x
+    assert np.cross(*(wall.corners[0, 1:] - wall.corners[0, 0]))[0] < 0
+    settings = BakeSettings(photons=20_000, seed=seed, workers=1, gather=gather)
+    lamp = [PointLight((0, 0, 1.0), 500.0)]
+    lm = bake(Scene([plane, wall], lamp), settings).lightmaps[0]
+    if gather == "NONE":
+        assert lm.direct is None and lm.indirect is None
+        return
+    ok = lm.valid
+    np.testing.assert_allclose(lm.direct[ok] + lm.indirect[ok], lm.pixels[ok], rtol=1e-5, atol=1e-7)
+    assert (lm.direct[~ok] == 0).all() and (lm.indirect[~ok] == 0).all()
+    alone = bake(Scene([plane], lamp), settings).lightmaps[0]
+    # rtol: the wall widens the scene, and the points' lift off the surface follows its size (~1e-5 relative)
+    np.testing.assert_allclose(lm.direct[ok], alone.pixels[ok], rtol=1e-4)
+    assert lm.indirect[ok].mean() > 1e-3 * lm.direct[ok].mean()
 
 
 def test_disk_light_on_its_axis(seed):

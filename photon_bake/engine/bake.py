@@ -34,7 +34,11 @@ class Lightmap:
     ``covered``: (H, W) bool texels with surface; ``texel_area_m2``: (H, W) world area per texel; ``valid``: (H, W)
     bool texels whose value was baked (covered, reached by sample points and at least a tenth open), the rest
     filled by dilation; ``open_fraction``: (H, W) float32 share of each texel's surface not buried in other
-    geometry (1 where the direct light is not gathered, which is where it is measured)."""
+    geometry (1 where the direct light is not gathered, which is where it is measured). ``direct`` and
+    ``indirect``: (H, W, 3) float32 E/π of the gathered passes on the valid texels before dilation, where
+    ``gather`` is not NONE (else None): the direct pass's light (with ``gather='FULL'`` all but the world's, which
+    the final gather's escaping rays bring) and the rest (the final gather, or the photons); ``pixels`` holds
+    their sum, dilated."""
 
     name: str
     width: int
@@ -45,6 +49,8 @@ class Lightmap:
     texel_area_m2: np.ndarray
     valid: np.ndarray
     open_fraction: np.ndarray
+    direct: np.ndarray | None = None
+    indirect: np.ndarray | None = None
 
 
 @dataclass
@@ -196,10 +202,13 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         size = maps[i].grid.width * maps[i].grid.height
         slices[i] = slice(first, first + size)
         first += size
+    def per_map(values: np.ndarray, i: int) -> np.ndarray:
+        return (values[slices[i]] / np.pi).reshape(maps[i].grid.height, maps[i].grid.width, 3).astype(np.float32)
+
+    passes = [(None, None)] * len(baked)
     if direct is not None:
-        energy = direct + indirect
-        values = [(energy[slices[i]] / np.pi).reshape(maps[i].grid.height, maps[i].grid.width, 3).astype(np.float32)
-                  for i in baked]
+        values = [per_map(direct + indirect, i) for i in baked]
+        passes = [(per_map(direct, i), per_map(indirect, i)) for i in baked]
         usable = (weight > 0) & (open_fraction >= MIN_OPEN_FRACTION)
         valid = [maps[i].grid.covered & usable[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
         opened = [open_fraction[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
@@ -214,11 +223,13 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     start = time.perf_counter()
     bar.report(0.98, "Dilating")
     lightmaps = []
-    for i, value, ok, open_i in zip(baked, values, valid, opened):
+    for i, value, ok, open_i, (direct_i, indirect_i) in zip(baked, values, valid, opened, passes):
         atlas, grid = maps[i].atlas, maps[i].grid
         pixels = dilate(value, ok, max(settings.padding, 1))
+        if direct_i is not None:
+            direct_i[~ok] = indirect_i[~ok] = 0.0
         lightmaps.append(Lightmap(scene.objects[i].name, grid.width, grid.height, atlas.uv, pixels,
-                                  grid.covered, grid.area_m2, ok, open_i.astype(np.float32)))
+                                  grid.covered, grid.area_m2, ok, open_i.astype(np.float32), direct_i, indirect_i))
     seconds["dilate"] = time.perf_counter() - start
     bar.report(1.0, "Done")
 

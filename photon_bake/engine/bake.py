@@ -186,10 +186,13 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
                                                          job_dir, stage("final", "Final gather: points"),
                                                          bar.cancel)
                 indirect, final_weight, _ = _weighted_mean(tally)  # over the open points: buried ones left out
-                # a texel with direct-light points but no open final-gather point (a sliver of a triangle at a
-                # chart's edge: the final gather has fewer points per texel) reads what the lookups hold there
-                missed = (final_weight <= 0) & (weight > 0)
+                # a texel with direct-light points but no final-gather point at all (a sliver of a triangle at a
+                # chart's edge: the final gather has fewer points per texel) reads what the lookups hold there; one
+                # whose final-gather points are all buried is filled by dilation
+                reached = tally.flux[:, 5] > 0
+                missed = ~reached & (weight > 0)
                 indirect[missed] = world[missed] + density[missed]
+                weight = np.where(reached, np.minimum(weight, final_weight), weight)
                 seconds["final"] = time.perf_counter() - start
             else:
                 direct = direct + world

@@ -42,8 +42,9 @@ PASSES = ("direct", "final")
 _STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40}  # random streams apart from the photon batches'
 _FAR_M = 1e30  # "unblocked to infinity" for the occlusion query
 CHANNELS = 9
-"""Tally channels: weighted RGB (the direct pass: from the lights but the world), the points' weight, the weights
-of the open and of all probed points, and the direct pass's weighted RGB from the world."""
+"""Tally channels: weighted RGB (the direct pass: from the lights but the world), the weight of the points that
+count, the weights of the open (direct pass) and of all probed points (the final gather: of all its points), and
+the direct pass's weighted RGB from the world."""
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 
@@ -102,6 +103,7 @@ class TexelGatherer:
             counted = points.weight.copy()
             counted[probe[self._buried(points, probe, rng)]] = 0.0
             value = self._final(points)
+            weighted[5] = points.weight
         weighted[:3] = value * counted
         weighted[3] = counted
         tally.add_clustered(points.texel, weighted)

@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from . import gather
 from .dilate import dilate
 from .errors import BakeCancelled
 from .estimators import estimator
@@ -163,7 +164,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
                                                       workers, job_dir, stage("direct", "Direct light: points"),
                                                       bar.cancel)
             direct, weight, open_fraction = _weighted_mean(tally)
-            world = _weighted_mean(tally, WORLD_RGB)[0]
+            world = _weighted_mean(tally, gather.WORLD_RGB)[0]
             seconds["direct"] = time.perf_counter() - start
 
         # -- photons: traced in worker processes ---------------------------------------------------------------
@@ -189,7 +190,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
                 # a texel with direct-light points but no final-gather point at all (a sliver of a triangle at a
                 # chart's edge: the final gather has fewer points per texel) reads what the lookups hold there; one
                 # whose final-gather points are all buried is filled by dilation
-                reached = tally.flux[:, 5] > 0
+                reached = tally.flux[:, gather.PROBED] > 0
                 missed = ~reached & (weight > 0)
                 indirect[missed] = world[missed] + density[missed]
                 weight = np.where(reached, np.minimum(weight, final_weight), weight)
@@ -210,7 +211,8 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
 
     passes = [(None, None)] * len(baked)
     if direct is not None:
-        values = [per_map(direct + indirect, i) for i in baked]
+        energy = direct + indirect
+        values = [per_map(energy, i) for i in baked]
         passes = [(per_map(direct, i), per_map(indirect, i)) for i in baked]
         usable = (weight > 0) & (open_fraction >= MIN_OPEN_FRACTION)
         valid = [maps[i].grid.covered & usable[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
@@ -286,19 +288,15 @@ def _photon_density(maps: dict[int, ObjectMap], photons, open_area: np.ndarray,
     return out
 
 
-WORLD_RGB = slice(6, 9)
-"""The direct pass's tally channels of the world's light (``gather.CHANNELS``)."""
-
-
-def _weighted_mean(tally, rgb: slice = slice(0, 3)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _weighted_mean(tally, rgb: slice = gather.RGB) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(texel values (texels + 1, 3), weight (texels + 1,) m², open fraction (texels + 1,)) of a gathering tally
     (``gather.CHANNELS``): the weighted mean of the channels ``rgb`` over each texel's points that count (0 where
     it has none), their total weight, and the share of its probed points' weight that is open (1 where none was
     probed)."""
     sums = tally.flux
-    weight, probed = sums[:, 3], sums[:, 5]
+    weight, probed = sums[:, gather.WEIGHT], sums[:, gather.PROBED]
     mean = np.divide(sums[:, rgb], weight[:, None], out=np.zeros((len(sums), 3)), where=weight[:, None] > 0)
-    return mean, weight, np.divide(sums[:, 4], probed, out=np.ones(len(sums)), where=probed > 0)
+    return mean, weight, np.divide(sums[:, gather.OPEN], probed, out=np.ones(len(sums)), where=probed > 0)
 
 
 class BakeJob:

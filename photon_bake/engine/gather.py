@@ -4,7 +4,7 @@
   ones) and their shadow rays (Embree's occlusion query): E_d(x) = mean over points of the sum of value · cos θ ·
   visible, the irradiance from the lights at the front face, W/m², kept in two parts: from the world, and from
   the other lights.
-* **final gather**: ``RAYS_PER_POINT`` cosine-distributed rays per point; a ray that hits the front face of a
+* **final gather**: ``FINAL_RAYS_PER_POINT`` cosine-distributed rays per point; a ray that hits the front face of a
   surface y adds ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons'
   indirect light, as ``photon_density`` estimates it), and a ray that leaves the scene adds π·L, the world's
   radiance L, so E_g(x) = mean over rays of π·L_in estimates ∫ L_in cos θ dω: the indirect irradiance plus the
@@ -41,23 +41,25 @@ from .texel_samples import TexelSampler
 PASSES = ("direct", "final")
 _STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40}  # random streams apart from the photon batches'
 _FAR_M = 1e30  # "unblocked to infinity" for the occlusion query
+RGB, WEIGHT, OPEN, PROBED, WORLD_RGB = slice(0, 3), 3, 4, 5, slice(6, 9)
+"""Tally channels: the weighted RGB value (the direct pass: from the lights but the world), the weight of the
+points that count, the weights of the open points (direct pass) and of all probed points (the final gather: of
+all its points), and the direct pass's weighted RGB from the world."""
 CHANNELS = 9
-"""Tally channels: weighted RGB (the direct pass: from the lights but the world), the weight of the points that
-count, the weights of the open (direct pass) and of all probed points (the final gather: of all its points), and
-the direct pass's weighted RGB from the world."""
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 
-RAYS_PER_POINT = {"direct": 1, "final": 4}
-"""Samples (light samples, gather rays) per texel sample point. Making a point (its position, texel and sample
-numbers) costs several rays' worth of work, and the final gather's light varies slowly over a texel, so it casts
-four rays from each point, which halves the pass's time at no cost in noise. The direct light keeps one sample
-per point: a sun's shadow edges need points, and a point's second sun sample adds nothing."""
+FINAL_RAYS_PER_POINT = 4
+"""Gather rays per final-gather sample point. Making a point (its position, texel and sample numbers) costs
+several rays' worth of work, and the final gather's light varies slowly over a texel, so it casts four rays from
+each point, which halves the pass's time at no cost in noise. The direct pass takes one light sample per point
+(of each distant light and one local one): a sun's shadow edges need points, and a point's second sun sample
+would add nothing."""
 
 
 def points_per_texel(kind: str, samples: int) -> int:
     """Sample points per texel of the pass ``kind`` for ``samples`` samples per texel."""
-    return max(1, -(-samples // RAYS_PER_POINT[kind]))
+    return samples if kind == "direct" else max(1, -(-samples // FINAL_RAYS_PER_POINT))
 
 
 class TexelGatherer:
@@ -74,7 +76,8 @@ class TexelGatherer:
         self.plan, self.kind = plan, kind
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
-        self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel), RAYS_PER_POINT[kind])
+        self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel),
+                                    1 if kind == "direct" else FINAL_RAYS_PER_POINT)
         self.normals = np.ascontiguousarray(plan.table[:, columns.NORMAL])  # (T + 1, 3), row 0 for misses
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
         self.irradiance, self.open_fraction = irradiance, open_fraction
@@ -96,16 +99,16 @@ class TexelGatherer:
         if self.kind == "direct":
             counted = points.weight * ~self._buried(points, np.arange(n), rng)
             value, world = self._direct(points)
-            weighted[4], weighted[5] = counted, points.weight
-            weighted[6:9] = world * counted
+            weighted[OPEN], weighted[PROBED] = counted, points.weight
+            weighted[WORLD_RGB] = world * counted
         else:  # probe only the points of texels the direct pass found partly buried
             probe = np.flatnonzero(self.open_fraction[points.texel] < 1.0)
             counted = points.weight.copy()
             counted[probe[self._buried(points, probe, rng)]] = 0.0
             value = self._final(points)
-            weighted[5] = points.weight
-        weighted[:3] = value * counted
-        weighted[3] = counted
+            weighted[PROBED] = points.weight
+        weighted[RGB] = value * counted
+        weighted[WEIGHT] = counted
         tally.add_clustered(points.texel, weighted)
         rays, self.rays = self.rays, 0
         return rays
@@ -142,12 +145,10 @@ class TexelGatherer:
         return buried
 
     def _direct(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the mean over the
-        point's ``RAYS_PER_POINT`` samples of the sum over their light samples (``LightSet.sample_incident``) of
-        value · cos θ where the shadow ray is clear."""
-        m, n = self.sampler.samples_per_point, points.position.shape[1]
-        position, normal = np.tile(points.position, m), np.tile(points.normal, m)  # sample j·n + i: point i
-        lights, world = np.zeros((3, m * n)), np.zeros((3, m * n))
+        """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the sum over the
+        point's light samples (``LightSet.sample_incident``) of value · cos θ where the shadow ray is clear."""
+        position, normal = points.position, points.normal
+        lights, world = np.zeros(position.shape), np.zeros(position.shape)
         for incident in self.lights.sample_incident(position, normal, points.u):
             cos = (incident.direction * normal).sum(axis=0)
             lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
@@ -160,10 +161,10 @@ class TexelGatherer:
             self.rays += len(lit)
             visible = lit[~blocked]
             (world if incident.background else lights)[:, visible] += incident.value[:, visible] * cos[visible]
-        return lights.reshape(3, m, n).mean(axis=1), world.reshape(3, m, n).mean(axis=1)
+        return lights, world
 
     def _final(self, points) -> np.ndarray:
-        """The mean over each point's cosine rays (``RAYS_PER_POINT``) of ρ(y)·E(y) at the ray's front-face hit
+        """The mean over each point's cosine rays (``FINAL_RAYS_PER_POINT``) of ρ(y)·E(y) at the ray's front-face hit
         y, π·L for a ray that leaves the scene (the world's radiance L), 0 for back faces."""
         m, n = self.sampler.samples_per_point, points.position.shape[1]
         normal = np.tile(points.normal, m)  # ray j·n + i leaves point i
@@ -174,11 +175,11 @@ class TexelGatherer:
         if self.world_irradiance is not None:
             escaped = hit["rows"] == 0
             value[:, escaped] = self.world_irradiance[:, None]
-        found = np.flatnonzero(hit["front"] & (hit["rows"] > 0))
-        if len(found) == 0:
-            return value.reshape(3, m, n).mean(axis=1)
-        rows = hit["rows"][found]
-        col = np.take(self.sampler.table_rows, rows, axis=1)
-        texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered, self.plan.fallback_texel)
-        value[:, found] = col[columns.ALBEDO].astype(np.float64) * self.irradiance[texel].T
+        found = np.flatnonzero(hit["front"])
+        if len(found):
+            rows = hit["rows"][found]
+            col = np.take(self.sampler.table_rows, rows, axis=1)
+            texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered,
+                               self.plan.fallback_texel)
+            value[:, found] = col[columns.ALBEDO].astype(np.float64) * self.irradiance[texel].T
         return value.reshape(3, m, n).mean(axis=1)

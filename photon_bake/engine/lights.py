@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sampling import (TWO_PI, AliasTable, dot, normalized, orthonormal_basis, smoothstep,
+from .sampling import (TWO_PI, AliasTable, dot, normalized, orthonormal_basis, pick_rescaled, smoothstep,
                        spherical_triangle_solid_angle, square_to_cosine_hemisphere, square_to_spherical_triangle,
                        square_to_uniform_cone, square_to_uniform_disk, square_to_uniform_sphere,
                        square_to_uniform_triangle, uniform)
@@ -236,8 +236,8 @@ class AreaSource:
         half_y = 0.5 * light.size_y_m * light.axis_y
         if light.shape not in ("DISK", "ELLIPSE"):
             n = points.shape[1]
-            second = np.asarray(u[0]) >= 0.5
-            u0 = np.where(second, 2.0 * u[0] - 1.0, 2.0 * u[0])
+            half, u0 = pick_rescaled(np.array([0.5, 0.5]), u[0])
+            second = half == 1
             rectangle = [light.position + sx * half_x + sy * half_y for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
             corners = np.empty((3, 3, n))
             for k, (first, other) in enumerate(((0, 0), (1, 2), (2, 3))):  # triangles (0, 1, 2) and (0, 2, 3)
@@ -357,10 +357,7 @@ class EmissiveTriangles:
         """A triangle picked with probability p ∝ A·mean(L) by inverting the cumulative distribution with u[0]
         (rescaled within the pick, so the samples stay as spread as ``u``), then ``_triangle_incident``: value
         L·Ω/p, zero behind its front face."""
-        cdf = np.cumsum(self.choice.pmf)
-        tri = np.minimum(np.searchsorted(cdf, u[0], side="right"), len(cdf) - 1)
-        below = np.where(tri > 0, cdf[tri - 1], 0.0)
-        u0 = np.clip((u[0] - below) / self.choice.pmf[tri], 0.0, 1.0)
+        tri, u0 = pick_rescaled(self.choice.pmf, u[0])
         corners = np.take(self.corner_rows, tri, axis=2)
         direction, distance, scale = _triangle_incident(points, corners, np.take(self.normal_rows, tri, axis=1),
                                                         self.area[tri], u0, u[1])
@@ -444,11 +441,8 @@ class LightSet:
         if len(self.local) == 1:
             return samples + [self.local[0].sample_incident(points, normals, u)]
         n = points.shape[1]
-        cdf = np.cumsum(self.local_pmf)
-        which = np.minimum(np.searchsorted(cdf, u[0], side="right"), len(cdf) - 1)
-        below = np.where(which > 0, cdf[which - 1], 0.0)
-        top = np.nextafter(np.float32(1.0), np.float32(0.0))  # below 1 in float32 too
-        picked = np.vstack([np.clip((u[0] - below) / self.local_pmf[which], 0.0, top), u[1]])
+        which, u0 = pick_rescaled(self.local_pmf, u[0])
+        picked = np.vstack([u0, u[1]])
         direction = np.zeros((3, n), np.float32)
         distance = np.zeros(n, np.float32)
         value = np.zeros((3, n), np.float32)

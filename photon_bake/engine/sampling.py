@@ -137,8 +137,25 @@ def uniform_triangle_pdf(area_m2: float) -> float:
 
 
 def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot products (n,) of the vectors ``a`` and ``b`` (3, n)."""
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    """Row-wise dot products (n,) of the vectors ``a`` and ``b`` (3, n), with one temporary (numpy temporaries
+    are costly in the photon loop)."""
+    out = a[0] * b[0]
+    tmp = a[1] * b[1]
+    out += tmp
+    np.multiply(a[2], b[2], out=tmp)
+    out += tmp
+    return out
+
+
+def pick_rescaled(pmf: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (n,) drawn with probabilities ``pmf`` (K,) by inverting its cumulative distribution with ``u``
+    (n,) in [0, 1), and ``u`` rescaled to [0, 1) within each pick, so one stratified number serves the pick and
+    the sample after it (the pair stays as spread as ``u``). Probability of index k: ``pmf[k]``."""
+    cdf = np.cumsum(pmf)
+    index = np.minimum(np.searchsorted(cdf, u, side="right"), len(cdf) - 1)
+    below = np.where(index > 0, cdf[index - 1], 0.0)
+    top = np.nextafter(np.float32(1.0), np.float32(0.0))  # below 1 in float32 too
+    return index, np.clip((u - below) / pmf[index], 0.0, top)
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -40,7 +40,7 @@ class BakeSettings:
     layout, see ``UnwrapSettings``. ``gather``: one of ``GATHER_MODES`` (PHYSICAL only; PAPER is always the
     paper's pure histogram). ``direct_samples``: surface points per texel, each with a sample of every distant
     light and of one local light and their shadow rays; ``gather_samples``: final-gather rays per texel, cast
-    ``gather.RAYS_PER_POINT`` from each of its surface points.
+    ``gather.FINAL_RAYS_PER_POINT`` from each of its surface points.
     """
 
     photons: int = 2_000_000

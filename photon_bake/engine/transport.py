@@ -13,7 +13,7 @@ import numpy as np
 from . import plan as columns
 from .estimators import estimator
 from .plan import TracePlan, hit_texels
-from .sampling import random_generator, square_to_uniform_sphere, uniform
+from .sampling import dot, random_generator, square_to_uniform_sphere, uniform
 from .tally import FluxTally
 
 ROW_TABLE_LIMIT = 1 << 18
@@ -109,7 +109,7 @@ class PhotonTracer:
             position = np.multiply(direction, t, out=scratch[:, :n])
             position += origin
             normal = col[columns.NORMAL]
-            d_dot_n = _dot(direction, normal)
+            d_dot_n = dot(direction, normal)
             front = d_dot_n < 0.0
             texel = hit_texels(col, u, v, tri, self.uncovered, self.fallback)
             reflected = power * col[columns.ALBEDO]
@@ -119,7 +119,7 @@ class PhotonTracer:
             tally.add(texel, method.deposit(power, reflected), deposits)
 
             # Russian roulette (and the bounce limit)
-            cos_in = np.abs(d_dot_n) / np.sqrt(_dot(direction, direction)) if method.uses_cosine else None
+            cos_in = np.abs(d_dot_n) / np.sqrt(dot(direction, direction)) if method.uses_cosine else None
             survive_p = method.survival(power, reflected, cos_in)
             survive_p[bounces >= max_bounces] = 0.0
             alive = np.flatnonzero(uniform(rng, n) < survive_p)
@@ -139,13 +139,3 @@ class PhotonTracer:
             following.origin[:, :n] += facing
             current, following = following, current
         tally.photons += photons
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot product of two (3, n) arrays, with one temporary (numpy temporaries are costly here)."""
-    out = a[0] * b[0]
-    tmp = a[1] * b[1]
-    out += tmp
-    np.multiply(a[2], b[2], out=tmp)
-    out += tmp
-    return out

@@ -16,7 +16,7 @@ memory. Then the quality figures, each printed beside its target:
   needs the ``bpy`` module).
 * the unwrap of the big single meshes (the Stanford bunny and dragon scans, read from ``--scenes``): seconds of
   unwrap + exact texel areas, texel stretch and wasted map area (``layout_quality``), and with ``--unwrap-before``
-  the same with the whole mesh charted at xatlas's default options, as before the split into parts.
+  the same with the whole mesh charted at xatlas's default options, as before the projection charts.
 
 The last line is JSON: ``tracer_efficiency``, ``worker_scaling``, ``peak_rss_mb``, ``texels`` (of the large
 scene) and every figure per part. Usage: ``make bench`` (or ``python benchmarks/bench.py [--photons N] [--scenes
@@ -532,17 +532,17 @@ def layout_quality(mesh: MeshObject, atlas, grid) -> dict:
 
 def timed_unwrap(mesh: MeshObject, settings: UnwrapSettings, before: bool) -> dict:
     """Unwrap and exact texel areas of ``mesh``, timed, with their ``layout_quality``. ``before``: as before the
-    split (xatlas's default chart options on the whole mesh as one part)."""
-    saved = unwrap_module.PART_FACES, unwrap_module.MAX_CHART_TRIANGLES
+    projection charts (xatlas's charting at its default options on the whole mesh)."""
+    saved = unwrap_module.DENSE_FACES
     if before:
-        unwrap_module.PART_FACES, unwrap_module.MAX_CHART_TRIANGLES = sys.maxsize, 0.0
+        unwrap_module.DENSE_FACES = sys.maxsize
     try:
         start, cpu = time.perf_counter(), time.process_time()
         atlas = unwrap(mesh, settings)
         grid = rasterize(mesh, atlas)
         seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     finally:
-        unwrap_module.PART_FACES, unwrap_module.MAX_CHART_TRIANGLES = saved
+        unwrap_module.DENSE_FACES = saved
     return {"seconds": seconds, "cpu_seconds": cpu, **layout_quality(mesh, atlas, grid)}
 
 
@@ -581,7 +581,7 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", default=str(REPO.parent / "shared" / "scenes"),
                         help="folder of the shared test scenes")
     parser.add_argument("--unwrap-before", action="store_true",
-                        help="in the unwrap part, also unwrap the scans as before the split into parts (whole "
+                        help="in the unwrap part, also unwrap the scans as before the projection charts (whole "
                              "mesh, xatlas's default chart options; the dragon then takes many minutes)")
     parser.add_argument("--parts", default=",".join(PARTS),
                         help=f"comma-separated parts to run (default all: {','.join(PARTS)})")

@@ -1,4 +1,4 @@
-"""Unwrapping (xatlas, or the user's lightmap UVs): map sizes from texel density, forced and clamped sizes, chart
+"""Unwrapping (xatlas, projection charts packed by xatlas, or the user's lightmap UVs): map sizes from texel density, forced and clamped sizes, chart
 separation and padding, degenerate faces, clear errors for unusable input, and the guard that releases xatlas
 only once its threads sleep."""
 
@@ -16,7 +16,6 @@ from photon_bake.engine.dilate import dilate
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import MeshObject
 from photon_bake.engine import unwrap as unwrap_module
-from photon_bake.engine.mesh_parts import part_mesh, spatial_parts
 from photon_bake.engine.object_map import Atlas
 from photon_bake.engine.settings import UnwrapSettings
 from photon_bake.engine.unwrap import unwrap, wait_until_asleep
@@ -148,7 +147,9 @@ def test_every_padding_keeps_the_charts_apart(padding):
         assert not (grown & everything & ~mask).any()
 
 
-def test_degenerate_triangles_get_a_point_inside_a_chart():
+@pytest.mark.parametrize("dense_faces", [unwrap_module.DENSE_FACES, 2], ids=["xatlas", "projection"])
+def test_degenerate_triangles_get_a_point_inside_a_chart(monkeypatch, dense_faces):
+    monkeypatch.setattr(unwrap_module, "DENSE_FACES", dense_faces)
     quad = quad_mesh("quad", (0, 0, 0), 0.5, 0.5, **MATERIAL)
     positions = np.vstack([quad.positions, [[0.5, 0.5, 0.0]]])
     triangles = np.vstack([quad.triangles, [[0, 0, 1], [1, 2, 4], [4, 4, 4]]])  # repeated index, collinear, point
@@ -240,32 +241,18 @@ def test_unwrapping_leaves_no_xatlas_threads_behind():
     assert set(os.listdir("/proc/self/task")) - before == set()
 
 
-def test_spatial_parts_hold_every_face_once_in_compact_parts(rng):
-    centroids = rng.random((1000, 3)) * (4.0, 1.0, 1.0)                     # a 4 m × 1 m × 1 m slab of faces
-    parts = spatial_parts(centroids, 300)
-    assert len(parts) == 4 and all(len(part) <= 300 for part in parts)
-    np.testing.assert_array_equal(np.sort(np.concatenate(parts)), np.arange(1000))
-    spans = sorted((centroids[part, 0].min(), centroids[part, 0].max()) for part in parts)
-    assert all(a[1] <= b[0] for a, b in zip(spans, spans[1:]))              # cut across the long side: 4 slices
-
-
-def test_a_part_mesh_keeps_only_its_own_vertices():
-    triangles = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 0]])
-    used, local = part_mesh(triangles, np.array([1, 2]))
-    np.testing.assert_array_equal(used[local], triangles[[1, 2]])
-    np.testing.assert_array_equal(used, [0, 2, 3, 4, 5])
-
-
 @pytest.mark.parametrize("texels_per_metre, max_resolution", [(16, 1024), (64, 96)])
-def test_meshes_charted_in_parts_share_one_padded_map(monkeypatch, texels_per_metre, max_resolution):
-    """Above PART_FACES faces a mesh is charted in spatial parts packed into one map: every face keeps its UV
-    area, the texel areas add up to the mesh area, and the padding guarantee holds across the parts."""
-    monkeypatch.setattr(unwrap_module, "PART_FACES", 200)
-    split = []
-    monkeypatch.setattr(unwrap_module, "spatial_parts", lambda *args: split.append(spatial_parts(*args)) or split[-1])
-    sphere = icosphere("sphere", 1.0, 3, **MATERIAL)                        # 1280 faces: 7 parts
+def test_dense_meshes_are_charted_by_projection_into_one_padded_map(monkeypatch, texels_per_metre,
+                                                                    max_resolution):
+    """Above DENSE_FACES faces a mesh is charted by projection and xatlas only packs the charts: every face keeps
+    its UV area, the texel areas add up to the mesh area, and the padding guarantee holds."""
+    monkeypatch.setattr(unwrap_module, "DENSE_FACES", 200)
+    calls = []
+    real = unwrap_module.projection_charts
+    monkeypatch.setattr(unwrap_module, "projection_charts", lambda *args: calls.append(real(*args)) or calls[-1])
+    sphere = icosphere("sphere", 1.0, 3, **MATERIAL)                        # 1280 faces
     layout = unwrap(sphere, UnwrapSettings(texels_per_metre, max_resolution, 2))
-    assert len(split) == 1 and len(split[0]) == 7
+    assert len(calls) == 1 and calls[0].count >= 6                         # one chart per direction at least
     assert_valid(layout, sphere)
     assert (uv_areas(layout.uv) > 0).all()
     assert rasterize(sphere, layout).area_m2.sum() == pytest.approx(sphere.triangle_areas().sum(), rel=1e-9)

@@ -5,10 +5,9 @@ the charts are computed once from the mesh (the slow part), then, when the atlas
 resulting UV charts are re-packed by xatlas at smaller or larger scales (fast), keeping ``padding`` of gutter exact
 in the final texels.
 
-xatlas charts one mesh on one thread, in time that grows with its face count times its chart size (a minute for
-one 69 k-triangle scan). A mesh of more than PART_FACES faces is therefore cut into spatially coherent parts, added
-to the atlas as separate meshes (charted side by side on xatlas's task threads, charts never crossing a cut) and
-packed together into one map, with charts of at most MAX_CHART_TRIANGLES.
+xatlas charts a mesh in time that grows with its face count times its chart size (minutes for a scan of a million
+triangles), so a mesh of more than DENSE_FACES faces is charted by projection instead (``projection_charts``,
+seconds) and xatlas only packs those charts.
 
 Each chart's texels grown by ``padding`` rings never reach another chart, so ``dilate`` with that radius
 fills gutters without bleeding. xatlas ignores faces below an absolute area, so it is handed the mesh in units of
@@ -31,8 +30,8 @@ from typing import Callable
 import numpy as np
 import xatlas
 
-from .mesh_parts import part_mesh, spatial_parts
 from .object_map import Atlas
+from .projection_charts import Charts, projection_charts
 from .scene import MeshObject
 from .settings import UnwrapSettings
 from .validation import MIN_RESOLUTION
@@ -40,17 +39,20 @@ from .validation import MIN_RESOLUTION
 FIT_TRIES = 8
 """How many re-packs may be tried to fit the charts into a size."""
 
-PART_FACES = 20_000
-"""Meshes of more faces are charted in spatial parts of at most this many faces (``mesh_parts``), which xatlas
-charts side by side on its task threads."""
+DENSE_FACES = 20_000
+"""Meshes of more faces are charted by projection (``projection_charts``) and only packed by xatlas: xatlas's own
+charting took 54 s of CPU for the 69 k-triangle bunny scan, the projection 0.3 s."""
 
-MAX_CHART_TRIANGLES = 1000.0
-"""In a mesh charted in parts, no chart grows beyond this many median triangles of area: xatlas re-fits a whole
-chart for every face it adds, so its charting time grows with the chart size (the 69 k-triangle bunny scan took
-54 s of CPU to unwrap as one mesh in 56 charts, 11.5 s in 4 parts and 150 charts of at most 1000)."""
+PACK_FILL = 0.45
+"""The share of a packed map that the charts are expected to cover, a little below what they typically do
+(xatlas's charts of the dragon scan 46 %, the projection charts of the bunny and dragon 62 % and 53 %)."""
+
+_SHELF_GAP = 4.0
+"""Texels between charts moved apart for xatlas (``_uv_mesh``)."""
 
 _FILLED_ENOUGH = 0.95
-_AIM = 0.975                                                 # the longest side a re-pack aims at, of the target
+_AIM = 0.975
+"""The side a pack aims at, of the size it must fit."""
 _NO_CHART = 0xFFFFFFFF
 
 
@@ -88,53 +90,77 @@ def _existing_uv(mesh: MeshObject, texels_per_unit: float, max_resolution: int) 
 
 
 def _xatlas_unwrap(mesh: MeshObject, texels_per_unit: float, max_resolution: int, padding: int) -> Atlas:
-    """xatlas charts, packed at the texel density or fitted to a size (see ``unwrap``)."""
+    """Charts packed at the texel density or fitted to a size (see ``unwrap``): xatlas's charts, or for a mesh of
+    more than DENSE_FACES faces ``projection_charts``."""
     areas = mesh.triangle_areas()
-    side_m = math.sqrt(areas.sum())
+    projected = projection_charts(mesh.positions, mesh.triangles) if len(mesh.triangles) > DENSE_FACES else None
+    # The first pack aims at the final scale (chart layout does not depend on it) from the charts' area and a
+    # typical packing fill, so that it often needs no re-pack.
+    side_m = math.sqrt((areas.sum() if projected is None else _uv_area(projected.uv)) / PACK_FILL)
     forced = mesh.resolution
-    # Chart layout does not depend on the scale, so the first pack uses a scale near the final one: this keeps
-    # xatlas from packing a huge atlas that is then scaled down anyway.
-    scale = forced / side_m if forced else min(texels_per_unit, max_resolution / side_m)
-    # xatlas drops faces below an absolute area (~1e-7 units²), so it gets the mesh in units of a typical triangle.
-    unit_m = math.sqrt(np.median(areas[areas > 0]))
-    centred = (mesh.positions - mesh.positions.mean(axis=0, dtype=np.float64)) / unit_m
-    positions = centred.astype(np.float32)
-    parts = _parts(positions, mesh.triangles)
-
-    def add_parts(atlas: xatlas.Atlas) -> None:
-        for _, used, local in parts:
-            atlas.add_mesh(positions[used], local.astype(np.uint32))
-
-    vertex_uv, faces, charted, width, height, charts = _run_xatlas(
-        add_parts, _chart_options(len(parts) > 1), _pack_options(scale * unit_m, padding), parts, mesh.name)
-
-    target = forced or (max_resolution if scale < texels_per_unit or max(width, height) > max_resolution else 0)
-    if target:
+    scale = _AIM * forced / side_m if forced else min(texels_per_unit, _AIM * max_resolution / side_m)
+    if projected is not None:
+        faces_in, texel_uv, local = _uv_mesh(projected, mesh.triangles, len(mesh.positions), scale)
+        packed = _run_xatlas(lambda atlas: atlas.add_uv_mesh(texel_uv, local), _pack_options(1.0, padding), local,
+                             mesh.name)
+    else:
+        # xatlas drops faces below an absolute area (~1e-7 units²), so it gets the mesh in units of a typical
+        # triangle.
+        unit_m = math.sqrt(np.median(areas[areas > 0]))
+        centred = (mesh.positions - mesh.positions.mean(axis=0, dtype=np.float64)) / unit_m
+        faces_in, local = np.arange(len(mesh.triangles)), mesh.triangles.astype(np.uint32)
+        packed = _run_xatlas(lambda atlas: atlas.add_mesh(centred.astype(np.float32), local),
+                             _pack_options(scale * unit_m, padding), local, mesh.name)
+    vertex_uv, faces, charted, width, height, chart_count = packed
+    longest = max(width, height)
+    target = forced or (max_resolution if scale < texels_per_unit or longest > max_resolution else 0)
+    if target and not _FILLED_ENOUGH * target <= longest <= target:
         vertex_uv, faces, charted, width, height = _fit(vertex_uv * (width, height), faces, target, padding,
-                                                        mesh.name, charts)
-    uv = _place_uncharted(vertex_uv[faces], charted, mesh.triangles, mesh.name)
+                                                        mesh.name, chart_count)
+    uv = np.zeros((len(mesh.triangles), 3, 2))
+    uv[faces_in] = vertex_uv[faces]
+    in_chart = np.zeros(len(mesh.triangles), bool)
+    in_chart[faces_in] = charted
+    uv = _place_uncharted(uv, in_chart, mesh.triangles, mesh.name)
     size = (forced, forced) if forced else (max(width, MIN_RESOLUTION), max(height, MIN_RESOLUTION))
     uv *= (width / size[0], height / size[1])                # same texel grid, in a larger map
     return Atlas(size[0], size[1], np.clip(uv, 0.0, 1.0).astype(np.float32))
 
 
-def _parts(positions: np.ndarray, triangles: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """(faces, used, local) of each part that xatlas charts as a mesh of its own: the whole mesh up to
-    PART_FACES faces, else spatial parts of at most that many (see ``mesh_parts``). ``faces`` index the object's
-    triangles (in order), ``used`` its vertices, and ``local`` (len(faces), 3) are the part's triangles as
-    indices into ``used``."""
-    if len(triangles) <= PART_FACES:
-        return [(np.arange(len(triangles)), np.arange(len(positions)), triangles)]
-    centroids = positions[triangles].mean(axis=1, dtype=np.float64)
-    return [(faces, *part_mesh(triangles, faces)) for faces in spatial_parts(centroids, PART_FACES)]
+def _uv_area(uv: np.ndarray) -> float:
+    """The summed area of the triangles with per-corner ``uv`` (T, 3, 2)."""
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    return float(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum())
 
 
-def _chart_options(split: bool) -> xatlas.ChartOptions:
-    """xatlas's defaults, with charts of at most MAX_CHART_TRIANGLES for a mesh charted in parts."""
-    options = xatlas.ChartOptions()
-    if split:
-        options.max_chart_area = MAX_CHART_TRIANGLES          # the mesh is in units of its median triangle
-    return options
+def _uv_mesh(charts: Charts, triangles: np.ndarray, vertices: int,
+             texels_per_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``charts`` of the mesh with ``triangles`` and ``vertices`` as a UV mesh for xatlas to pack: (the faces in
+    it, as indices of the mesh's triangles (all but those of zero area); its vertex UVs (V', 2) float32 in texels
+    at ``texels_per_m``; its triangles (n, 3) uint32).
+
+    xatlas takes charts that touch or overlap in UV for one (and packs them on top of each other), so each chart
+    gets vertices of its own and is moved apart from the others first, onto shelves of about the square side."""
+    faces_in = np.flatnonzero(charts.chart >= 0)
+    chart = charts.chart[faces_in]
+    uv = charts.uv[faces_in] * texels_per_m
+    low, high = np.full((charts.count, 2), np.inf), np.full((charts.count, 2), -np.inf)
+    np.minimum.at(low, chart, uv.min(axis=1))
+    np.maximum.at(high, chart, uv.max(axis=1))
+    size = high - low + _SHELF_GAP
+    start = np.cumsum(size[:, 0]) - size[:, 0]
+    shelf = (start // math.sqrt((size[:, 0] * size[:, 1]).sum())).astype(np.int64)
+    first_on_shelf = np.flatnonzero(np.diff(shelf, prepend=-1))
+    x = start - start[first_on_shelf][np.searchsorted(first_on_shelf, np.arange(charts.count), side="right") - 1]
+    shelf_height = np.maximum.reduceat(size[:, 1], first_on_shelf)
+    y = (np.cumsum(shelf_height) - shelf_height)[np.searchsorted(first_on_shelf, np.arange(charts.count),
+                                                                 side="right") - 1]
+    uv += (np.stack([x, y], axis=1) - low)[chart, None, :]
+    key = chart[:, None] * vertices + triangles[faces_in]
+    unique, local = np.unique(key.ravel(), return_inverse=True)
+    texel_uv = np.empty((len(unique), 2), np.float32)
+    texel_uv[local] = uv.reshape(-1, 2)
+    return faces_in, texel_uv, local.reshape(-1, 3).astype(np.uint32)
 
 
 def _pack_options(texels_per_unit: float, padding: int) -> xatlas.PackOptions:
@@ -151,10 +177,10 @@ def _pack_options(texels_per_unit: float, padding: int) -> xatlas.PackOptions:
     return options
 
 
-def _run_xatlas(add_meshes: Callable[[xatlas.Atlas], None], chart_options: xatlas.ChartOptions,
-                options: xatlas.PackOptions, parts: list, name: str):
-    """Run xatlas on the meshes that ``add_meshes(atlas)`` adds, one per item (faces, _, local) of ``parts``,
-    and read the result as one mesh (see ``_read``), then width, height and chart count.
+def _run_xatlas(add_mesh: Callable[[xatlas.Atlas], None], options: xatlas.PackOptions, local: np.ndarray,
+                name: str):
+    """Run xatlas (its default chart options) on the mesh of triangles ``local`` that ``add_mesh(atlas)`` adds,
+    and read the result (see ``_read``), then width, height and chart count.
 
     xatlas 0.0.11's task scheduler can deadlock when an atlas is destroyed: the destructor wakes each task
     thread without holding that thread's mutex, so a thread caught between checking its wake-up flag and
@@ -164,9 +190,9 @@ def _run_xatlas(add_meshes: Callable[[xatlas.Atlas], None], chart_options: xatla
     atlas = xatlas.Atlas()  # starts the scheduler's task threads
     threads = _thread_ids() - threads_before
     try:
-        add_meshes(atlas)
-        atlas.generate(chart_options, options)
-        return (*_read(atlas, parts, name), atlas.width, atlas.height, atlas.chart_count)
+        add_mesh(atlas)
+        atlas.generate(xatlas.ChartOptions(), options)
+        return (*_read(atlas, local, name), atlas.width, atlas.height, atlas.chart_count)
     finally:
         wait_until_asleep(threads)
         del atlas
@@ -204,24 +230,17 @@ def _thread_state(thread: str) -> str | None:
         return None
 
 
-def _read(atlas: xatlas.Atlas, parts: list, name: str):
-    """(vertex UVs (V', 2) float64 normalised, faces (T, 3) uint32 into them, charted (T,) bool) of all the
-    atlas's meshes, mesh i being ``parts[i]`` = (faces of the object, _, its triangles as xatlas got them)."""
+def _read(atlas: xatlas.Atlas, local: np.ndarray, name: str):
+    """(vertex UVs (V', 2) float64 normalised, faces (T, 3) uint32 into them, charted (T,) bool) of the atlas's
+    one mesh, whose triangles xatlas got as ``local``."""
     if atlas.atlas_count != 1:
         raise ValueError(f"Object '{name}': xatlas made {atlas.atlas_count} atlases of it instead of one; "
                          "check the mesh for degenerate faces or give it a lightmap UV layer.")
-    count = sum(len(faces) for faces, _, _ in parts)
-    faces_out, charted = np.empty((count, 3), np.uint32), np.empty(count, bool)
-    vertex_uv, start = [], 0
-    for i, (faces_in, _, local) in enumerate(parts):
-        vmapping, faces, uv = atlas[i]
-        if not np.array_equal(vmapping[faces], local):
-            raise RuntimeError(f"Object '{name}': xatlas reordered the faces.")
-        faces_out[faces_in] = faces + start
-        charted[faces_in] = (atlas.get_mesh_vertex_assignment(i)[1][faces] != _NO_CHART).all(axis=1)
-        vertex_uv.append(uv)
-        start += len(uv)
-    return np.concatenate(vertex_uv).astype(np.float64), faces_out, charted
+    vmapping, faces, uv = atlas[0]
+    if not np.array_equal(vmapping[faces], local):
+        raise RuntimeError(f"Object '{name}': xatlas reordered the faces.")
+    charted = (atlas.get_mesh_vertex_assignment(0)[1][faces] != _NO_CHART).all(axis=1)
+    return uv.astype(np.float64), faces, charted
 
 
 def _fit(texel_uv: np.ndarray, faces: np.ndarray, target: int, padding: int, name: str, charts: int):
@@ -233,10 +252,9 @@ def _fit(texel_uv: np.ndarray, faces: np.ndarray, target: int, padding: int, nam
     scale = target / tried[0][1]
     best, best_scale = None, 0.0
     uv_mesh = texel_uv.astype(np.float32)
-    whole = [(np.arange(len(faces)), None, faces)]
     for _ in range(FIT_TRIES):
-        *packed, _charts = _run_xatlas(lambda atlas: atlas.add_uv_mesh(uv_mesh, faces), xatlas.ChartOptions(),
-                                       _pack_options(scale, padding), whole, name)
+        *packed, _charts = _run_xatlas(lambda atlas: atlas.add_uv_mesh(uv_mesh, faces), _pack_options(scale, padding),
+                                       faces, name)
         longest = max(packed[3], packed[4])
         if longest <= target and scale > best_scale:
             best, best_scale = packed, scale

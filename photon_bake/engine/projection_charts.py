@@ -1,0 +1,280 @@
+"""Lightmap charts of a dense mesh by projection, in time linear in its face count.
+
+xatlas grows every chart one face at a time and re-fits the whole chart at each step, so charting a scan of a
+million triangles takes it minutes. A dense mesh (a scan, a sculpt, a subdivided surface) is charted here instead:
+
+1. each face is given one of the six axis directions (±x, ±y, ±z): the one nearest its normal smoothed over its
+   neighbourhood (``SMOOTHING_ROUNDS`` of face → vertex → face averaging), so that the noise of a scan does not
+   scatter a surface into specks; a face that faces that axis by less than ``MIN_FACING`` takes its own normal's;
+2. the mesh is cut into compact cells of at most ``CELL_FACES`` faces (``spatial_cells``); a chart is
+   a set of edge-connected faces of one cell and one direction, and charts of fewer than ``MIN_CHART_FACES``
+   faces join a neighbour where they face its projection direction (each chart costs a gutter in the map);
+3. each chart is projected onto the plane across its area-weighted mean normal when all its faces face that normal
+   by at least ``MIN_FACING``, else across its axis, so every face keeps a positive orientation in UV: a chart
+   can then overlap itself only where it folds over at a larger scale;
+4. such folds are found (a face's centroid inside another face of its chart) and the chart is halved until none
+   is left.
+
+UVs are in the mesh's own units (a UV length of 1 is a length of 1 on the surface, shortened by the projection's
+cosine across the slope): ``unwrap`` scales them to texels and has xatlas pack the charts.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .sampling import normalized, orthonormal_basis
+
+CELL_FACES = 4000
+"""Faces per cell: a chart never spans more (bounding each chart's size and the chance that it folds over)."""
+
+SMOOTHING_ROUNDS = 2
+"""Rounds of face → vertex → face normal averaging before the directions are chosen."""
+
+MIN_FACING = 0.2
+"""The least cosine between a face's normal and its chart's projection direction (a UV area of at least this
+fraction of the face's area)."""
+
+MIN_CHART_FACES = 16
+"""Charts of fewer faces are joined to a neighbour where they face its direction (``_merge_small``)."""
+
+_AXES = np.concatenate([np.eye(3), -np.eye(3)])
+
+
+class Charts(NamedTuple):
+    """``uv`` (T, 3, 2) float64 per-corner UVs in mesh units, ``chart`` (T,) int64 chart index, −1 for a face of
+    zero area (left out of every chart), ``count`` charts."""
+
+    uv: np.ndarray
+    chart: np.ndarray
+    count: int
+
+
+def projection_charts(positions: np.ndarray, triangles: np.ndarray) -> Charts:
+    """Chart the mesh ``positions`` (V, 3), ``triangles`` (T, 3) as the module describes."""
+    corners = positions[triangles].astype(np.float64)
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    length = np.linalg.norm(cross, axis=1)
+    solid = length > 0
+    normal = np.zeros_like(cross)
+    normal[solid] = cross[solid] / length[solid, None]
+    direction = _directions(normal, cross, triangles, len(positions))
+    cell = np.empty(len(triangles), np.int64)
+    for i, faces in enumerate(spatial_cells(corners.mean(axis=1), CELL_FACES)):
+        cell[faces] = i
+    first, second = _shared_edges(triangles)
+    group = np.where(solid, cell * len(_AXES) + direction, -1)
+    chart = _components(group, first, second)
+    across = _projection_directions(normal[solid], cross[solid], chart[solid], direction[solid])
+    chart = _merge_small(chart, first, second, normal, across)
+    uv = np.zeros(corners.shape[:2] + (2,))
+    uv[solid] = _project(corners[solid], across[chart[solid]])
+    suspect = np.flatnonzero(solid)                          # faces whose charts are not yet known to be flat
+    while len(suspect):
+        checked = np.zeros(int(chart.max()) + 1, bool)
+        checked[chart[suspect]] = True
+        faces = np.flatnonzero(solid & checked[np.maximum(chart, 0)])
+        suspect = faces[_folded(uv[faces], chart[faces])]
+        if len(suspect):
+            group[suspect] = _halves(chart[suspect], uv[suspect], int(group.max()) + 1)
+            local = np.full(len(group), -1)
+            local[suspect] = np.arange(len(suspect))
+            inner = (local[first] >= 0) & (local[second] >= 0)
+            halves = _components(group[suspect], local[first[inner]], local[second[inner]])
+            halves_across = _projection_directions(normal[suspect], cross[suspect], halves, direction[suspect])
+            chart[suspect] = chart.max() + 1 + halves
+            uv[suspect] = _project(corners[suspect], halves_across[halves])
+    chart[solid] = np.unique(chart[solid], return_inverse=True)[1]
+    return Charts(uv, chart, int(chart.max(initial=-1)) + 1)
+
+
+def spatial_cells(centroids: np.ndarray, max_faces: int) -> list[np.ndarray]:
+    """Split the faces with ``centroids`` (T, 3) into ceil(T / max_faces) compact cells of near-equal face count,
+    by halving each cell at a face-count quantile along the longest side of its bounding box (a k-d tree cut).
+
+    Returns the cells as sorted arrays of face indices; together they hold every face once."""
+    count = len(centroids)
+    parts = max(1, -(-count // max(1, max_faces)))
+    out = []
+    todo = [(np.arange(count), parts)]
+    while todo:
+        faces, k = todo.pop()
+        if k == 1:
+            out.append(np.sort(faces))
+            continue
+        points = centroids[faces]
+        axis = int(np.argmax(points.max(axis=0) - points.min(axis=0)))
+        left = k // 2
+        cut = len(faces) * left // k
+        order = np.argpartition(points[:, axis], cut) if 0 < cut < len(faces) else np.arange(len(faces))
+        todo.append((faces[order[cut:]], k - left))
+        todo.append((faces[order[:cut]], left))
+    return out
+
+
+def _directions(normal: np.ndarray, cross: np.ndarray, triangles: np.ndarray, vertices: int) -> np.ndarray:
+    """Index into ``_AXES`` of each face's direction (see the module)."""
+    smooth = cross
+    for _ in range(SMOOTHING_ROUNDS):
+        at_vertex = np.stack([np.bincount(triangles.ravel(), np.repeat(smooth[:, k], 3), vertices)
+                              for k in range(3)], axis=1)
+        smooth = at_vertex[triangles].sum(axis=1)
+    direction = np.argmax(np.concatenate([smooth, -smooth], axis=1), axis=1)
+    facing = np.concatenate([normal, -normal], axis=1)
+    astray = facing[np.arange(len(normal)), direction] < MIN_FACING
+    direction[astray] = np.argmax(facing[astray], axis=1)
+    return direction
+
+
+def _shared_edges(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of faces (first, second) that share an edge (at a non-manifold edge, faces in a row)."""
+    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1).astype(np.int64)
+    key = edges[:, 0] * (int(triangles.max(initial=0)) + 1) + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    pair = np.flatnonzero(key[order][1:] == key[order][:-1])
+    return order[pair] // 3, order[pair + 1] // 3
+
+
+def _components(group: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Chart index 0 … C − 1 of each face: the connected components of the links first–second between faces of
+    one ``group`` ≥ 0; −1 where ``group`` is −1. Each link hooks the larger label under the smaller, then labels
+    jump to their roots, until no link joins two labels."""
+    same = (group[first] == group[second]) & (group[first] >= 0)
+    first, second = first[same], second[same]
+    label = np.arange(len(group))
+    while True:
+        a, b = label[first], label[second]
+        apart = a != b
+        if not apart.any():
+            break
+        first, second, a, b = first[apart], second[apart], a[apart], b[apart]
+        np.minimum.at(label, np.maximum(a, b), np.minimum(a, b))
+        while True:
+            root = label[label]
+            if np.array_equal(root, label):
+                break
+            label = root
+    chart = np.full(len(group), -1, np.int64)
+    keep = group >= 0
+    chart[keep] = np.unique(label[keep], return_inverse=True)[1]
+    return chart
+
+
+def _projection_directions(normal: np.ndarray, cross: np.ndarray, chart: np.ndarray,
+                       direction: np.ndarray) -> np.ndarray:
+    """(C, 3) the unit direction each chart is projected along (see the module), for faces in charts ``chart``
+    (all of each chart's faces)."""
+    count = int(chart.max(initial=-1)) + 1
+    mean = normalized(np.stack([np.bincount(chart, cross[:, k], count) for k in range(3)])).T
+    worst = np.full(count, np.inf)
+    np.minimum.at(worst, chart, np.einsum("ij,ij->i", normal, mean[chart]))
+    axis = np.zeros(count, np.int64)
+    axis[chart] = direction
+    return np.where((worst >= MIN_FACING)[:, None], mean, _AXES[axis])
+
+
+def _project(corners: np.ndarray, across: np.ndarray) -> np.ndarray:
+    """Per-corner UVs (n, 3, 2) of faces with ``corners`` (n, 3, 3) projected along their ``across`` (n, 3) unit
+    directions, oriented so that a face facing its direction turns counter-clockwise in UV."""
+    tangent, bitangent = orthonormal_basis(across.T)
+    return np.stack([np.einsum("tcj,jt->tc", corners, tangent), np.einsum("tcj,jt->tc", corners, bitangent)],
+                    axis=-1)
+
+
+def _merge_small(chart: np.ndarray, first: np.ndarray, second: np.ndarray, normal: np.ndarray,
+                 across: np.ndarray) -> np.ndarray:
+    """``chart`` (faces of no chart −1) with each chart of fewer than MIN_CHART_FACES faces joined to its largest
+    edge neighbour, where all its faces face that neighbour's ``across`` direction by MIN_FACING: the specks that
+    the scan's noise leaves along the border of two directions would each cost a chart's gutter."""
+    size = np.bincount(chart[chart >= 0], minlength=len(across))
+    a, b = chart[first], chart[second]
+    link = (a != b) & (a >= 0) & (b >= 0)
+    small, large = np.concatenate([a[link], b[link]]), np.concatenate([b[link], a[link]])
+    keep = (size[small] < MIN_CHART_FACES) & (size[large] >= MIN_CHART_FACES)
+    small, large = small[keep], large[keep]
+    order = np.lexsort((-size[large], small))
+    small, large = small[order], large[order]
+    head = np.flatnonzero(np.diff(small, prepend=-1))        # each small chart's largest neighbour
+    target = np.full(len(across), -1)
+    target[small[head]] = large[head]
+    target = np.r_[target, -1]                               # faces of no chart (−1) look up the last entry
+    moving = np.flatnonzero(target[chart] >= 0)
+    facing = np.einsum("ij,ij->i", normal[moving], across[target[chart[moving]]]) >= MIN_FACING
+    target[chart[moving[~facing]]] = -1
+    moving = np.flatnonzero(target[chart] >= 0)
+    joined = chart.copy()
+    joined[moving] = target[chart[moving]]
+    return joined
+
+
+def _folded(uv: np.ndarray, chart: np.ndarray) -> np.ndarray:
+    """(n,) bool for faces with ``uv`` (n, 3, 2) in charts ``chart`` (n,) ≥ 0, those given being all of each chart's
+    faces: whether the face's chart holds a face whose centroid lies strictly inside another face of the chart.
+
+    Faces are binned by their UV boxes into a grid per chart with cells of the chart's mean face size, so each
+    centroid is tested against the few faces whose boxes share its cell."""
+    index = np.unique(chart, return_inverse=True)[1]
+    count = int(index.max(initial=-1)) + 1
+    tri = uv
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    area = 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    cell = np.sqrt(np.bincount(index, area, count) / np.bincount(index, minlength=count))
+    cell = np.maximum(cell, 1e-300)
+    lo = np.full((count, 2), np.inf)
+    np.minimum.at(lo, index, tri.min(axis=1))
+    grid_lo = np.floor((tri.min(axis=1) - lo[index]) / cell[index, None]).astype(np.int64)
+    grid_hi = np.floor((tri.max(axis=1) - lo[index]) / cell[index, None]).astype(np.int64)
+    columns = int(grid_hi[:, 0].max(initial=0)) + 1
+    span = grid_hi - grid_lo + 1
+    # every (face, cell) its box covers, keyed (chart, row, column)
+    owner = np.repeat(np.arange(len(tri)), span[:, 0] * span[:, 1])
+    step = np.arange(len(owner)) - np.repeat(np.cumsum(span[:, 0] * span[:, 1]) - span[:, 0] * span[:, 1],
+                                             span[:, 0] * span[:, 1])
+    row = grid_lo[owner, 1] + step // span[owner, 0]
+    column = grid_lo[owner, 0] + step % span[owner, 0]
+    rows = int(row.max(initial=0)) + 1
+    key = (index[owner] * rows + row) * columns + column
+    order = np.argsort(key, kind="stable")
+    key, owner = key[order], owner[order]
+    centroid = tri.mean(axis=1)
+    at = np.floor((centroid - lo[index]) / cell[index, None]).astype(np.int64)
+    point_key = (index * rows + at[:, 1]) * columns + at[:, 0]
+    start, stop = np.searchsorted(key, point_key), np.searchsorted(key, point_key, side="right")
+    point = np.repeat(np.arange(len(tri)), stop - start)
+    other = owner[np.arange(len(point)) - np.repeat(np.cumsum(stop - start) - (stop - start), stop - start)
+                  + np.repeat(start, stop - start)]
+    candidate = other != point
+    point, other = point[candidate], other[candidate]
+    inside = _strictly_inside(centroid[point], tri[other], area[other])
+    folded = np.zeros(count, bool)
+    folded[index[point[inside]]] = True
+    return folded[index]
+
+
+def _strictly_inside(p: np.ndarray, tri: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Whether each point p (n, 2) lies inside its triangle (n, 3, 2) of signed ``area`` (n,) > 0, by more than a
+    millionth of the triangle's area from each edge (points on a shared edge or corner are not inside)."""
+    inside = area > 0
+    for i in range(3):
+        a, b = tri[:, i], tri[:, (i + 1) % 3]
+        edge = 0.5 * ((b[:, 0] - a[:, 0]) * (p[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (p[:, 0] - a[:, 0]))
+        inside &= edge > 1e-6 * area
+    return inside
+
+
+def _halves(chart: np.ndarray, uv: np.ndarray, first_group: int) -> np.ndarray:
+    """A new group for each face (all faces of some charts ``chart``, UVs ``uv``): per chart, two groups from
+    ``first_group`` on, the faces on either side of the median UV centroid along the chart's longer side."""
+    group = np.empty(len(chart), np.int64)
+    centroid = uv.mean(axis=1)
+    for i, c in enumerate(np.unique(chart)):
+        mine = np.flatnonzero(chart == c)
+        points = centroid[mine]
+        axis = int(np.argmax(points.max(axis=0) - points.min(axis=0)))
+        upper = points[:, axis] > np.median(points[:, axis])
+        if upper.all() or not upper.any():                   # centroids in a line across that side
+            upper = np.arange(len(mine)) >= len(mine) // 2
+        group[mine] = first_group + 2 * i + upper
+    return group

@@ -110,6 +110,6 @@ def test_a_ramp_that_winds_over_itself_is_split_into_charts_that_do_not_overlap(
     result = projection_charts(positions, triangles)
     assert result.count > 1
     assert overlapping_charts(result.uv, result.chart, rng) == set()
-    monkeypatch.setattr(charts_module, "_folded", lambda uv, chart: np.zeros(len(chart), bool))
+    monkeypatch.setattr(charts_module, "_folded", lambda uv, chart, rim: np.zeros(len(chart), bool))
     unchecked = projection_charts(positions, triangles)
     assert unchecked.count == 1 and overlapping_charts(unchecked.uv, unchecked.chart, rng) == {0}

@@ -12,8 +12,8 @@ million triangles takes it minutes. A dense mesh (a scan, a sculpt, a subdivided
 3. each chart is projected onto the plane across its area-weighted mean normal when all its faces face that normal
    by at least ``MIN_FACING``, else across its axis, so every face keeps a positive orientation in UV: a chart
    can then overlap itself only where it folds over at a larger scale;
-4. such folds are found (a face's centroid inside another face of its chart) and the chart is halved until none
-   is left.
+4. such folds are found (a face on a chart's border whose centroid lies inside another face of the chart) and
+   the chart is halved until none is left.
 
 UVs are in the mesh's own units (a UV length of 1 is a length of 1 on the surface, shortened by the projection's
 cosine across the slope): ``unwrap`` scales them to texels and has xatlas pack the charts.
@@ -76,7 +76,7 @@ def projection_charts(positions: np.ndarray, triangles: np.ndarray) -> Charts:
         checked = np.zeros(int(chart.max()) + 1, bool)
         checked[chart[suspect]] = True
         faces = np.flatnonzero(solid & checked[np.maximum(chart, 0)])
-        suspect = faces[_folded(uv[faces], chart[faces])]
+        suspect = faces[_folded(uv[faces], chart[faces], _rim(chart, first, second)[faces])]
         if len(suspect):
             group[suspect] = _halves(chart[suspect], uv[suspect], int(group.max()) + 1)
             local = np.full(len(group), -1)
@@ -162,6 +162,14 @@ def _components(group: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.
     return chart
 
 
+def _rim(chart: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """(T,) bool: the faces of a chart (``chart`` ≥ 0) that share fewer than three edges with faces of their
+    chart (``first``–``second``: the faces that share an edge)."""
+    inner = (chart[first] == chart[second]) & (chart[first] >= 0)
+    shared = np.bincount(first[inner], minlength=len(chart)) + np.bincount(second[inner], minlength=len(chart))
+    return (chart >= 0) & (shared < 3)
+
+
 def _projection_directions(normal: np.ndarray, cross: np.ndarray, chart: np.ndarray,
                        direction: np.ndarray) -> np.ndarray:
     """(C, 3) the unit direction each chart is projected along (see the module), for faces in charts ``chart``
@@ -209,48 +217,54 @@ def _merge_small(chart: np.ndarray, first: np.ndarray, second: np.ndarray, norma
     return joined
 
 
-def _folded(uv: np.ndarray, chart: np.ndarray) -> np.ndarray:
+def _folded(uv: np.ndarray, chart: np.ndarray, rim: np.ndarray) -> np.ndarray:
     """(n,) bool for faces with ``uv`` (n, 3, 2) in charts ``chart`` (n,) ≥ 0, those given being all of each chart's
-    faces: whether the face's chart holds a face whose centroid lies strictly inside another face of the chart.
+    faces, ``rim`` (n,) marking the faces on their chart's border: whether the face's chart folds over itself.
 
+    Where a chart whose faces all keep their orientation overlaps itself, the border of the doubly covered region
+    is the chart's own border, so a rim face lies over another face of the chart there: a chart folds when a rim
+    face's centroid lies strictly inside another of its faces (overlaps narrower than about a face are missed).
     Faces are binned by their UV boxes into a grid per chart with cells of the chart's mean face size, so each
     centroid is tested against the few faces whose boxes share its cell."""
-    index = np.unique(chart, return_inverse=True)[1]
-    count = int(index.max(initial=-1)) + 1
-    tri = uv
-    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    _, first, index = np.unique(chart, return_index=True, return_inverse=True)
+    count = len(first)
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
     area = 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    cell = np.sqrt(np.bincount(index, area, count) / np.bincount(index, minlength=count))
-    cell = np.maximum(cell, 1e-300)
-    lo = np.full((count, 2), np.inf)
-    np.minimum.at(lo, index, tri.min(axis=1))
-    grid_lo = np.floor((tri.min(axis=1) - lo[index]) / cell[index, None]).astype(np.int64)
-    grid_hi = np.floor((tri.max(axis=1) - lo[index]) / cell[index, None]).astype(np.int64)
-    columns = int(grid_hi[:, 0].max(initial=0)) + 1
-    span = grid_hi - grid_lo + 1
+    cell = np.maximum(np.sqrt(np.bincount(index, area, count) / np.bincount(index, minlength=count)), 1e-300)
+    origin = uv[first, 0]                                    # a corner of each chart: grid coordinates stay small
+    low, high = _grid(uv.min(axis=1), index, origin, cell), _grid(uv.max(axis=1), index, origin, cell)
+    base = low.min(axis=0, initial=0)
+    low, high = low - base, high - base
+    columns, rows = high.max(axis=0, initial=0) + 1
+    span = high - low + 1
+    cells = span[:, 0] * span[:, 1]
     # every (face, cell) its box covers, keyed (chart, row, column)
-    owner = np.repeat(np.arange(len(tri)), span[:, 0] * span[:, 1])
-    step = np.arange(len(owner)) - np.repeat(np.cumsum(span[:, 0] * span[:, 1]) - span[:, 0] * span[:, 1],
-                                             span[:, 0] * span[:, 1])
-    row = grid_lo[owner, 1] + step // span[owner, 0]
-    column = grid_lo[owner, 0] + step % span[owner, 0]
-    rows = int(row.max(initial=0)) + 1
-    key = (index[owner] * rows + row) * columns + column
-    order = np.argsort(key, kind="stable")
+    owner = np.repeat(np.arange(len(uv)), cells)
+    step = np.arange(len(owner)) - np.repeat(np.cumsum(cells) - cells, cells)
+    key = ((index[owner] * rows + low[owner, 1] + step // span[owner, 0]) * columns
+           + low[owner, 0] + step % span[owner, 0])
+    order = np.argsort(key)
     key, owner = key[order], owner[order]
-    centroid = tri.mean(axis=1)
-    at = np.floor((centroid - lo[index]) / cell[index, None]).astype(np.int64)
-    point_key = (index * rows + at[:, 1]) * columns + at[:, 0]
+    point = np.flatnonzero(rim)
+    centroid = uv[point].mean(axis=1)
+    at = _grid(centroid, index[point], origin, cell) - base
+    point_key = (index[point] * rows + at[:, 1]) * columns + at[:, 0]
     start, stop = np.searchsorted(key, point_key), np.searchsorted(key, point_key, side="right")
-    point = np.repeat(np.arange(len(tri)), stop - start)
-    other = owner[np.arange(len(point)) - np.repeat(np.cumsum(stop - start) - (stop - start), stop - start)
-                  + np.repeat(start, stop - start)]
-    candidate = other != point
-    point, other = point[candidate], other[candidate]
-    inside = _strictly_inside(centroid[point], tri[other], area[other])
+    hits = stop - start
+    pair = np.repeat(np.arange(len(point)), hits)
+    other = owner[np.arange(len(pair)) - np.repeat(np.cumsum(hits) - hits, hits) + np.repeat(start, hits)]
+    candidate = other != point[pair]
+    pair, other = pair[candidate], other[candidate]
+    inside = _strictly_inside(centroid[pair], uv[other], area[other])
     folded = np.zeros(count, bool)
-    folded[index[point[inside]]] = True
+    folded[index[point[pair[inside]]]] = True
     return folded[index]
+
+
+def _grid(xy: np.ndarray, chart: np.ndarray, origin: np.ndarray, cell: np.ndarray) -> np.ndarray:
+    """Grid cell (n, 2) int64 of points ``xy`` (n, 2) of charts ``chart`` (n,) in their chart's grid of ``cell``
+    (C,) sides from ``origin`` (C, 2)."""
+    return np.floor((xy - origin[chart]) / cell[chart, None]).astype(np.int64)
 
 
 def _strictly_inside(p: np.ndarray, tri: np.ndarray, area: np.ndarray) -> np.ndarray:

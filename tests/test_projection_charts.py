@@ -113,3 +113,18 @@ def test_a_ramp_that_winds_over_itself_is_split_into_charts_that_do_not_overlap(
     monkeypatch.setattr(charts_module, "_folded", lambda uv, chart, rim: np.zeros(len(chart), bool))
     unchecked = projection_charts(positions, triangles)
     assert unchecked.count == 1 and overlapping_charts(unchecked.uv, unchecked.chart, rng) == {0}
+
+
+def test_a_fan_of_slivers_is_charted_without_overlap(rng):
+    """A shallow cone of 3000 slivers round its tip (as a cylinder's cap is often cut, raised so that its chart
+    is not flat): boxes far larger than the faces, which the fold test's grid must bin without overlap going
+    unseen."""
+    angle = np.linspace(0.0, 2 * np.pi, 3001)[:-1]
+    positions = np.vstack([[0.0, 0.0, 0.2], np.stack([np.cos(angle), np.sin(angle), np.zeros(3000)], axis=1)])
+    rim = np.arange(1, 3001)
+    triangles = np.stack([np.zeros(3000, np.int64), rim, np.roll(rim, -1)], axis=1)
+    result = projection_charts(positions, triangles)
+    assert (result.chart >= 0).all()
+    assert overlapping_charts(result.uv, result.chart, rng, points_per_face=2) == set()
+    area = signed_uv_areas(result.uv)
+    assert (area > 0.9 * world_areas(positions, triangles)).all()          # the cone's slope: cos 11°

@@ -40,6 +40,16 @@ fraction of the face's area)."""
 MIN_CHART_FACES = 16
 """Charts of fewer faces are joined to a neighbour where they face its direction (``_merge_small``)."""
 
+FLAT_RADIANS = 1e-3
+"""Charts whose faces all lie within this angle of their projection direction are not tested for folds."""
+
+_CELLS_PER_FACE = 8.0
+"""The most grid cells per face, on average over a chart, that the fold test bins faces into."""
+
+_TESTS_PER_FACE = 64
+"""The most centroid-in-face tests per face of a chart that the fold test makes; a chart that would need more
+(one of long slivers) is halved instead."""
+
 _AXES = np.concatenate([np.eye(3), -np.eye(3)])
 
 
@@ -71,7 +81,11 @@ def projection_charts(positions: np.ndarray, triangles: np.ndarray) -> Charts:
     chart = _merge_small(chart, first, second, normal, across)
     uv = np.zeros(corners.shape[:2] + (2,))
     uv[solid] = _project(corners[solid], across[chart[solid]])
-    suspect = np.flatnonzero(solid)                          # faces whose charts are not yet known to be flat
+    # a flat chart (a fan of slivers on a cylinder's cap, say) cannot fold: where its faces overlap they overlap
+    # on the surface too, within its size times FLAT_RADIANS, and receive the same light
+    worst = np.full(len(across), np.inf)
+    np.minimum.at(worst, chart[solid], np.einsum("ij,ij->i", normal[solid], across[chart[solid]]))
+    suspect = np.flatnonzero(solid & (worst[chart] < np.cos(FLAT_RADIANS)))  # charts not yet known not to fold
     while len(suspect):
         checked = np.zeros(int(chart.max()) + 1, bool)
         checked[chart[suspect]] = True
@@ -223,16 +237,24 @@ def _folded(uv: np.ndarray, chart: np.ndarray, rim: np.ndarray) -> np.ndarray:
 
     Where a chart whose faces all keep their orientation overlaps itself, the border of the doubly covered region
     is the chart's own border, so a rim face lies over another face of the chart there: a chart folds when a rim
-    face's centroid lies strictly inside another of its faces (overlaps narrower than about a face are missed).
-    Faces are binned by their UV boxes into a grid per chart with cells of the chart's mean face size, so each
-    centroid is tested against the few faces whose boxes share its cell."""
+    face's centroid lies strictly inside another of its faces (overlaps narrower than about a face are missed), or
+    when testing that would take more than _TESTS_PER_FACE tests per face.
+    Faces are binned by their UV boxes into a grid per chart with cells of the chart's mean face size (coarser
+    where the boxes would cover more than _CELLS_PER_FACE cells per face), so each centroid is tested against the
+    few faces whose boxes share its cell."""
     _, first, index = np.unique(chart, return_index=True, return_inverse=True)
     count = len(first)
     e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
     area = 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    cell = np.maximum(np.sqrt(np.bincount(index, area, count) / np.bincount(index, minlength=count)), 1e-300)
+    faces = np.bincount(index, minlength=count)
+    cell = np.maximum(np.sqrt(np.bincount(index, area, count) / faces), 1e-300)
     origin = uv[first, 0]                                    # a corner of each chart: grid coordinates stay small
-    low, high = _grid(uv.min(axis=1), index, origin, cell), _grid(uv.max(axis=1), index, origin, cell)
+    box_low, box_high = uv.min(axis=1), uv.max(axis=1)
+    low, high = _grid(box_low, index, origin, cell), _grid(box_high, index, origin, cell)
+    # slivers (a fan of long thin faces) have boxes far larger than their area: coarser cells bound the work
+    per_face = np.bincount(index, np.prod(high - low + 1, axis=1), count) / faces
+    cell *= np.sqrt(np.maximum(per_face / _CELLS_PER_FACE, 1.0))
+    low, high = _grid(box_low, index, origin, cell), _grid(box_high, index, origin, cell)
     base = low.min(axis=0, initial=0)
     low, high = low - base, high - base
     columns, rows = high.max(axis=0, initial=0) + 1
@@ -251,12 +273,15 @@ def _folded(uv: np.ndarray, chart: np.ndarray, rim: np.ndarray) -> np.ndarray:
     point_key = (index[point] * rows + at[:, 1]) * columns + at[:, 0]
     start, stop = np.searchsorted(key, point_key), np.searchsorted(key, point_key, side="right")
     hits = stop - start
+    # a chart of slivers whose boxes overlap in bulk would cost up to faces² tests: it counts as folded (is halved)
+    costly = np.bincount(index[point], hits, count) > _TESTS_PER_FACE * faces
+    hits[costly[index[point]]] = 0
     pair = np.repeat(np.arange(len(point)), hits)
     other = owner[np.arange(len(pair)) - np.repeat(np.cumsum(hits) - hits, hits) + np.repeat(start, hits)]
     candidate = other != point[pair]
     pair, other = pair[candidate], other[candidate]
     inside = _strictly_inside(centroid[pair], uv[other], area[other])
-    folded = np.zeros(count, bool)
+    folded = costly
     folded[index[point[pair[inside]]]] = True
     return folded[index]
 

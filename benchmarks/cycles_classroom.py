@@ -4,8 +4,8 @@ The classroom GLB is imported with Blender's glTF importer (the 221 m outdoor gr
 and a constant sky of (0.3, 0.35, 0.45) as the world, as ``bench.py`` bakes it). photon_bake bakes first
 (extract, bake, assign; a quick pure-histogram bake at 10 texels/m) so the lightmap UV layer exists; then, in
 turn, photon_bake at its default settings with ``unwrap='EXISTING'`` and Cycles (DIFFUSE, pass filter DIRECT +
-INDIRECT, no COLOR, 16 samples, CPU, no denoising, 64 diffuse bounces) into float images of each map's size,
-each twice with two seeds. Both give E/π per texel.
+INDIRECT, no COLOR, 16 samples, CPU, no denoising, 64 diffuse bounces, no caustics) into float images of each
+map's size, each twice with two seeds. Both give E/π per texel.
 
 Figures on interior texels (covered texels whose 8 neighbours are covered; Cycles bakes each texel's centre and
 photon_bake the average over its surface, so chart borders differ by convention), per object and in total:
@@ -40,8 +40,13 @@ with both bakes' per-texel noise of 20–40 %, a mean of 200 texels and two seed
 CYCLES = {"device": 'CPU', "use_denoising": False, "use_adaptive_sampling": False, "light_sampling_threshold": 0.0,
           "max_bounces": 64, "diffuse_bounces": 64, "glossy_bounces": 0, "transmission_bounces": 0,
           "volume_bounces": 0, "transparent_max_bounces": 0, "sample_clamp_direct": 0.0,
-          "sample_clamp_indirect": 0.0}
-"""Cycles as a reference: full diffuse global illumination, nothing clamped, denoised or adaptive, on the CPU."""
+          "sample_clamp_indirect": 0.0, "caustics_reflective": False, "caustics_refractive": False}
+"""Cycles as a reference: full diffuse global illumination, nothing clamped, denoised or adaptive, on the CPU.
+No glossy bounces still lets a path end at a glossy reflection with the sun and sky sampled there; with caustics
+off, a path that has left the baked surface meets only the Lambertian part of each surface, base colour ×
+(1 − metallic) without metal or specular reflection: the surfaces photon_bake models. (With caustics on, metal
+and specular surfaces reflecting the sky and the sun made ChairWood_034 0.88 of Cycles' and Whiteboard3_043
+0.95.)"""
 TARGET_NOISE_PER_TIME = 5.0
 TARGET_MEANS = 0.03
 

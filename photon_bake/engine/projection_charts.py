@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .corners import corner_max, corner_mean, corner_min
 from .sampling import normalized, orthonormal_basis
 
 CELL_FACES = 4000
@@ -72,7 +73,7 @@ def projection_charts(positions: np.ndarray, triangles: np.ndarray) -> Charts:
     normal[solid] = cross[solid] / length[solid, None]
     direction = _directions(normal, cross, triangles, len(positions))
     cell = np.empty(len(triangles), np.int64)
-    for i, faces in enumerate(spatial_cells(corners.mean(axis=1), CELL_FACES)):
+    for i, faces in enumerate(spatial_cells(corner_mean(corners), CELL_FACES)):
         cell[faces] = i
     first, second = _shared_edges(triangles)
     group = np.where(solid, cell * len(_AXES) + direction, -1)
@@ -90,7 +91,7 @@ def projection_charts(positions: np.ndarray, triangles: np.ndarray) -> Charts:
         checked = np.zeros(int(chart.max()) + 1, bool)
         checked[chart[suspect]] = True
         faces = np.flatnonzero(solid & checked[np.maximum(chart, 0)])
-        suspect = faces[_folded(uv[faces], chart[faces], _rim(chart, first, second)[faces])]
+        suspect = faces[_folded(uv[faces], chart[faces], _rim(chart, first, second, checked)[faces])]
         if len(suspect):
             group[suspect] = _halves(chart[suspect], uv[suspect], int(group.max()) + 1)
             local = np.full(len(group), -1)
@@ -110,6 +111,7 @@ def spatial_cells(centroids: np.ndarray, max_faces: int) -> list[np.ndarray]:
 
     Returns the cells as sorted arrays of face indices; together they hold every face once."""
     count = len(centroids)
+    rows = np.ascontiguousarray(centroids.T)                 # (3, T): reductions along a row are fast
     parts = max(1, -(-count // max(1, max_faces)))
     out = []
     todo = [(np.arange(count), parts)]
@@ -118,11 +120,11 @@ def spatial_cells(centroids: np.ndarray, max_faces: int) -> list[np.ndarray]:
         if k == 1:
             out.append(np.sort(faces))
             continue
-        points = centroids[faces]
-        axis = int(np.argmax(points.max(axis=0) - points.min(axis=0)))
+        points = rows[:, faces]
+        axis = int(np.argmax(points.max(axis=1) - points.min(axis=1)))
         left = k // 2
         cut = len(faces) * left // k
-        order = np.argpartition(points[:, axis], cut) if 0 < cut < len(faces) else np.arange(len(faces))
+        order = np.argpartition(points[axis], cut) if 0 < cut < len(faces) else np.arange(len(faces))
         todo.append((faces[order[cut:]], k - left))
         todo.append((faces[order[:cut]], left))
     return out
@@ -176,16 +178,17 @@ def _components(group: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.
     return chart
 
 
-def _rim(chart: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
-    """(T,) bool: the faces of a chart (``chart`` ≥ 0) that share fewer than three edges with faces of their
-    chart (``first``–``second``: the faces that share an edge)."""
-    inner = (chart[first] == chart[second]) & (chart[first] >= 0)
+def _rim(chart: np.ndarray, first: np.ndarray, second: np.ndarray, charts: np.ndarray) -> np.ndarray:
+    """(T,) bool: the faces of the charts marked in ``charts`` (C,) that share fewer than three edges with faces of
+    their chart (``first``–``second``: the faces that share an edge); False for all other faces."""
+    marked = np.r_[charts, False]                            # faces of no chart (−1) look up the last entry
+    inner = (chart[first] == chart[second]) & marked[chart[first]]
     shared = np.bincount(first[inner], minlength=len(chart)) + np.bincount(second[inner], minlength=len(chart))
-    return (chart >= 0) & (shared < 3)
+    return marked[chart] & (shared < 3)
 
 
 def _projection_directions(normal: np.ndarray, cross: np.ndarray, chart: np.ndarray,
-                       direction: np.ndarray) -> np.ndarray:
+                           direction: np.ndarray) -> np.ndarray:
     """(C, 3) the unit direction each chart is projected along (see the module), for faces in charts ``chart``
     (all of each chart's faces)."""
     count = int(chart.max(initial=-1)) + 1
@@ -249,7 +252,7 @@ def _folded(uv: np.ndarray, chart: np.ndarray, rim: np.ndarray) -> np.ndarray:
     faces = np.bincount(index, minlength=count)
     cell = np.maximum(np.sqrt(np.bincount(index, area, count) / faces), 1e-300)
     origin = uv[first, 0]                                    # a corner of each chart: grid coordinates stay small
-    box_low, box_high = uv.min(axis=1), uv.max(axis=1)
+    box_low, box_high = corner_min(uv), corner_max(uv)
     low, high = _grid(box_low, index, origin, cell), _grid(box_high, index, origin, cell)
     # slivers (a fan of long thin faces) have boxes far larger than their area: coarser cells bound the work
     per_face = np.bincount(index, np.prod(high - low + 1, axis=1), count) / faces
@@ -268,7 +271,7 @@ def _folded(uv: np.ndarray, chart: np.ndarray, rim: np.ndarray) -> np.ndarray:
     order = np.argsort(key)
     key, owner = key[order], owner[order]
     point = np.flatnonzero(rim)
-    centroid = uv[point].mean(axis=1)
+    centroid = corner_mean(uv[point])
     at = _grid(centroid, index[point], origin, cell) - base
     point_key = (index[point] * rows + at[:, 1]) * columns + at[:, 0]
     start, stop = np.searchsorted(key, point_key), np.searchsorted(key, point_key, side="right")
@@ -307,7 +310,7 @@ def _halves(chart: np.ndarray, uv: np.ndarray, first_group: int) -> np.ndarray:
     """A new group for each face (all faces of some charts ``chart``, UVs ``uv``): per chart, two groups from
     ``first_group`` on, the faces on either side of the median UV centroid along the chart's longer side."""
     group = np.empty(len(chart), np.int64)
-    centroid = uv.mean(axis=1)
+    centroid = corner_mean(uv)
     for i, c in enumerate(np.unique(chart)):
         mine = np.flatnonzero(chart == c)
         points = centroid[mine]

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .corners import corner_max, corner_mean, corner_min
 from .scene import MeshObject
 from .object_map import Atlas, TexelGrid
 
@@ -79,11 +80,11 @@ def rasterize(mesh: MeshObject, atlas: Atlas) -> TexelGrid:
 
     tex = uv.astype(np.float64) * (width, height)            # (T, 3, 2) texel coordinates
     size = np.array([width, height])
-    lo = np.minimum(np.floor(tex.min(axis=1)).astype(np.int64), size - 1)
-    hi = np.clip(np.ceil(tex.max(axis=1)).astype(np.int64) - 1, lo, size - 1)
+    lo = np.minimum(np.floor(corner_min(tex)).astype(np.int64), size - 1)
+    hi = np.clip(np.ceil(corner_max(tex)).astype(np.int64) - 1, lo, size - 1)
     box = hi - lo + 1                                        # (T, 2) bounding box in texels
     local = tex - lo[:, None, :]                             # corners in the box frame (keeps precision)
-    centroid = np.minimum(np.floor(tex.mean(axis=1)).astype(np.int64), size - 1)
+    centroid = np.minimum(np.floor(corner_mean(tex)).astype(np.int64), size - 1)
     fallback = centroid[:, 1] * width + centroid[:, 0]
 
     area = np.zeros(width * height, np.float64)
@@ -176,8 +177,8 @@ def _scan_rows(local: np.ndarray, box: np.ndarray) -> tuple[_Strips, _Runs, _Run
     xa, xb = x0 + t_lo * dx, x0 + t_hi * dx
     strips = _Strips(xa, xb, np.where(valid, dy * (t_hi - t_lo), 0.0), sign)
     has_any = valid.any(axis=1)                              # else the row is left empty: [0, -1]
-    x_min = np.where(has_any, np.where(valid, np.minimum(xa, xb), np.inf).min(axis=1), 0.0)
-    x_max = np.where(has_any, np.where(valid, np.maximum(xa, xb), -np.inf).max(axis=1), 0.0)
+    x_min = np.where(has_any, corner_min(np.where(valid, np.minimum(xa, xb), np.inf)), 0.0)
+    x_max = np.where(has_any, corner_max(np.where(valid, np.maximum(xa, xb), -np.inf)), 0.0)
     first, last = np.floor(x_min).astype(np.int64), np.ceil(x_max).astype(np.int64) - 1
     first, last = np.clip(first, 0, box[tri, 0] - 1), np.minimum(last, box[tri, 0] - 1)
 
@@ -185,7 +186,7 @@ def _scan_rows(local: np.ndarray, box: np.ndarray) -> tuple[_Strips, _Runs, _Run
     # both strip lines (the triangle ∩ strip is convex, so its corners decide).
     left_b, right_b = _line_extent(x0, y0, dx, dy, bottom)
     left_t, right_t = _line_extent(x0, y0, dx, dy, top)
-    within = (y0.min(axis=1) <= row) & (y0.max(axis=1) >= row + 1)
+    within = (corner_min(y0) <= row) & (corner_max(y0) >= row + 1)
     inner_first = np.ceil(np.where(within, np.maximum(left_b, left_t), 0.0)).astype(np.int64)
     inner_last = np.floor(np.where(within, np.minimum(right_b, right_t), 0.0)).astype(np.int64) - 1
     inner_first, inner_last = np.maximum(inner_first, first), np.minimum(inner_last, last)
@@ -219,7 +220,7 @@ def _line_extent(x0, y0, dx, dy, y) -> tuple[np.ndarray, np.ndarray]:
     moving = dy != 0
     crosses = moving & (y >= np.minimum(y0, y0 + dy)) & (y <= np.maximum(y0, y0 + dy))
     x = x0 + (y - y0) * np.divide(dx, dy, out=np.zeros_like(dx), where=moving)
-    return np.where(crosses, x, np.inf).min(axis=1), np.where(crosses, x, -np.inf).max(axis=1)
+    return corner_min(np.where(crosses, x, np.inf)), corner_max(np.where(crosses, x, -np.inf))
 
 
 def _expand(runs: _Runs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -30,6 +30,7 @@ from typing import Callable
 import numpy as np
 import xatlas
 
+from .corners import corner_max, corner_min
 from .object_map import Atlas
 from .projection_charts import Charts, projection_charts
 from .scene import MeshObject
@@ -145,8 +146,8 @@ def _uv_mesh(charts: Charts, triangles: np.ndarray, vertices: int,
     chart = charts.chart[faces_in]
     uv = charts.uv[faces_in] * texels_per_m
     low, high = np.full((charts.count, 2), np.inf), np.full((charts.count, 2), -np.inf)
-    np.minimum.at(low, chart, uv.min(axis=1))
-    np.maximum.at(high, chart, uv.max(axis=1))
+    np.minimum.at(low, chart, corner_min(uv))
+    np.maximum.at(high, chart, corner_max(uv))
     size = high - low + _SHELF_GAP
     start = np.cumsum(size[:, 0]) - size[:, 0]
     shelf = (start // math.sqrt((size[:, 0] * size[:, 1]).sum())).astype(np.int64)

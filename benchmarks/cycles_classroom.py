@@ -1,19 +1,25 @@
 """The Japanese classroom baked by photon_bake and by Cycles into the same lightmap UVs, in the ``bpy`` module.
 
-The classroom GLB is imported with Blender's glTF importer (the 221 m outdoor ground quad ``Floor_035`` removed
-and a constant sky of (0.3, 0.35, 0.45) as the world, as ``bench.py`` bakes it). photon_bake bakes first
+The classroom GLB is imported with Blender's glTF importer (the 221 m ground quad ``Floor_035`` removed, which is
+the room's floor too, so the room is open to the sky below; a constant sky of (0.3, 0.35, 0.45) as the world, as
+``bench.py`` bakes it). photon_bake bakes first
 (extract, bake, assign; a quick pure-histogram bake at 10 texels/m) so the lightmap UV layer exists; then, in
 turn, photon_bake at its default settings with ``unwrap='EXISTING'`` and Cycles (DIFFUSE, pass filter DIRECT +
 INDIRECT, no COLOR, 16 samples, CPU, no denoising, 64 diffuse bounces, no caustics) into float images of each
 map's size, each twice with two seeds. Both give E/π per texel.
 
-Figures on interior texels (covered texels whose 8 neighbours are covered; Cycles bakes each texel's centre and
-photon_bake the average over its surface, so chart borders differ by convention), per object and in total:
+Figures on the compared texels (``compared_texels``: interior texels, covered with their 8 neighbours, that
+photon_bake baked from wholly open surface in both seeds), per object and in total:
 the relative noise of one bake (RMS of the two seeds' difference / √2, over texels and RGB, divided by the
 mean), noise-per-time 1 / (noise² · seconds), and the ratio of the means (photon_bake / Cycles, per texel, RGB
 summed). Texels that Cycles bakes (about) 0 in both seeds where photon_bake does not are left out: its DIFFUSE
 bake without COLOR is 0 where the diffuse colour is (black and metallic materials). The summary noise is the
-median over objects with at least ``MIN_TEXELS`` of those texels. The last line printed is JSON. Usage:
+median over objects with at least ``MIN_TEXELS`` of those texels. The two bakes define a texel's value alike only
+there: Cycles jitters each sample within the texel (its bake's anti-aliasing, kept inside the triangle of the
+texel's centre), so it averages the whole texel, a part buried in other geometry dark; photon_bake averages the
+open part, so that a contact shows no dark rim (Methods in the README). On a desk top's underside half inside the
+frame below it Cycles reads half of what photon_bake does, and chart borders (partly covered) differ likewise. The
+last line printed is JSON. Usage:
 ``.venv/bin/python benchmarks/cycles_classroom.py [--scenes DIR]`` (``make bench`` runs it).
 """
 
@@ -87,9 +93,23 @@ def load_classroom(path: pathlib.Path):
     return scene
 
 
+def photon_bake_texels(result) -> dict:
+    """{object: (pixels (H, W, 3) float64, covered (H, W), open (H, W))} of an engine ``BakeResult``: ``open``
+    holds the texels baked from wholly open surface (valid, not filled by dilation, and none of their sample
+    points buried in other geometry)."""
+    return {lm.name: (np.asarray(lm.pixels, np.float64), np.asarray(lm.covered),
+                      np.asarray(lm.valid) & (np.asarray(lm.open_fraction) >= 1.0)) for lm in result.lightmaps}
+
+
+def compared_texels(first: tuple, second: tuple) -> np.ndarray:
+    """(H, W) bool the texels of one object that the comparison uses, from two photon_bake bakes' (pixels,
+    covered, open) of it (``photon_bake_texels``): interior texels that are open in both."""
+    return interior(first[1] & second[1]) & first[2] & second[2]
+
+
 def photon_bake_maps(seed: int) -> tuple[dict, float]:
-    """{object: (pixels (H, W, 3) float64, covered (H, W))} of an engine bake at the scene's settings, and the
-    seconds from reading the scene to the finished maps."""
+    """``photon_bake_texels`` of an engine bake at the scene's settings, and the seconds from reading the scene
+    to the finished maps."""
     import bpy
     from photon_bake.blender.extract import extract
     from photon_bake.engine.bake import bake
@@ -99,8 +119,7 @@ def photon_bake_maps(seed: int) -> tuple[dict, float]:
     extracted = extract(bpy.context)
     result = bake(extracted.scene, extracted.settings)
     seconds, cpu = time.perf_counter() - start, cpu_seconds() - cpu
-    maps = {lm.name: (np.asarray(lm.pixels, np.float64), np.asarray(lm.covered)) for lm in result.lightmaps}
-    return maps, seconds, cpu
+    return photon_bake_texels(result), seconds, cpu
 
 
 def cpu_seconds() -> float:
@@ -158,11 +177,12 @@ def cycles_maps(images: dict, seed: int, uv_layer: str) -> tuple[dict, float]:
 
 
 def report(photon: list, cycles: list, texels_per_unit: float, samples: int) -> dict:
-    """Prints the figures on interior texels of two photon_bake and two Cycles bakes ([(maps, seconds, CPU
-    seconds)] each) and returns them."""
+    """Prints the figures on the compared texels (``compared_texels``) of two photon_bake and two Cycles bakes
+    ([(maps, seconds, CPU seconds)] each) and returns them."""
     rows, pooled = [], {k: [] for k in ("p1", "p2", "c1", "c2")}
-    for name, (p1, covered) in photon[0][0].items():
-        mask = interior(covered & photon[1][0][name][1])
+    for name, first in photon[0][0].items():
+        p1 = first[0]
+        mask = compared_texels(first, photon[1][0][name])
         # Cycles' DIFFUSE bake without COLOR divides by the diffuse colour and gives 0 where it is 0 (black or
         # metallic materials); photon_bake gives E/π there. Such texels are left out.
         cycles_max = np.maximum(cycles[0][0][name].sum(axis=2), cycles[1][0][name].sum(axis=2))
@@ -196,11 +216,11 @@ def report(photon: list, cycles: list, texels_per_unit: float, samples: int) -> 
         print(f"  {r['object'][:28]:<28} {r['interior']:>9,} {r['photon_noise'] * 100:7.1f}% "
               f"{r['cycles_noise'] * 100:7.1f}% {r['means_ratio']:7.3f}{mark}")
     texels = sum(r["interior"] for r in rows)
-    print(f"  interior   {texels:,} texels in {len(rows)} objects ({len(big)} with ≥ {MIN_TEXELS:,}; those Cycles "
-          "bakes 0 left out); "
+    print(f"  compared   {texels:,} texels in {len(rows)} objects ({len(big)} with ≥ {MIN_TEXELS:,}): interior, "
+          "wholly open in both photon_bake bakes, those Cycles bakes 0 left out; "
           f"{texels_per_unit:g} texels/m")
     print(f"  noise      photon_bake {p_noise * 100:.1f} % in {p_s:.1f} s, Cycles {c_noise * 100:.1f} % in "
-          f"{c_s:.1f} s (median over objects); all interior texels pooled: photon_bake "
+          f"{c_s:.1f} s (median over objects); all compared texels pooled: photon_bake "
           f"{noise(pooled['p1'], pooled['p2']) * 100:.1f} %, Cycles {noise(pooled['c1'], pooled['c2']) * 100:.1f} %")
     verdict = "met" if p_npt >= TARGET_NOISE_PER_TIME * c_npt else "NOT met"
     print(f"  noise/time photon_bake {p_npt:.3g}, Cycles {c_npt:.3g} (1 / (noise² · s)): ×{p_npt / c_npt:.2f} "
@@ -270,7 +290,8 @@ def main(argv=None) -> int:
         print(f"  photon_bake seed {seed}: {seconds:6.1f} s, {cpu:6.1f} CPU s ({s.photons:,} photons, "
               f"{s.direct_samples} direct / {s.gather_samples} gather samples per texel)", flush=True)
         if images is None:
-            images = prepare_cycles({n: (px.shape[1], px.shape[0]) for n, (px, _) in maps.items()}, args.samples)
+            images = prepare_cycles({n: (px.shape[1], px.shape[0]) for n, (px, *_) in maps.items()},
+                                    args.samples)
         maps, seconds, cpu = cycles_maps(images, seed, s.uv_layer)
         cycles.append((maps, seconds, cpu))
         print(f"  Cycles      seed {seed}: {seconds:6.1f} s, {cpu:6.1f} CPU s ({args.samples} samples)", flush=True)

@@ -5,6 +5,7 @@ lightmap UVs, the seed, and the statistics that turn a photon, texel or batch co
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -122,6 +123,15 @@ def box_mesh(name: str, half_size: float, inward: bool = True, **kwargs) -> Mesh
     if inward:
         triangles = triangles[:, ::-1]
     return MeshObject(name, corners, triangles, **kwargs)
+
+
+def box_on_floor(half_size: float, resolution: int, box_half: float) -> tuple[MeshObject, MeshObject]:
+    """A white floor (albedo 0.8) [−half, half]² at z = 0 with ``planar_uv`` at ``resolution``², and a black,
+    unbaked cube of half size ``box_half`` m standing on its centre (the buried-area rule's contact)."""
+    floor = quad_mesh("floor", (0, 0, 0), half_size, half_size, albedo=0.8, emission=0.0, resolution=resolution)
+    floor = replace(floor, lightmap_uv=planar_uv(floor, half_size))
+    box = box_mesh("box", box_half, inward=False, albedo=0.0, emission=0.0, bake=False)
+    return floor, replace(box, positions=box.positions + (0, 0, box_half))
 
 
 def icosphere(name: str, radius: float, subdivisions: int, inward: bool = True, **kwargs) -> MeshObject:

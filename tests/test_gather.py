@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analytic_scenes import box_mesh, normal_bound, planar_uv, quad_mesh, t_bound, texel_centres
+from analytic_scenes import box_on_floor, normal_bound, planar_uv, quad_mesh, t_bound, texel_centres
 from photon_bake.engine.bake import bake
 from photon_bake.engine.object_map import per_triangle_map
 from photon_bake.engine.plan import TracePlan, TraceRules
@@ -200,10 +200,7 @@ def test_floor_texels_a_box_half_covers_are_not_darkened(seed, monkeypatch, rule
     half, res, irradiance = 1.0, 32, 2.0
     texel = 2 * half / res
     box_half = 3.4 * texel  # the box's sides cover 40 % of the texels they cross, whose centres lie outside
-    floor = quad_mesh("floor", (0, 0, 0), half, half, albedo=0.8, emission=0.0, resolution=res)
-    floor = replace(floor, lightmap_uv=planar_uv(floor, half))
-    box = box_mesh("box", box_half, inward=False, albedo=0.0, emission=0.0, bake=False)
-    box = replace(box, positions=box.positions + (0, 0, box_half))  # standing on the floor
+    floor, box = box_on_floor(half, res, box_half)
     result = bake(Scene([floor, box], [SunLight((0, 0, -1), irradiance)]),
                   BakeSettings(photons=20_000, seed=seed, workers=1))
     e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)

@@ -26,7 +26,11 @@ POINTS_PER_CHUNK = 1 << 16
 """Sample points handed to a worker at once."""
 
 _PLASTIC = 1.32471795724474602596  # the R2 sequence's generator: x³ = x + 1
-_R2 = np.array([1.0 / _PLASTIC, 1.0 / _PLASTIC**2])
+_R2_WORDS = np.array([int(2.0**64 / _PLASTIC), int(2.0**64 / _PLASTIC**2)], np.uint64)
+"""The R2 sequence's steps (1/g, 1/g²) as 64-bit fixed-point fractions: term k of a sequence shifted by s is
+k·step + s modulo 2⁶⁴, exact wrap-around integer arithmetic in place of a float64 product and its fraction."""
+_R2_WORDS_32 = (_R2_WORDS >> np.uint64(32)).astype(np.uint32)
+"""The same steps in 32 bits, for sequences of fewer than about 2¹⁸ terms (a texel's samples in one chunk)."""
 
 
 @dataclass(frozen=True)
@@ -84,7 +88,7 @@ class TexelSampler:
             [c[:, 0] + normal * plan.surface_offset_m, c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], normal],
             axis=1).T.astype(np.float32))
         self.weight = np.divide(area, self.counts, out=np.zeros(len(c)), where=self.counts > 0)
-        self.shift = _hashed_uniforms(plan.rules.seed, np.arange(len(c)), 2)
+        self.shift = _hashed_words(plan.rules.seed, np.arange(len(c)), 2)
         self.table_rows = np.ascontiguousarray(plan.table.T)  # (COLUMNS, T + 1), for the texel mapping
         self.uncovered = ~plan.covered
 
@@ -100,10 +104,10 @@ class TexelSampler:
         stops = self.ends[t0:t1 + 1]
         runs = np.minimum(stops, last) - np.maximum(starts, first)
         tri = np.repeat(np.arange(t0, t1 + 1), runs)
-        k = np.arange(first, last) - starts[tri - t0]  # the point's number in its triangle
-        u = k[None, :] * _R2[:, None] + self.shift[:, tri]  # float64: k·α keeps its fraction up to k ~ 1e9
-        u %= 1.0
-        b1, b2 = square_to_uniform_triangle(*u.astype(np.float32))
+        k = (np.arange(first, last) - starts[tri - t0]).astype(np.uint64)  # the point's number in its triangle
+        u = k * _R2_WORDS[:, None]
+        u += self.shift[:, tri]
+        b1, b2 = square_to_uniform_triangle(*_unit_floats(u))
         per = np.take(self.rows, tri, axis=1)
         position = per[0:3] + b1 * per[3:6] + b2 * per[6:9]
         rows = tri + 1  # table row 0 is the miss row
@@ -116,29 +120,42 @@ class TexelSampler:
         """(2, m·n) float32 in [0, 1)²: for the points of each texel, in order, m consecutive R2 terms each,
         shifted by a hash of (seed, texel, chunk); sample j of point i at column j·n + i."""
         n, m = len(texel), self.samples_per_point
-        order = np.argsort(texel, kind="stable")
-        ordered = texel[order]
+        first = int(texel.min())
+        local = texel - first
+        # a stable sort of the chunk's local texel numbers, a radix sort when they fit 16 bits (7× faster)
+        order = np.argsort(local.astype(np.min_scalar_type(int(local.max()))), kind="stable")
+        ordered = local[order]
         starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
         runs = np.diff(np.r_[starts, n])
-        rank = np.arange(n) - np.repeat(starts, runs)
-        key = ordered[starts].astype(np.int64) * 1_000_003 + chunk
-        shift = np.repeat(_hashed_uniforms(self.plan.rules.seed, key, 2), runs, axis=1)
-        terms = rank[None, :] * m + np.arange(m)[:, None]  # (m, n)
-        u = np.empty((2, m, n))
-        u[:, :, order] = (terms[None] * _R2[:, None, None] + shift[:, None, :]) % 1.0
-        return np.minimum(u.reshape(2, m * n).astype(np.float32), np.float32(1 - 2**-24))
+        rank = (np.arange(n) - np.repeat(starts, runs)).astype(np.uint32)  # the point's number in its texel
+        key = (ordered[starts] + first).astype(np.int64) * 1_000_003 + chunk
+        shift = (_hashed_words(self.plan.rules.seed, key, 2) >> np.uint64(32)).astype(np.uint32)
+        words = np.empty((2, n), np.uint32)
+        for d in range(2):  # term rank·m of the texel's sequence, in the points' own order
+            step = np.uint32(m * int(_R2_WORDS_32[d]) % 2**32)
+            words[d, order] = rank * step + np.repeat(shift[d], runs)
+        u = np.empty((2, m * n), np.float32)
+        for j in range(m):  # term rank·m + j
+            u[:, j * n:(j + 1) * n] = _unit_floats(words)
+            words += _R2_WORDS_32[:, None]
+        return u
 
 
-def _hashed_uniforms(seed: int, index: np.ndarray, count: int) -> np.ndarray:
-    """``count`` uniform numbers in [0, 1) per ``index`` (count, n), a fixed function of (seed, index):
+def _unit_floats(words: np.ndarray) -> np.ndarray:
+    """float32 in [0, 1): the top 24 bits of fixed-point fractions ``words`` (unsigned integers)."""
+    bits = words.dtype.itemsize * 8
+    return np.multiply(words >> words.dtype.type(bits - 24), np.float32(2.0**-24), dtype=np.float32)
+
+
+def _hashed_words(seed: int, index: np.ndarray, count: int) -> np.ndarray:
+    """``count`` uniform 64-bit words per ``index`` (count, n) uint64, a fixed function of (seed, index):
     SplitMix64's finaliser of ``count`` counters."""
-    out = np.empty((count, len(index)))
+    out = np.empty((count, len(index)), np.uint64)
     with np.errstate(over="ignore"):
         for row in range(count):
             z = (np.asarray(index, np.uint64) * np.uint64(count) + np.uint64(row)
                  + np.uint64((seed * 0x9E3779B97F4A7C15) % 2**64))
             z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
             z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-            z ^= z >> np.uint64(31)
-            out[row] = (z >> np.uint64(11)).astype(np.float64) * 2.0**-53
+            out[row] = z ^ (z >> np.uint64(31))
     return out

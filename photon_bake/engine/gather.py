@@ -34,7 +34,7 @@ import numpy as np
 
 from . import plan as columns
 from .plan import TracePlan, hit_texels
-from .sampling import orthonormal_basis, random_generator, square_to_cosine_hemisphere, uniform
+from .sampling import dot, orthonormal_basis, random_generator, square_to_cosine_hemisphere, uniform
 from .tally import FluxTally
 from .texel_samples import TexelSampler
 
@@ -78,9 +78,10 @@ class TexelGatherer:
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
         self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel),
                                     1 if kind == "direct" else FINAL_RAYS_PER_POINT)
-        self.normals = np.ascontiguousarray(plan.table[:, columns.NORMAL])  # (T + 1, 3), row 0 for misses
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
-        self.irradiance, self.open_fraction = irradiance, open_fraction
+        # E per texel as (3, T + 1) float32 rows: the lookups gather three contiguous rows
+        self.irradiance = None if irradiance is None else np.ascontiguousarray(np.asarray(irradiance).T, np.float32)
+        self.open_fraction = open_fraction
         world = np.pi * np.asarray(plan.lights.world_radiance, np.float64)
         self.world_irradiance = world if kind == "final" and world.max() > 0 else None  # π·L, W/m²
         self.uncovered = ~plan.covered
@@ -114,14 +115,15 @@ class TexelGatherer:
         return rays
 
     def _intersect(self, position: np.ndarray, direction: np.ndarray, far: np.ndarray | None = None) -> dict:
-        """Embree's closest hits of rays from ``position`` along unit ``direction`` (both (3, n)), up to ``far``
-        (n,) metres if given, with ``rows`` (the hit triangles' table rows, 0 for misses) and ``front`` / ``back``
-        (which side of a triangle was hit) added."""
-        hit = self.embree.run(position.T, np.asarray(direction, np.float32).T, output=1,
+        """Embree's closest hits of rays from ``position`` along ``direction`` (both (3, n) float32; unit vectors
+        when ``far`` (n,) metres is given, else of any length), with ``rows`` (the hit triangles' table rows, 0 for
+        misses) and ``front`` / ``back`` (which side of a triangle was hit: the sign of the direction against
+        Embree's geometric normal, which points along the plan's ``NORMAL``) added."""
+        hit = self.embree.run(position.T, direction.T, output=1,
                               dists=None if far is None else np.asarray(far, np.float32))
         self.rays += position.shape[1]
         rows = np.add(hit["primID"], 1, dtype=np.intp)
-        facing = (direction * np.take(self.normals, rows, axis=0).T).sum(axis=0)
+        facing = dot(direction, hit["Ng"].T)
         hit["rows"] = rows
         hit["front"] = (rows > 0) & (facing < 0)
         hit["back"] = (rows > 0) & (facing >= 0)
@@ -168,18 +170,16 @@ class TexelGatherer:
         y, π·L for a ray that leaves the scene (the world's radiance L), 0 for back faces."""
         m, n = self.sampler.samples_per_point, points.position.shape[1]
         normal = np.tile(points.normal, m)  # ray j·n + i leaves point i
-        direction = square_to_cosine_hemisphere(normal, points.u[0], points.u[1])
-        direction /= np.linalg.norm(direction, axis=0)
+        direction = square_to_cosine_hemisphere(normal, points.u[0], points.u[1])  # not unit: Embree needs none
         hit = self._intersect(np.tile(points.position, m), direction)
-        value = np.zeros(direction.shape)
-        if self.world_irradiance is not None:
-            escaped = hit["rows"] == 0
-            value[:, escaped] = self.world_irradiance[:, None]
         found = np.flatnonzero(hit["front"])
-        if len(found):
-            rows = hit["rows"][found]
-            col = np.take(self.sampler.table_rows, rows, axis=1)
-            texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered,
-                               self.plan.fallback_texel)
-            value[:, found] = col[columns.ALBEDO].astype(np.float64) * self.irradiance[texel].T
-        return value.reshape(3, m, n).mean(axis=1)
+        rows = hit["rows"][found]
+        col = np.take(self.sampler.table_rows, rows, axis=1)
+        texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered, self.plan.fallback_texel)
+        value = np.zeros((3, m * n), np.float32)
+        value[:, found] = col[columns.ALBEDO] * np.take(self.irradiance, texel, axis=1)
+        mean = value.reshape(3, m, n).sum(axis=1, dtype=np.float64) / m
+        if self.world_irradiance is not None:
+            escaped = np.count_nonzero((hit["rows"] == 0).reshape(m, n), axis=0)
+            mean += self.world_irradiance[:, None] * (escaped / m)
+        return mean

@@ -380,7 +380,7 @@ def _triangle_incident(points: np.ndarray, corners: np.ndarray, normal: np.ndarr
     solid_angle = spherical_triangle_solid_angle(a, b, c)
     by_angle = in_front & (solid_angle > SOLID_ANGLE_SAMPLED_SR[0]) & (solid_angle < SOLID_ANGLE_SAMPLED_SR[1])
     with np.errstate(invalid="ignore", divide="ignore"):  # the others are replaced below
-        direction = square_to_spherical_triangle(a, b, c, u0, u1)
+        direction = square_to_spherical_triangle(a, b, c, u0, u1, solid_angle)
         distance = dot(corners[0] - p, normal) / np.minimum(dot(direction, normal), -1e-300)
     scale = solid_angle
     k = np.flatnonzero(~by_angle)

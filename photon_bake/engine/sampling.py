@@ -169,39 +169,41 @@ def normalized(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.sqrt(dot(v, v)), 1e-300)
 
 
-def _angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle (n,) between the vectors ``a`` and ``b`` (3, n), accurate at 0 and π."""
-    c = cross(a, b)
-    return np.arctan2(np.sqrt(dot(c, c)), dot(a, b))
-
-
 def spherical_triangle_solid_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Solid angle (n,) sr of the spherical triangles with unit corners ``a``, ``b``, ``c`` (3, n)
     (Van Oosterom and Strackee 1983: tan(Ω/2) = |a·(b×c)| / (1 + a·b + b·c + c·a), exact for small ones too)."""
-    return 2.0 * np.arctan2(np.abs(dot(a, cross(b, c))), 1.0 + dot(a, b) + dot(b, c) + dot(c, a))
+    return _solid_angle(dot(a, b), dot(b, c), dot(c, a), dot(a, cross(b, c)))
+
+
+def _solid_angle(ab: np.ndarray, bc: np.ndarray, ca: np.ndarray, det: np.ndarray) -> np.ndarray:
+    """Van Oosterom and Strackee's solid angle from the corners' dot products and their triple product."""
+    return 2.0 * np.arctan2(np.abs(det), 1.0 + ab + bc + ca)
 
 
 def square_to_spherical_triangle(a: np.ndarray, b: np.ndarray, c: np.ndarray, u1: np.ndarray,
-                                 u2: np.ndarray) -> np.ndarray:
+                                 u2: np.ndarray, solid_angle: np.ndarray | None = None) -> np.ndarray:
     """Directions (3, n) uniform in solid angle over the spherical triangles with unit corners ``a``, ``b``, ``c``
     (3, n) (Arvo 1995, "Stratified sampling of spherical triangles"): u1 picks the sub-triangle A, B, C' of area
     u1·Ω (C' on the arc AC), u2 a point on the arc from B to C'. Area preserving, so stratified u stay stratified;
-    density ``spherical_triangle_pdf``. Work in float64: the corners of a triangle a few degrees wide differ by
-    little."""
-    n_ab, n_bc, n_ca = normalized(cross(a, b)), normalized(cross(b, c)), normalized(cross(c, a))
-    alpha = _angle_between(n_ab, -n_ca)  # the triangle's inner angles at a, b, c
-    beta = _angle_between(n_bc, -n_ab)
-    gamma = _angle_between(n_ca, -n_bc)
-    area = np.maximum(alpha + beta + gamma - np.pi, 0.0)
+    density ``spherical_triangle_pdf``. ``solid_angle``: Ω (n,) sr (``spherical_triangle_solid_angle``) when the
+    caller has it already. Work in float64: the corners of a triangle a few degrees wide differ by little.
+
+    Ω comes from the Van Oosterom–Strackee formula rather than Arvo's sum of the three inner angles − π, which
+    loses its digits for small triangles. Only the inner angle α at ``a`` is needed then, the angle between the
+    arcs' planes a×b and a×c: for unit vectors (a×b)×(a×c) = (a·(b×c))·a and (a×b)·(a×c) = b·c − (a·b)(a·c),
+    so it comes from the corners' dot products and triple product."""
+    ab, bc, ca, det = dot(a, b), dot(b, c), dot(c, a), dot(a, cross(b, c))
+    area = _solid_angle(ab, bc, ca, det) if solid_angle is None else solid_angle
+    alpha = np.arctan2(np.abs(det), bc - ab * ca)
     s, t = np.sin(u1 * area - alpha), np.cos(u1 * area - alpha)  # of Â − α, the sub-triangle's area Â = u1·Ω
     cos_alpha, sin_alpha = np.cos(alpha), np.sin(alpha)
     p = t - cos_alpha
-    q = s + sin_alpha * dot(a, b)
+    q = s + sin_alpha * ab
     denominator = (q * s + p * t) * sin_alpha
     cos_b = np.divide((q * t - p * s) * cos_alpha - q, denominator, out=np.ones_like(t), where=denominator != 0)
     cos_b = np.clip(cos_b, -1.0, 1.0)  # cos of the arc from a to C'
     sin_b = np.sqrt(np.maximum(1.0 - cos_b * cos_b, 0.0))
-    c_prime = cos_b * a + sin_b * normalized(c - dot(c, a) * a)
+    c_prime = cos_b * a + sin_b * normalized(c - ca * a)
     cos_theta = 1.0 - u2 * (1.0 - dot(c_prime, b))
     sin_theta = np.sqrt(np.maximum(1.0 - cos_theta * cos_theta, 0.0))
     return cos_theta * b + sin_theta * normalized(c_prime - dot(c_prime, b) * b)

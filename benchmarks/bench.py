@@ -9,8 +9,9 @@ the steady state; best of three alternating runs, beside raw embreex in one and 
 memory. Then the quality figures, each printed beside its target:
 
 * the Cornell box: relative RMSE of all covered texels (area-weighted) against a FULL bake with 50× the photons
-  and samples (cached in ``out/bench_cache``), for FULL at the engine's defaults and for NONE given the same wall
-  time;
+  and samples (cached in ``out/bench_cache``), for FULL at the engine's defaults, for FULL with its direct and
+  gather samples scaled to fill the 20 s target (split between the passes by their noise and seconds per sample,
+  measured at the defaults from two seeds), and for NONE given the defaults' wall time;
 * the classroom at the default settings: per-texel relative noise between two seeds, and the bake time;
 * the classroom at 10 texels/m against Cycles in the same UVs (``cycles_classroom.py``, run in a subprocess: it
   needs the ``bpy`` module).
@@ -44,7 +45,7 @@ sys.path[:0] = [str(REPO), str(REPO / "benchmarks"), str(REPO / "tools")]
 from glb_scene import load_glb  # noqa: E402
 from cornell_box import cornell_box_scene  # noqa: E402
 from photon_bake.engine.bake import bake  # noqa: E402
-from photon_bake.engine.gather import CHANNELS, PASSES, TexelGatherer  # noqa: E402
+from photon_bake.engine.gather import CHANNELS, FINAL_RAYS_PER_POINT, PASSES, TexelGatherer  # noqa: E402
 from photon_bake.engine.object_map import ObjectMap, per_triangle_map  # noqa: E402
 from photon_bake.engine.plan import TracePlan, TraceRules  # noqa: E402
 from photon_bake.engine.rasterize import rasterize  # noqa: E402
@@ -385,9 +386,39 @@ def cornell_reference(scene, base: BakeSettings) -> tuple[np.ndarray, float, str
     return values, seconds, str(path)
 
 
+BUDGET_FILL = 0.95
+"""Share of the Cornell box's wall-time target that the scaled run aims at (room for the machine's jitter)."""
+
+
+def budget_samples(settings: BakeSettings, run, wall_s: float, split: dict, budget_s: float) -> BakeSettings:
+    """``settings`` with the direct and gather samples that fill ``budget_s`` wall seconds at the least noise, from
+    a FULL bake ``run`` at ``settings`` that took ``wall_s``, and its passes' noise ``split`` (``pass_noise``):
+    each pass's seconds grow in proportion to its samples and its variance falls as 1 / samples, so for seconds
+    per sample t_p and variance V_p at one sample the best counts are ∝ √(V_p / t_p) (a Lagrange multiplier),
+    scaled until the passes fill the budget left beside the bake's other passes."""
+    passes = run.stats.seconds
+    counts = {"direct": settings.direct_samples, "final": settings.gather_samples}
+    per_sample = {p: passes[p] / counts[p] for p in counts}
+    variance = {"direct": split["direct"] ** 2 * counts["direct"], "final": split["indirect"] ** 2 * counts["final"]}
+    left = budget_s - (wall_s - passes["direct"] - passes["final"])
+    weight = {p: np.sqrt(variance[p] / per_sample[p]) for p in counts}
+    scale = left / sum(weight[p] * per_sample[p] for p in counts)
+    gather = max(1, round(scale * weight["final"] / FINAL_RAYS_PER_POINT)) * FINAL_RAYS_PER_POINT
+    return replace(settings, direct_samples=max(1, round(scale * weight["direct"])), gather_samples=gather)
+
+
+def scaled_split(split: dict, base: BakeSettings, settings: BakeSettings) -> dict:
+    """The passes' noise ``split`` (``pass_noise``, measured at ``base``'s samples) expected at ``settings``'
+    samples: each pass's variance falls as 1 / samples."""
+    return {"direct": split["direct"] * np.sqrt(base.direct_samples / settings.direct_samples),
+            "indirect": split["indirect"] * np.sqrt(base.gather_samples / settings.gather_samples)}
+
+
 def cornell_quality(settings: BakeSettings) -> dict:
-    """Relative RMSE of the whole Cornell box map against the 50×-work reference, for FULL at ``settings`` and
-    for NONE with its photon count tuned to FULL's wall time."""
+    """Relative RMSE of the whole Cornell box map against the 50×-work reference, for FULL at ``settings``, for
+    FULL with its samples scaled to fill the wall-time target (``budget_samples``, from the passes' noise between
+    two seeds at ``settings``; rescaled once if its first bake misses the aim by more than 10 %), and for NONE
+    with its photon count tuned to FULL's wall time."""
     scene = cornell_box_scene()
     print("\n== Cornell box quality: relative RMSE of all covered texels (area-weighted, RGB) against a FULL "
           f"bake with {REFERENCE_WORK}× the photons and samples")
@@ -396,6 +427,18 @@ def cornell_quality(settings: BakeSettings) -> dict:
     full, full_s, full_cpu = timed_bake(scene, replace(settings, gather="FULL"))
     values, area = covered_texels(full)
     full_rmse = relative_rmse(values, reference, area)
+    # FULL in the budget: the passes' noise from a second seed, then samples for the target's wall time
+    split = pass_noise(full, timed_bake(scene, replace(settings, gather="FULL", seed=settings.seed + 1))[0])
+    aim = BUDGET_FILL * TARGET_CORNELL_S
+    budget = budget_samples(replace(settings, gather="FULL"), full, full_s, split, aim)
+    filled, filled_s, filled_cpu = timed_bake(scene, budget)
+    first_try = ""
+    if abs(filled_s / aim - 1) > 0.1:  # the passes did not scale as measured (a busy spell): once more
+        first_try = f"; first try {budget.direct_samples} / {budget.gather_samples}: {filled_s:.1f} s"
+        budget = budget_samples(budget, filled, filled_s, scaled_split(split, settings, budget), aim)
+        filled, filled_s, filled_cpu = timed_bake(scene, budget)
+    filled_rmse = relative_rmse(covered_texels(filled)[0], reference, area)
+    predicted = float(np.sqrt(sum(v ** 2 for v in scaled_split(split, settings, budget).values())))
     # NONE: measure its fixed cost and photon rate once, then give it FULL's wall time
     trial_photons = 4 * settings.photons
     trial, trial_s, _ = timed_bake(scene, replace(settings, gather="NONE", photons=trial_photons))
@@ -409,16 +452,27 @@ def cornell_quality(settings: BakeSettings) -> dict:
             break
     values, _ = covered_texels(trial)
     none_rmse = relative_rmse(values, reference, area)
-    met = "met" if full_rmse <= TARGET_CORNELL_RMSE and full_s <= TARGET_CORNELL_S else "NOT met"
+    def met(rmse: float, seconds: float) -> str:
+        return "met" if rmse <= TARGET_CORNELL_RMSE and seconds <= TARGET_CORNELL_S else "NOT met"
+
     print(f"  FULL       {full_rmse * 100:6.2f} % in {full_s:5.1f} s, {full_cpu:.1f} CPU s "
           f"({settings.photons:,} photons, "
           f"{settings.direct_samples} direct / {settings.gather_samples} gather samples per texel; "
-          f"{full.stats.texels:,} texels)")
+          f"{full.stats.texels:,} texels; passes' noise from two seeds: direct {split['direct'] * 100:.2f} %, "
+          f"final gather {split['indirect'] * 100:.2f} %)")
+    print(f"  budget     {filled_rmse * 100:6.2f} % in {filled_s:5.1f} s, {filled_cpu:.1f} CPU s (FULL, "
+          f"{budget.direct_samples} direct / {budget.gather_samples} gather samples per texel, chosen to fill "
+          f"{aim:.0f} s{first_try}; the passes' noise predicted from the defaults' {predicted * 100:.2f} %)")
     print(f"  NONE       {none_rmse * 100:6.2f} % in {none_s:5.1f} s, {none_cpu:.1f} CPU s ({photons:,} photons, the "
-          "same wall time)")
-    print(f"  target     ≤ {TARGET_CORNELL_RMSE * 100:.1f} % in ≤ {TARGET_CORNELL_S:.0f} s: {met} (FULL)")
+          "defaults' wall time)")
+    print(f"  target     ≤ {TARGET_CORNELL_RMSE * 100:.1f} % in ≤ {TARGET_CORNELL_S:.0f} s: {met(full_rmse, full_s)} "
+          f"at the defaults, {met(filled_rmse, filled_s)} in the budget (FULL, no denoiser)")
     return {"full_rmse": full_rmse, "full_seconds": full_s, "full_cpu_seconds": full_cpu,
-            "full_pass_seconds": full.stats.seconds, "none_rmse": none_rmse, "none_seconds": none_s,
+            "full_pass_seconds": full.stats.seconds, "pass_noise": split,
+            "budget_rmse": filled_rmse, "budget_seconds": filled_s, "budget_cpu_seconds": filled_cpu,
+            "budget_pass_seconds": filled.stats.seconds, "budget_direct_samples": budget.direct_samples,
+            "budget_gather_samples": budget.gather_samples, "budget_predicted_noise": predicted,
+            "none_rmse": none_rmse, "none_seconds": none_s,
             "none_cpu_seconds": none_cpu, "none_photons": photons,
             "reference_seconds": ref_seconds, "settings": repr(settings)}
 

@@ -17,13 +17,19 @@ import numpy as np
 import pytest
 
 from analytic_scenes import box_on_floor, normal_bound, planar_uv, quad_mesh, t_bound, texel_centres
+from photon_bake.engine import gather
 from photon_bake.engine.bake import bake
-from photon_bake.engine.object_map import per_triangle_map
+from photon_bake.engine.gather import (CHANNELS, LIGHT_SAMPLES_PER_POINT, WEIGHT, TexelGatherer,
+                                       light_samples_per_point)
+from photon_bake.engine.lights import SceneLights
+from photon_bake.engine.object_map import ObjectMap, per_triangle_map
 from photon_bake.engine.plan import TracePlan, TraceRules
+from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, SunLight
-from photon_bake.engine.settings import BakeSettings
+from photon_bake.engine.settings import BakeSettings, UnwrapSettings
 from photon_bake.engine.tally import FluxTally
 from photon_bake.engine.transport import PhotonTracer
+from photon_bake.engine.unwrap import unwrap
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from cornell_box import cornell_box_scene  # noqa: E402
@@ -273,3 +279,52 @@ def test_floor_texels_a_wall_splits_show_only_the_room_side(seed, monkeypatch, r
         assert abs(difference.mean()) < t_bound(len(difference) - 1) * stderr, (split, stderr)
     else:
         assert np.all(split[0] > 2 * split[1]), split
+
+
+def test_light_samples_per_point_only_where_every_light_has_extent():
+    """Several light samples per direct-pass point where every light is extended; one in a scene with a sun or a
+    point or spot light of no radius, whose sharp shadow edges need the points' positions instead."""
+    plane = black_plane(1.0, 8)
+    area = AreaLight((0, 0, 1), (1, 0, 0), (0, 1, 0), 10.0)
+
+    def per_point(*lights):
+        return light_samples_per_point(SceneLights.from_scene(Scene([plane], list(lights))))
+
+    assert per_point(area) == per_point(PointLight((0, 0, 1), 10.0, radius_m=0.1)) == LIGHT_SAMPLES_PER_POINT > 1
+    assert per_point(area, SunLight((0, 0, -1), 3.0, angle_rad=0.01)) == 1
+    assert per_point(area, PointLight((0, 0, 1), 10.0)) == 1
+
+
+def penumbra_direct(seed: int, per_point: int, monkeypatch) -> np.ndarray:
+    """Direct-pass texel values (texels,) W/m² of a black plane in the half shadow of a 0.6 m square light that a
+    strip 0.4 m above the plane covers in part, 16 light samples per texel taken ``per_point`` at a time (in this
+    process: the worker processes of a bake would not see the patched constant)."""
+    monkeypatch.setattr(gather, "LIGHT_SAMPLES_PER_POINT", per_point)
+    plane = black_plane(1.0, 64)
+    strip = quad_mesh("strip", (0.5, 0, 0.4), 0.5, 1.5, facing_up=False, albedo=0.0, emission=0.0, bake=False)
+    scene = Scene([plane, strip], [AreaLight((0, 0, 1.0), (1, 0, 0), (0, 1, 0), 100.0, "SQUARE", 0.6)])
+    atlas = unwrap(plane, UnwrapSettings())
+    plan = TracePlan.build(scene, [ObjectMap(atlas, rasterize(plane, atlas)), None], TraceRules(seed=seed))
+    gatherer = TexelGatherer(plan, "direct", 16)
+    tally = FluxTally(plan.texel_count, CHANNELS)
+    for chunk in range(gatherer.sampler.chunks):
+        gatherer.run_chunk(chunk, tally)
+    sums = tally.flux[:-1]
+    return sums[:, 0] / sums[:, WEIGHT]
+
+
+def test_several_light_samples_per_point_in_a_penumbra(seed, monkeypatch):
+    """Four light samples per point (a quarter of the points) estimate the same penumbra as one per point, no
+    noisier. Over its N ≈ 2,200 texels: the mean difference of the two within normal_bound() of its standard
+    error; the noise (RMS difference of two seeds) of four per point below 1.2× that of one (measured 0.97×;
+    each RMS over N texels is known to about 1/√(2N) = 1.5 %, so 1.2 is far above chance and far below the 2×
+    of a bug that repeated a point's first sample)."""
+    one = [penumbra_direct(seed + k, 1, monkeypatch) for k in (0, 1)]
+    four = [penumbra_direct(seed + k, LIGHT_SAMPLES_PER_POINT, monkeypatch) for k in (0, 1)]
+    mean = (one[0] + one[1]) / 2
+    penumbra = (mean > 0.1 * mean.max()) & (mean < 0.9 * mean.max())
+    assert penumbra.sum() > 1000
+    difference = (four[0] - one[0])[penumbra]
+    assert abs(difference.mean()) < normal_bound() * difference.std(ddof=1) / math.sqrt(len(difference))
+    noise_one, noise_four = (np.sqrt(np.mean((a - b)[penumbra] ** 2)) for a, b in (one, four))
+    assert noise_four < 1.2 * noise_one, (noise_four, noise_one)

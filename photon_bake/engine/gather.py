@@ -1,9 +1,9 @@
 """The two gathering passes, per texel sample point (``texel_samples``), against one Embree scene per process.
 
-* **direct**: light samples per point (``LightSet.sample_incident``: one per distant source, one for the local
-  ones) and their shadow rays (Embree's occlusion query): E_d(x) = mean over points of the sum of value · cos θ ·
-  visible, the irradiance from the lights at the front face, W/m², kept in two parts: from the world, and from
-  the other lights.
+* **direct**: ``light_samples_per_point`` light samples per point (``LightSet.sample_incident``: each one per
+  distant source, one for the local ones) and their shadow rays (Embree's occlusion query): E_d(x) = mean over
+  points and their samples of the sum of value · cos θ · visible, the irradiance from the lights at the front
+  face, W/m², kept in two parts: from the world, and from the other lights.
 * **final gather**: ``FINAL_RAYS_PER_POINT`` cosine-distributed rays per point; a ray that hits the front face of a
   surface y adds ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons'
   indirect light, as ``photon_density`` estimates it), and a ray that leaves the scene adds π·L, the world's
@@ -33,8 +33,10 @@ import os
 import numpy as np
 
 from . import plan as columns
+from .lights import SceneLights
 from .plan import TracePlan, hit_texels
 from .sampling import dot, orthonormal_basis, random_generator, square_to_cosine_hemisphere, uniform
+from .scene import PointLight, SpotLight, SunLight
 from .tally import FluxTally
 from .texel_samples import TexelSampler
 
@@ -52,14 +54,35 @@ PROBE_TEXELS = 1.5
 FINAL_RAYS_PER_POINT = 4
 """Gather rays per final-gather sample point. Making a point (its position, texel and sample numbers) costs
 several rays' worth of work, and the final gather's light varies slowly over a texel, so it casts four rays from
-each point, which halves the pass's time at no cost in noise. The direct pass takes one light sample per point
-(of each distant light and one local one): a sun's shadow edges need points, and a point's second sun sample
-would add nothing."""
+each point, which halves the pass's time at no cost in noise."""
+
+LIGHT_SAMPLES_PER_POINT = 4
+"""Light samples per direct-pass point where every light has extent (``light_samples_per_point``). A point and
+its four buried-point probes cost about as much as a light sample and its shadow ray, and a point's four samples
+are consecutive terms of its texel's sequence, spread over the light, so in a penumbra they resolve its share of
+the light better than four points with one sample each. Cornell box, 32 samples per texel, direct noise between
+four seeds relative to the pass's mean, and CPU seconds of the pass in one process: one sample per point 4.17 %,
+4.04 s; two 4.01 %, 3.19 s; four 3.61 %, 2.47 s; eight 3.47 %, 2.15 s (four keeps eight points per texel for the
+open fraction)."""
 
 
-def points_per_texel(kind: str, samples: int) -> int:
-    """Sample points per texel of the pass ``kind`` for ``samples`` samples per texel."""
-    return samples if kind == "direct" else max(1, -(-samples // FINAL_RAYS_PER_POINT))
+def light_samples_per_point(lights: SceneLights) -> int:
+    """Light samples per direct-pass point: ``LIGHT_SAMPLES_PER_POINT``, or 1 in a scene with a sun or a point or
+    spot light of no radius, whose shadow edges are sharp: there the points' positions resolve them, and a
+    point's further samples of such a light would repeat its first."""
+    sharp = any(isinstance(light, SunLight) or (isinstance(light, (PointLight, SpotLight)) and light.radius_m <= 0)
+                for light in lights.lights)
+    return 1 if sharp else LIGHT_SAMPLES_PER_POINT
+
+
+def samples_per_point(kind: str, lights: SceneLights) -> int:
+    """Samples per point of the pass ``kind``: light samples (direct) or gather rays (final)."""
+    return light_samples_per_point(lights) if kind == "direct" else FINAL_RAYS_PER_POINT
+
+
+def points_per_texel(kind: str, samples: int, lights: SceneLights) -> int:
+    """Sample points per texel of the pass ``kind`` for ``samples`` samples per texel in a scene with ``lights``."""
+    return max(1, -(-samples // samples_per_point(kind, lights)))
 
 
 class TexelGatherer:
@@ -76,8 +99,8 @@ class TexelGatherer:
         self.plan, self.kind = plan, kind
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
-        self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel),
-                                    1 if kind == "direct" else FINAL_RAYS_PER_POINT)
+        self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel, plan.lights),
+                                    samples_per_point(kind, plan.lights))
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
         # E per texel as (3, T + 1) float32 rows: the lookups gather three contiguous rows
         self.irradiance = None if irradiance is None else np.ascontiguousarray(np.asarray(irradiance).T, np.float32)
@@ -147,23 +170,26 @@ class TexelGatherer:
         return buried
 
     def _direct(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the sum over the
-        point's light samples (``LightSet.sample_incident``) of value · cos θ where the shadow ray is clear."""
+        """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the mean over the
+        point's samples of the sum over its light samples (``LightSet.sample_incident``) of value · cos θ where
+        the shadow ray is clear. The samples are taken one round of n at a time (memory as for one)."""
         position, normal = points.position, points.normal
+        m, n = self.sampler.samples_per_point, position.shape[1]
         lights, world = np.zeros(position.shape), np.zeros(position.shape)
-        for incident in self.lights.sample_incident(position, normal, points.u):
-            cos = (incident.direction * normal).sum(axis=0)
-            lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
-            if len(lit) == 0:
-                continue
-            reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
-            reach = np.where(np.isfinite(reach), np.maximum(reach, 0.0), _FAR_M).astype(np.float32)
-            blocked = self.embree.run(position[:, lit].T, incident.direction[:, lit].T, dists=reach,
-                                      query="OCCLUDED") != -1
-            self.rays += len(lit)
-            visible = lit[~blocked]
-            (world if incident.background else lights)[:, visible] += incident.value[:, visible] * cos[visible]
-        return lights, world
+        for j in range(m):
+            for incident in self.lights.sample_incident(position, normal, points.u[:, j * n:(j + 1) * n]):
+                cos = (incident.direction * normal).sum(axis=0)
+                lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
+                if len(lit) == 0:
+                    continue
+                reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
+                reach = np.where(np.isfinite(reach), np.maximum(reach, 0.0), _FAR_M).astype(np.float32)
+                blocked = self.embree.run(position[:, lit].T, incident.direction[:, lit].T, dists=reach,
+                                          query="OCCLUDED") != -1
+                self.rays += len(lit)
+                visible = lit[~blocked]
+                (world if incident.background else lights)[:, visible] += incident.value[:, visible] * cos[visible]
+        return lights / m, world / m
 
     def _final(self, points) -> np.ndarray:
         """The mean over each point's cosine rays (``FINAL_RAYS_PER_POINT``) of ρ(y)·E(y) at the ray's front-face hit

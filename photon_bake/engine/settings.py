@@ -38,8 +38,9 @@ class BakeSettings:
     name (``estimators.ESTIMATORS``). ``max_bounces``: surface hits after which a photon stops. ``survival``: one of
     ``SURVIVAL_RULES``. ``texels_per_unit`` (texels per metre), ``max_resolution`` and ``padding`` (texels): the
     layout, see ``UnwrapSettings``. ``gather``: one of ``GATHER_MODES`` (PHYSICAL only; PAPER is always the
-    paper's pure histogram). ``direct_samples``: surface points per texel, each with a sample of every distant
-    light and of one local light and their shadow rays; ``gather_samples``: final-gather rays per texel, cast
+    paper's pure histogram). ``direct_samples``: light samples per texel, each a sample of every distant light
+    and of one local light and their shadow rays, taken ``gather.light_samples_per_point`` at a time from each of
+    its surface points; ``gather_samples``: final-gather rays per texel, cast
     ``gather.FINAL_RAYS_PER_POINT`` from each of its surface points.
     """
 

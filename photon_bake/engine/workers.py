@@ -453,7 +453,7 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, op
     from .gather import CHANNELS, points_per_texel
     from .texel_samples import chunk_bounds, triangle_counts
 
-    counts = triangle_counts(plan, points_per_texel(kind, per_texel))
+    counts = triangle_counts(plan, points_per_texel(kind, per_texel, plan.lights))
     chunks = len(chunk_bounds(counts)) - 1
     total = int(counts.sum())
     workers = max(1, min(workers, chunks))

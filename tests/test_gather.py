@@ -295,22 +295,27 @@ def test_light_samples_per_point_only_where_every_light_has_extent():
     assert per_point(area, PointLight((0, 0, 1), 10.0)) == 1
 
 
+def gathered_here(plan: TracePlan, kind: str, per_texel: int, *lookups) -> np.ndarray:
+    """Red texel values (texels,) W/m² of the gathering pass ``kind`` run in this process (a bake's worker
+    processes would not see a patched constant), ``lookups``: the final gather's irradiance and open fractions."""
+    gatherer = TexelGatherer(plan, kind, per_texel, *lookups)
+    tally = FluxTally(plan.texel_count, CHANNELS)
+    for chunk in range(gatherer.sampler.chunks):
+        gatherer.run_chunk(chunk, tally)
+    sums = tally.flux[:-1]
+    return sums[:, 0] / sums[:, WEIGHT]
+
+
 def penumbra_direct(seed: int, per_point: int, monkeypatch) -> np.ndarray:
     """Direct-pass texel values (texels,) W/m² of a black plane in the half shadow of a 0.6 m square light that a
-    strip 0.4 m above the plane covers in part, 16 light samples per texel taken ``per_point`` at a time (in this
-    process: the worker processes of a bake would not see the patched constant)."""
+    strip 0.4 m above the plane covers in part, 16 light samples per texel taken ``per_point`` at a time."""
     monkeypatch.setattr(gather, "LIGHT_SAMPLES_PER_POINT", per_point)
     plane = black_plane(1.0, 64)
     strip = quad_mesh("strip", (0.5, 0, 0.4), 0.5, 1.5, facing_up=False, albedo=0.0, emission=0.0, bake=False)
     scene = Scene([plane, strip], [AreaLight((0, 0, 1.0), (1, 0, 0), (0, 1, 0), 100.0, "SQUARE", 0.6)])
     atlas = unwrap(plane, UnwrapSettings())
     plan = TracePlan.build(scene, [ObjectMap(atlas, rasterize(plane, atlas)), None], TraceRules(seed=seed))
-    gatherer = TexelGatherer(plan, "direct", 16)
-    tally = FluxTally(plan.texel_count, CHANNELS)
-    for chunk in range(gatherer.sampler.chunks):
-        gatherer.run_chunk(chunk, tally)
-    sums = tally.flux[:-1]
-    return sums[:, 0] / sums[:, WEIGHT]
+    return gathered_here(plan, "direct", 16)
 
 
 def test_several_light_samples_per_point_in_a_penumbra(seed, monkeypatch):
@@ -328,3 +333,33 @@ def test_several_light_samples_per_point_in_a_penumbra(seed, monkeypatch):
     assert abs(difference.mean()) < normal_bound() * difference.std(ddof=1) / math.sqrt(len(difference))
     noise_one, noise_four = (np.sqrt(np.mean((a - b)[penumbra] ** 2)) for a, b in (one, four))
     assert noise_four < 1.2 * noise_one, (noise_four, noise_one)
+
+
+def wall_side_final_gather(seed: int, rays_per_point: int, monkeypatch) -> np.ndarray:
+    """Final-gather texel values (texels,) W/m² of a black floor beside a 1 m white wall under a uniform sky (π·L
+    for the escaping rays, ρ·E = 0.5 π W/m² for the wall's), 64 rays per texel cast ``rays_per_point`` from each
+    point."""
+    monkeypatch.setattr(gather, "FINAL_RAYS_PER_POINT", rays_per_point)
+    floor = black_plane(1.0, 48)
+    wall = replace(quad_mesh("wall", (0, 0, 0), 1.0, 0.5, False, albedo=1.0, emission=0.0, bake=False),
+                   positions=np.array([[-1, -1, 0], [1, -1, 0], [1, -1, 1], [-1, -1, 1]]))
+    scene = Scene([floor, wall], world_radiance=np.ones(3))
+    atlas = unwrap(floor, UnwrapSettings())
+    maps = [ObjectMap(atlas, rasterize(floor, atlas)), per_triangle_map(wall.triangle_areas())]
+    plan = TracePlan.build(scene, maps, TraceRules(seed=seed))
+    lookups = np.full((plan.texel_count + 1, 3), 0.5 * np.pi)
+    return gathered_here(plan, "final", 64, lookups, np.ones(plan.texel_count + 1))[:48 * 48]
+
+
+def test_eight_gather_rays_per_point_match_four(seed, monkeypatch):
+    """Eight gather rays per point (half the points) estimate what four do, no noisier, over the floor texels
+    within 0.5 m of the wall (N = 576, where the sky's share varies): the mean difference within normal_bound()
+    of its standard error, and the noise (RMS difference of two seeds) below 1.2× four's (each RMS known to about
+    1/√(2N) = 3 %; measured 1.00×, and 1.26× for a version that repeats a point's first ray)."""
+    four = [wall_side_final_gather(seed + k, 4, monkeypatch) for k in (0, 1)]
+    eight = [wall_side_final_gather(seed + k, 8, monkeypatch) for k in (0, 1)]
+    near = texel_centres(48, 1.0)[1].ravel() < -0.5
+    difference = (eight[0] - four[0])[near]
+    assert abs(difference.mean()) < normal_bound() * difference.std(ddof=1) / math.sqrt(len(difference))
+    noise_four, noise_eight = (np.sqrt(np.mean((a - b)[near] ** 2)) for a, b in (four, eight))
+    assert noise_eight < 1.2 * noise_four, (noise_eight, noise_four)

@@ -51,10 +51,12 @@ CHANNELS = 9
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 
-FINAL_RAYS_PER_POINT = 4
+FINAL_RAYS_PER_POINT = 8
 """Gather rays per final-gather sample point. Making a point (its position, texel and sample numbers) costs
-several rays' worth of work, and the final gather's light varies slowly over a texel, so it casts four rays from
-each point, which halves the pass's time at no cost in noise."""
+several rays' worth of work, and the final gather's light varies slowly over a texel, so it casts eight rays from
+each point, consecutive terms of its texel's sequence. Cornell box, 128 rays per texel, lookups of a uniform
+irradiance, noise between two seeds and CPU seconds of the pass in one process: 4 rays per point 2.56 %, 3.4 s;
+8: 2.25 %, 2.9 s; 16: 2.18 %, 3.1 s; 32: 2.35 %, 2.8 s (8 keeps 16 points per texel at the default samples)."""
 
 LIGHT_SAMPLES_PER_POINT = 4
 """Light samples per direct-pass point where every light has extent (``light_samples_per_point``). A point and
@@ -193,19 +195,23 @@ class TexelGatherer:
 
     def _final(self, points) -> np.ndarray:
         """The mean over each point's cosine rays (``FINAL_RAYS_PER_POINT``) of ρ(y)·E(y) at the ray's front-face hit
-        y, π·L for a ray that leaves the scene (the world's radiance L), 0 for back faces."""
+        y, π·L for a ray that leaves the scene (the world's radiance L), 0 for back faces. The rays are cast one
+        round of n (one per point) at a time, so a chunk's memory is that of n rays."""
         m, n = self.sampler.samples_per_point, points.position.shape[1]
-        normal = np.tile(points.normal, m)  # ray j·n + i leaves point i
-        direction = square_to_cosine_hemisphere(normal, points.u[0], points.u[1])  # not unit: Embree needs none
-        hit = self._intersect(np.tile(points.position, m), direction)
-        found = np.flatnonzero(hit["front"])
-        rows = hit["rows"][found]
-        col = np.take(self.sampler.table_rows, rows, axis=1)
-        texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered, self.plan.fallback_texel)
-        value = np.zeros((3, m * n), np.float32)
-        value[:, found] = col[columns.ALBEDO] * np.take(self.irradiance, texel, axis=1)
-        mean = value.reshape(3, m, n).sum(axis=1, dtype=np.float64) / m
+        total = np.zeros((3, n), np.float32)  # ≤ m terms per point: float32 sums lose < 1e-6
+        escaped = np.zeros(n, np.intp)
+        for j in range(m):
+            u = points.u[:, j * n:(j + 1) * n]
+            direction = square_to_cosine_hemisphere(points.normal, u[0], u[1])  # not unit: Embree needs none
+            hit = self._intersect(points.position, direction)
+            found = np.flatnonzero(hit["front"])
+            rows = hit["rows"][found]
+            col = np.take(self.sampler.table_rows, rows, axis=1)
+            texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered,
+                               self.plan.fallback_texel)
+            total[:, found] += col[columns.ALBEDO] * np.take(self.irradiance, texel, axis=1)
+            escaped += hit["rows"] == 0
+        mean = total / np.float64(m)
         if self.world_irradiance is not None:
-            escaped = np.count_nonzero((hit["rows"] == 0).reshape(m, n), axis=0)
             mean += self.world_irradiance[:, None] * (escaped / m)
         return mean

@@ -68,6 +68,12 @@ four seeds relative to the pass's mean, and CPU seconds of the pass in one proce
 open fraction)."""
 
 
+LIGHT_SAMPLE_BATCH = 8192
+"""Points whose light samples are drawn at once: the float64 light warps' dozens of temporaries then stay in the
+cache (Cornell box direct pass in one process, CPU: a whole chunk of 65,536 points at once 2.50 s, 16,384 at a
+time 1.94 s, 8,192 1.84 s)."""
+
+
 def light_samples_per_point(lights: SceneLights) -> int:
     """Light samples per direct-pass point: ``LIGHT_SAMPLES_PER_POINT``, or 1 in a scene with a sun or a point or
     spot light of no radius, whose shadow edges are sharp: there the points' positions resolve them, and a
@@ -174,12 +180,14 @@ class TexelGatherer:
     def _direct(self, points) -> tuple[np.ndarray, np.ndarray]:
         """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the mean over the
         point's samples of the sum over its light samples (``LightSet.sample_incident``) of value · cos θ where
-        the shadow ray is clear. The samples are taken one round of n at a time (memory as for one)."""
-        position, normal = points.position, points.normal
-        m, n = self.sampler.samples_per_point, position.shape[1]
-        lights, world = np.zeros(position.shape), np.zeros(position.shape)
-        for j in range(m):
-            for incident in self.lights.sample_incident(position, normal, points.u[:, j * n:(j + 1) * n]):
+        the shadow ray is clear. The samples are taken one per point for ``LIGHT_SAMPLE_BATCH`` points at a
+        time."""
+        m, n = self.sampler.samples_per_point, points.position.shape[1]
+        lights, world = np.zeros((3, n)), np.zeros((3, n))
+        for j, first in ((j, first) for j in range(m) for first in range(0, n, LIGHT_SAMPLE_BATCH)):
+            part = slice(first, min(n, first + LIGHT_SAMPLE_BATCH))
+            position, normal, u = points.position[:, part], points.normal[:, part], points.u[:, j * n:(j + 1) * n]
+            for incident in self.lights.sample_incident(position, normal, u[:, part]):
                 cos = (incident.direction * normal).sum(axis=0)
                 lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
                 if len(lit) == 0:
@@ -190,7 +198,8 @@ class TexelGatherer:
                                           query="OCCLUDED") != -1
                 self.rays += len(lit)
                 visible = lit[~blocked]
-                (world if incident.background else lights)[:, visible] += incident.value[:, visible] * cos[visible]
+                into = (world if incident.background else lights)[:, part]  # a view of the points' sums
+                into[:, visible] += incident.value[:, visible] * cos[visible]
         return lights / m, world / m
 
     def _final(self, points) -> np.ndarray:

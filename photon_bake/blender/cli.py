@@ -36,9 +36,10 @@ def parser() -> argparse.ArgumentParser:
                    help="what each texel gathers (PHYSICAL only): direct light and a final gather, direct light "
                         "only, or nothing (the pure photon histogram)")
     p.add_argument("--direct-samples", type=_at_least_one, metavar="N",
-                   help="surface points per texel, each with light samples and their shadow rays")
+                   help="light samples per texel and their shadow rays (four from each surface point where "
+                        "every light has extent, else one)")
     p.add_argument("--gather-samples", type=_at_least_one, metavar="N",
-                   help="final-gather rays per texel, four from each surface point")
+                   help="final-gather rays per texel, eight from each surface point")
     p.add_argument("--output", metavar="DIR",
                    help="folder for the OpenEXR lightmaps (relative to the current folder; '//' = the .blend's)")
     p.add_argument("--workers", type=int, help="worker processes (0 = all cores)")

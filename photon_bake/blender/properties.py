@@ -114,12 +114,13 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
                                      "(Physical only)")
     direct_samples: IntProperty(
         name="Direct Samples",
-        description="Surface points per texel, each with light samples and their shadow rays (Physical only)",
+        description="Light samples per texel and their shadow rays, four from each surface point where every "
+                    "light has extent, else one (Physical only)",
         default=32, min=1, soft_max=256,
     )
     gather_samples: IntProperty(
         name="Gather Samples",
-        description="Final-gather rays per texel, four from each surface point (Physical, Direct + Final Gather)",
+        description="Final-gather rays per texel, eight from each surface point (Physical, Direct + Final Gather)",
         default=128, min=1, soft_max=1024,
     )
     max_bounces: IntProperty(name="Max Bounces", description="Longest photon path (diffuse bounces)",

@@ -19,8 +19,9 @@ import pytest
 from analytic_scenes import box_on_floor, normal_bound, planar_uv, quad_mesh, t_bound, texel_centres
 from photon_bake.engine import gather
 from photon_bake.engine.bake import bake
-from photon_bake.engine.gather import (CHANNELS, LIGHT_SAMPLES_PER_POINT, WEIGHT, TexelGatherer,
-                                       light_samples_per_point)
+from photon_bake.engine.gather import (CHANNELS, LIGHT_SAMPLES_PER_POINT, MIN_POINTS_PER_TEXEL, WEIGHT,
+                                       TexelGatherer, light_samples_per_point, points_per_texel,
+                                       samples_per_point)
 from photon_bake.engine.lights import SceneLights
 from photon_bake.engine.object_map import ObjectMap, per_triangle_map
 from photon_bake.engine.plan import TracePlan, TraceRules
@@ -293,6 +294,20 @@ def test_light_samples_per_point_only_where_every_light_has_extent():
     assert per_point(area) == per_point(PointLight((0, 0, 1), 10.0, radius_m=0.1)) == LIGHT_SAMPLES_PER_POINT > 1
     assert per_point(area, SunLight((0, 0, -1), 3.0, angle_rad=0.01)) == 1
     assert per_point(area, PointLight((0, 0, 1), 10.0)) == 1
+
+
+@pytest.mark.parametrize("kind", gather.PASSES)
+def test_several_samples_per_point_keep_four_points_per_texel(kind):
+    """Few samples per texel are spread over at least ``MIN_POINTS_PER_TEXEL`` points (a chart edge's slivers
+    need points), more of them taken several from each point."""
+    lights = SceneLights.from_scene(Scene([black_plane(1.0, 8)], [AreaLight((0, 0, 1), (1, 0, 0), (0, 1, 0), 1.0)]))
+    most = LIGHT_SAMPLES_PER_POINT if kind == "direct" else gather.FINAL_RAYS_PER_POINT
+    for samples in (1, 3, 4, 8, 16, 32, 128, 1000):
+        per_point = samples_per_point(kind, samples, lights)
+        assert 1 <= per_point <= most
+        assert points_per_texel(kind, samples, lights) >= min(samples, MIN_POINTS_PER_TEXEL)
+        assert per_point == most or points_per_texel(kind, samples, lights) <= 2 * MIN_POINTS_PER_TEXEL
+    assert samples_per_point(kind, 128, lights) == most
 
 
 def gathered_here(plan: TracePlan, kind: str, per_texel: int, *lookups) -> np.ndarray:

@@ -83,14 +83,24 @@ def light_samples_per_point(lights: SceneLights) -> int:
     return 1 if sharp else LIGHT_SAMPLES_PER_POINT
 
 
-def samples_per_point(kind: str, lights: SceneLights) -> int:
-    """Samples per point of the pass ``kind``: light samples (direct) or gather rays (final)."""
-    return light_samples_per_point(lights) if kind == "direct" else FINAL_RAYS_PER_POINT
+MIN_POINTS_PER_TEXEL = 4
+"""Points per texel a pass keeps before it takes several samples from each: with fewer, the slivers of triangles
+at a chart's edge get no point, and such a texel shows the photons' lookups instead of the final gather
+(Cornell box, texels with direct-pass points but no final-gather point: 91 of 80,083 at 4 points per texel,
+2,017 at 2)."""
+
+
+def samples_per_point(kind: str, samples: int, lights: SceneLights) -> int:
+    """Samples per point of the pass ``kind`` (light samples: direct; gather rays: final) for ``samples`` per
+    texel in a scene with ``lights``: as many as the pass takes, but no more than leave ``MIN_POINTS_PER_TEXEL``
+    points per texel."""
+    most = light_samples_per_point(lights) if kind == "direct" else FINAL_RAYS_PER_POINT
+    return max(1, min(most, samples // MIN_POINTS_PER_TEXEL))
 
 
 def points_per_texel(kind: str, samples: int, lights: SceneLights) -> int:
     """Sample points per texel of the pass ``kind`` for ``samples`` samples per texel in a scene with ``lights``."""
-    return max(1, -(-samples // samples_per_point(kind, lights)))
+    return max(1, -(-samples // samples_per_point(kind, samples, lights)))
 
 
 class TexelGatherer:
@@ -108,7 +118,7 @@ class TexelGatherer:
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
         self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel, plan.lights),
-                                    samples_per_point(kind, plan.lights))
+                                    samples_per_point(kind, per_texel, plan.lights))
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
         # E per texel as (3, T + 1) float32 rows: the lookups gather three contiguous rows
         self.irradiance = None if irradiance is None else np.ascontiguousarray(np.asarray(irradiance).T, np.float32)

@@ -15,9 +15,10 @@ memory. Then the quality figures, each printed beside its target:
 * the classroom at the default settings: per-texel relative noise between two seeds, and the bake time;
 * the classroom at 10 texels/m against Cycles in the same UVs (``cycles_classroom.py``, run in a subprocess: it
   needs the ``bpy`` module).
-* the unwrap of the big single meshes (the Stanford bunny and dragon scans, read from ``--scenes``): seconds of
-  unwrap + exact texel areas, texel stretch and wasted map area (``layout_quality``), and with ``--unwrap-before``
-  the same with the whole mesh charted at xatlas's default options, as before the projection charts.
+* the unwrap of big single meshes (the Stanford bunny and dragon scans, read from ``--scenes``, and a 1 M-triangle
+  torus, ``torus_mesh``): seconds of unwrap + exact texel areas, texel stretch and wasted map area
+  (``layout_quality``), and with ``--unwrap-before`` the same for the scans with the whole mesh charted at
+  xatlas's default options, as before the projection charts.
 
 The last line is JSON: ``tracer_efficiency``, ``worker_scaling``, ``peak_rss_mb``, ``texels`` (of the large
 scene) and every figure per part. Usage: ``make bench`` (or ``python benchmarks/bench.py [--photons N] [--scenes
@@ -565,6 +566,20 @@ def read_ply(path: pathlib.Path) -> MeshObject:
                       emission=0.0)
 
 
+def torus_mesh(around: int = 1000, across: int = 500, radius_m: float = 0.1, tube_m: float = 0.03) -> MeshObject:
+    """A closed torus of 2 × around × across triangles (1 M by default; 20 cm across, like the scans): a dense
+    smooth surface, as a sculpt or a subdivided model is."""
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, around + 1)[:-1], np.linspace(0, 2 * np.pi, across + 1)[:-1],
+                       indexing="ij")
+    ring = radius_m + tube_m * np.cos(v)
+    positions = np.stack([ring * np.cos(u), ring * np.sin(u), tube_m * np.sin(v)], axis=-1).reshape(-1, 3)
+    a = np.arange(around * across).reshape(around, across)
+    b = np.roll(a, -1, axis=0)
+    c, d = np.roll(b, -1, axis=1), np.roll(a, -1, axis=1)
+    triangles = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return MeshObject("torus", positions, triangles, albedo=0.5, emission=0.0)
+
+
 def layout_quality(mesh: MeshObject, atlas, grid) -> dict:
     """Texel stretch and wasted map area of one unwrap: ``stretch_rms``, the area-weighted RMS of
     ln(texels per m² of a triangle / the object's mean), 0 for a layout of even density; ``stretch_p99``, the
@@ -601,22 +616,23 @@ def timed_unwrap(mesh: MeshObject, settings: UnwrapSettings, before: bool) -> di
 
 
 def unwrap_speed(scenes: str, before: bool) -> dict | None:
-    """Unwrap (xatlas + exact texel areas) of the two big single meshes: seconds (wall and CPU, all threads),
-    texel stretch and wasted map area, now and (``before``) with xatlas's defaults on the whole mesh."""
+    """Unwrap + exact texel areas of the big single meshes (the two scans and ``torus_mesh``): seconds (wall and
+    CPU, all threads), texel stretch and wasted map area, now and, for the scans (``before``), with xatlas's
+    charting at its defaults on the whole mesh."""
     print(f"\n== Unwrap of big single meshes ({UNWRAP_SETTINGS.texels_per_unit:g} texels/m, at most "
           f"{UNWRAP_SETTINGS.max_resolution}², padding {UNWRAP_SETTINGS.padding}; load average "
           f"{os.getloadavg()[0]:.2f})")
     figures = {}
-    for name, relative in UNWRAP_MESHES:
-        path = pathlib.Path(scenes) / relative
-        if not path.exists():
+    for name, relative in UNWRAP_MESHES + (("torus", None),):
+        path = pathlib.Path(scenes) / relative if relative else None
+        if path and not path.exists():
             print(f"error: {path} not found (pass --scenes DIR)", file=sys.stderr)
             return None
-        mesh = read_ply(path)
-        figures[path.stem] = {"triangles": len(mesh.triangles)}
-        for label in ("before", "after") if before else ("after",):
+        mesh = read_ply(path) if path else torus_mesh()
+        figures[mesh.name] = {"triangles": len(mesh.triangles)}
+        for label in ("before", "after") if before and path else ("after",):
             run = timed_unwrap(mesh, UNWRAP_SETTINGS, label == "before")
-            figures[path.stem][label] = run
+            figures[mesh.name][label] = run
             print(f"  {name:<16} {len(mesh.triangles):>8,} triangles {label:<6} {run['seconds']:6.1f} s "
                   f"(CPU {run['cpu_seconds']:5.1f} s)  stretch RMS {run['stretch_rms']:.3f} "
                   f"(p99 {run['stretch_p99']:.2f})  wasted {run['wasted'] * 100:4.1f} % of "

@@ -43,7 +43,7 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "benchmarks"), str(REPO / "tools")]
 
-from glb_scene import load_glb  # noqa: E402
+from glb_scene import cut_ground, load_glb  # noqa: E402
 from cornell_box import cornell_box_scene  # noqa: E402
 from photon_bake.engine.bake import bake  # noqa: E402
 from photon_bake.engine.gather import CHANNELS, FINAL_RAYS_PER_POINT, PASSES, TexelGatherer  # noqa: E402
@@ -539,10 +539,14 @@ def classroom_scene(scenes: str):
               file=sys.stderr)
         return None
     scene = load_glb(str(path))
-    # the 221 m outdoor ground quad would make the sun's photon disk (the scene's bounding sphere) 150 m wide,
-    # so almost every photon would land outside the 47 m building; a uniform sky stands in for the sunsky
-    return replace(scene, objects=[o for o in scene.objects if o.name != "Floor_035"],
-                   world_radiance=np.array([0.3, 0.35, 0.45]))
+    # the 221 m outdoor ground quad Floor_035, which is the room's floor too, would make the sun's photon
+    # rectangle, which covers the scene's bounding box, over 200 m wide, so almost every photon would land
+    # outside the 47 m building: it is cut down to the other objects' x, y box and 1 m around
+    # (cycles_classroom.py cuts it alike); a uniform sky stands in for the sunsky
+    others = np.concatenate([o.positions for o in scene.objects if o.name != "Floor_035"])
+    objects = [replace(o, positions=cut_ground(o.positions, others)) if o.name == "Floor_035" else o
+               for o in scene.objects]
+    return replace(scene, objects=objects, world_radiance=np.array([0.3, 0.35, 0.45]))
 
 
 UNWRAP_MESHES = (("Stanford bunny", "stanford-bunny/bunny.ply"), ("Stanford dragon", "stanford-dragon/dragon_vrip.ply"))

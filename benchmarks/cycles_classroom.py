@@ -1,8 +1,8 @@
 """The Japanese classroom baked by photon_bake and by Cycles into the same lightmap UVs, in the ``bpy`` module.
 
-The classroom GLB is imported with Blender's glTF importer (the 221 m ground quad ``Floor_035`` removed, which is
-the room's floor too, so the room is open to the sky below; a constant sky of (0.3, 0.35, 0.45) as the world, as
-``bench.py`` bakes it). photon_bake bakes first
+The classroom GLB is imported with Blender's glTF importer (the 221 m ground quad ``Floor_035``, which is the
+room's floor too, cut down to the other objects' x, y bounding box and 1 m around: ``cut_ground``; a constant sky
+of (0.3, 0.35, 0.45) as the world, as ``bench.py`` bakes it). photon_bake bakes first
 (extract, bake, assign; a quick pure-histogram bake at 10 texels/m) so the lightmap UV layer exists; then, in
 turn, photon_bake at its default settings with ``unwrap='EXISTING'`` and Cycles (DIFFUSE, pass filter DIRECT +
 INDIRECT, no COLOR, 16 samples, CPU, no denoising, 64 diffuse bounces, no caustics) into float images of each
@@ -80,7 +80,7 @@ def load_classroom(path: pathlib.Path):
     bpy.ops.import_scene.gltf(filepath=str(path))
     ground = bpy.data.objects.get("Floor_035")
     if ground is not None:
-        bpy.data.objects.remove(ground, do_unlink=True)
+        cut_blender_ground(ground)
     scene = bpy.context.scene
     if scene.world is None:
         scene.world = bpy.data.worlds.new("Sky")
@@ -91,6 +91,32 @@ def load_classroom(path: pathlib.Path):
     background.inputs["Color"].default_value = (*SKY, 1.0)
     background.inputs["Strength"].default_value = 1.0
     return scene
+
+
+def world_vertices(ob) -> np.ndarray:
+    """(V, 3) float64 world-space vertex positions of a mesh object."""
+    co = np.empty(len(ob.data.vertices) * 3, np.float32)
+    ob.data.vertices.foreach_get("co", co)
+    matrix = np.array(ob.matrix_world, np.float64)
+    return co.reshape(-1, 3).astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def cut_blender_ground(ground) -> None:
+    """Cut the ground quad object ``ground`` down to the other mesh objects' x, y box as ``bench.py`` cuts the
+    engine's (``glb_scene.cut_ground``), in place in its mesh (the mesh is made single-user first)."""
+    import bpy
+
+    from benchmarks.glb_scene import cut_ground
+
+    others = np.concatenate([world_vertices(ob) for ob in bpy.context.scene.objects
+                             if ob.type == 'MESH' and ob != ground and len(ob.data.vertices)])
+    if ground.data.users > 1:
+        ground.data = ground.data.copy()
+    world = cut_ground(world_vertices(ground), others)
+    matrix = np.array(ground.matrix_world, np.float64)
+    local = (world - matrix[:3, 3]) @ np.linalg.inv(matrix[:3, :3]).T
+    ground.data.vertices.foreach_set("co", local.astype(np.float32).ravel())
+    ground.data.update()
 
 
 def photon_bake_texels(result) -> dict:

@@ -84,3 +84,26 @@ def load_glb(path: str, sun_angle_rad: float = 0.0) -> Scene:
                 # candela → W: I [cd] · 4π / 683 (Blender's importer, PBR_WATTS_TO_LUMENS = 683)
                 lights.append(PointLight(world[:3, 3], light.get("intensity", 1.0) * 4 * np.pi / 683.0, colour))
     return Scene(objects, lights)
+
+
+def cut_ground(ground: np.ndarray, others: np.ndarray, margin: float = 1.0) -> np.ndarray:
+    """The vertices (V, 3) of a ground quad ``ground`` (world space) cut down to the x, y bounding box of the
+    vertices ``others`` (N, 3) grown by ``margin`` (metres): x and y clamped to that box, z put back on the quad's
+    plane. The ground must be a flat rectangle aligned with x and y (every vertex at a corner of its x, y extent,
+    as the classroom's 221 m ``Floor_035`` is: two triangles); clamping its corners then gives exactly the cut
+    rectangle, so its triangles stay as they are. Raises ``ValueError`` for any other ground."""
+    ground = np.asarray(ground, np.float64)
+    others = np.asarray(others, np.float64)
+    low, high = ground[:, :2].min(axis=0), ground[:, :2].max(axis=0)
+    size = float(np.max(high - low))
+    corner = (np.isclose(ground[:, :2], low, rtol=0, atol=1e-6 * size)
+              | np.isclose(ground[:, :2], high, rtol=0, atol=1e-6 * size))
+    design = np.column_stack([np.ones(len(ground)), ground[:, :2]])
+    plane = np.linalg.lstsq(design, ground[:, 2], rcond=None)[0]
+    if not corner.all() or np.max(np.abs(design @ plane - ground[:, 2])) > 1e-6 * size:
+        raise ValueError("the ground is not a flat rectangle aligned with x and y")
+    box_low, box_high = others[:, :2].min(axis=0) - margin, others[:, :2].max(axis=0) + margin
+    out = ground.copy()
+    out[:, :2] = np.clip(ground[:, :2], box_low, box_high)
+    out[:, 2] = np.column_stack([np.ones(len(out)), out[:, :2]]) @ plane
+    return out

@@ -88,7 +88,7 @@ def test_every_face_lies_in_one_connected_chart_facing_its_projection(bumpy_sphe
     assert (area >= MIN_FACING * world_areas(positions, triangles)[solid] * (1 - 1e-9)).all()
     assert (area <= world_areas(positions, triangles)[solid] * (1 + 1e-9)).all()
     # each chart is one edge-connected piece: its faces' components under the chart's own links
-    first, second = charts_module._shared_edges(triangles)
+    first, second, _ = charts_module._shared_edges(triangles)
     own = charts_module._components(np.where(solid, result.chart, -1), first, second)
     assert len(np.unique(own[solid])) == result.count
     sizes = np.bincount(result.chart[solid])

@@ -56,11 +56,13 @@ _AXES = np.concatenate([np.eye(3), -np.eye(3)])
 
 class Charts(NamedTuple):
     """``uv`` (T, 3, 2) float64 per-corner UVs in mesh units, ``chart`` (T,) int64 chart index, −1 for a face of
-    zero area (left out of every chart), ``count`` charts."""
+    zero area (left out of every chart), ``count`` charts, ``border`` the summed length of their borders in UV
+    (mesh units: what a gutter of a given width costs in map area)."""
 
     uv: np.ndarray
     chart: np.ndarray
     count: int
+    border: float
 
 
 def projection_charts(positions: np.ndarray, triangles: np.ndarray) -> Charts:
@@ -75,7 +77,7 @@ def projection_charts(positions: np.ndarray, triangles: np.ndarray) -> Charts:
     cell = np.empty(len(triangles), np.int64)
     for i, faces in enumerate(spatial_cells(corner_mean(corners), CELL_FACES)):
         cell[faces] = i
-    first, second = _shared_edges(triangles)
+    first, second, first_edge = _shared_edges(triangles)
     group = np.where(solid, cell * len(_AXES) + direction, -1)
     chart = _components(group, first, second)
     across = _projection_directions(normal[solid], cross[solid], chart[solid], direction[solid])
@@ -102,7 +104,7 @@ def projection_charts(positions: np.ndarray, triangles: np.ndarray) -> Charts:
             chart[suspect] = chart.max() + 1 + halves
             uv[suspect] = _project(corners[suspect], halves_across[halves])
     chart[solid] = np.unique(chart[solid], return_inverse=True)[1]
-    return Charts(uv, chart, int(chart.max(initial=-1)) + 1)
+    return Charts(uv, chart, int(chart.max(initial=-1)) + 1, _border_length(uv, chart, first, second, first_edge))
 
 
 def spatial_cells(centroids: np.ndarray, max_faces: int) -> list[np.ndarray]:
@@ -136,7 +138,7 @@ def _directions(normal: np.ndarray, cross: np.ndarray, triangles: np.ndarray, ve
     for _ in range(SMOOTHING_ROUNDS):
         at_vertex = np.stack([np.bincount(triangles.ravel(), np.repeat(smooth[:, k], 3), vertices)
                               for k in range(3)], axis=1)
-        smooth = at_vertex[triangles].sum(axis=1)
+        smooth = corner_mean(at_vertex[triangles])
     direction = np.argmax(np.concatenate([smooth, -smooth], axis=1), axis=1)
     facing = np.concatenate([normal, -normal], axis=1)
     astray = facing[np.arange(len(normal)), direction] < MIN_FACING
@@ -144,13 +146,14 @@ def _directions(normal: np.ndarray, cross: np.ndarray, triangles: np.ndarray, ve
     return direction
 
 
-def _shared_edges(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs of faces (first, second) that share an edge (at a non-manifold edge, faces in a row)."""
+def _shared_edges(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs of faces (first, second) that share an edge (at a non-manifold edge, faces in a row), and which edge
+    of ``first`` it is (k: from corner k to corner k + 1)."""
     edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1).astype(np.int64)
     key = edges[:, 0] * (int(triangles.max(initial=0)) + 1) + edges[:, 1]
     order = np.argsort(key, kind="stable")
     pair = np.flatnonzero(key[order][1:] == key[order][:-1])
-    return order[pair] // 3, order[pair + 1] // 3
+    return order[pair] // 3, order[pair + 1] // 3, order[pair] % 3
 
 
 def _components(group: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
@@ -176,6 +179,17 @@ def _components(group: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.
     keep = group >= 0
     chart[keep] = np.unique(label[keep], return_inverse=True)[1]
     return chart
+
+
+def _border_length(uv: np.ndarray, chart: np.ndarray, first: np.ndarray, second: np.ndarray,
+                   first_edge: np.ndarray) -> float:
+    """The summed UV length of the charts' borders: all edges of the charted faces, less both sides of each edge
+    two faces of one chart share (one projection gives both sides the same length)."""
+    charted = chart >= 0
+    edges = np.linalg.norm(np.roll(uv[charted], -1, axis=1) - uv[charted], axis=2)
+    inner = (chart[first] == chart[second]) & charted[first]
+    shared = uv[first[inner], (first_edge[inner] + 1) % 3] - uv[first[inner], first_edge[inner]]
+    return float(edges.sum() - 2.0 * np.linalg.norm(shared, axis=1).sum())
 
 
 def _rim(chart: np.ndarray, first: np.ndarray, second: np.ndarray, charts: np.ndarray) -> np.ndarray:

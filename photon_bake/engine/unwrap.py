@@ -45,15 +45,22 @@ DENSE_FACES = 20_000
 charting took 54 s of CPU for the 69 k-triangle bunny scan, the projection 0.3 s."""
 
 PACK_FILL = 0.45
-"""The share of a packed map that the charts are expected to cover, a little below what they typically do
-(xatlas's charts of the dragon scan 46 %, the projection charts of the bunny and dragon 62 % and 53 %)."""
+"""The share of a packed map that xatlas's charts are expected to cover, a little below what they typically do
+(the dragon scan's 46 %)."""
+
+GUTTERED_FILL = 0.72
+"""The share of a packed map that projection charts and a gutter of the padding's width along their borders
+cover: 0.67–0.76 for the bunny, the dragon and a 1 M-triangle torus packed at 3000 and 4000 texels/m, where the
+charts alone covered 0.48–0.61."""
 
 _SHELF_GAP = 4.0
 """Texels between charts moved apart for xatlas (``_uv_mesh``)."""
 
-_FILLED_ENOUGH = 0.95
-_AIM = 0.975
-"""The side a pack aims at, of the size it must fit."""
+_FILLED_ENOUGH = 0.93
+"""A pack whose longest side is at least this share of the size it must fit is kept (the first pack's expected
+fill varies by about ±6 % between meshes, ±3 % in the side)."""
+_AIM = 0.965
+"""The side a pack aims at, of the size it must fit: the middle of [_FILLED_ENOUGH, 1]."""
 _NO_CHART = 0xFFFFFFFF
 
 
@@ -95,15 +102,20 @@ def _xatlas_unwrap(mesh: MeshObject, texels_per_unit: float, max_resolution: int
     more than DENSE_FACES faces ``projection_charts``."""
     areas = mesh.triangle_areas()
     projected = projection_charts(mesh.positions, mesh.triangles) if len(mesh.triangles) > DENSE_FACES else None
-    # The first pack aims at the final scale (chart layout does not depend on it) from the charts' area and a
-    # typical packing fill, so that it often needs no re-pack.
-    side_m = math.sqrt((areas.sum() if projected is None else _uv_area(projected.uv)) / PACK_FILL)
+    # The first pack aims at the final scale (chart layout does not depend on it) from the charts' area (and
+    # border) and a typical packing fill, so that it often needs no re-pack.
+    if projected is None:
+        charts_m2, border_m, fill = areas.sum(), 0.0, PACK_FILL
+    else:
+        charts_m2, border_m, fill = _uv_area(projected.uv), projected.border, GUTTERED_FILL
     forced = mesh.resolution
-    scale = _AIM * forced / side_m if forced else min(texels_per_unit, _AIM * max_resolution / side_m)
+    fitting = _packing_scale(_AIM * (forced or max_resolution), charts_m2, border_m, padding, fill)
+    scale = fitting if forced else min(texels_per_unit, fitting)
     if projected is not None:
         faces_in, texel_uv, local = _uv_mesh(projected, mesh.triangles, len(mesh.positions), scale)
         packed = _run_xatlas(lambda atlas: atlas.add_uv_mesh(texel_uv, local), _pack_options(1.0, padding), local,
                              mesh.name)
+        repack = texel_uv, local                             # re-packs start from the charts as they were given
     else:
         # xatlas drops faces below an absolute area (~1e-7 units²), so it gets the mesh in units of a typical
         # triangle.
@@ -112,12 +124,12 @@ def _xatlas_unwrap(mesh: MeshObject, texels_per_unit: float, max_resolution: int
         faces_in, local = np.arange(len(mesh.triangles)), mesh.triangles.astype(np.uint32)
         packed = _run_xatlas(lambda atlas: atlas.add_mesh(centred.astype(np.float32), local),
                              _pack_options(scale * unit_m, padding), local, mesh.name)
+        repack = packed[0] * (packed[3], packed[4]), packed[1]    # re-packs start from xatlas's charts in texels
     vertex_uv, faces, charted, width, height, chart_count = packed
     longest = max(width, height)
     target = forced or (max_resolution if scale < texels_per_unit or longest > max_resolution else 0)
     if target and not _FILLED_ENOUGH * target <= longest <= target:
-        vertex_uv, faces, charted, width, height = _fit(vertex_uv * (width, height), faces, target, padding,
-                                                        mesh.name, chart_count)
+        vertex_uv, faces, charted, width, height = _fit(*repack, longest, target, padding, mesh.name, chart_count)
     uv = np.zeros((len(mesh.triangles), 3, 2))
     uv[faces_in] = vertex_uv[faces]
     in_chart = np.zeros(len(mesh.triangles), bool)
@@ -126,6 +138,14 @@ def _xatlas_unwrap(mesh: MeshObject, texels_per_unit: float, max_resolution: int
     size = (forced, forced) if forced else (max(width, MIN_RESOLUTION), max(height, MIN_RESOLUTION))
     uv *= (width / size[0], height / size[1])                # same texel grid, in a larger map
     return Atlas(size[0], size[1], np.clip(uv, 0.0, 1.0).astype(np.float32))
+
+
+def _packing_scale(side: float, area: float, border: float, padding: int, fill: float) -> float:
+    """The scale (texels per mesh unit) at which charts of ``area`` (units²) and ``border`` (units) are expected
+    to pack into side × side texels, when they and a gutter of ``padding`` texels along their borders cover
+    ``fill`` of the map: the positive root of area·s² + padding·border·s = fill·side²."""
+    gutter, room = padding * border, fill * side * side
+    return 2.0 * room / (gutter + math.sqrt(gutter * gutter + 4.0 * area * room))
 
 
 def _uv_area(uv: np.ndarray) -> float:
@@ -244,12 +264,17 @@ def _read(atlas: xatlas.Atlas, local: np.ndarray, name: str):
     return uv.astype(np.float64), faces, charted
 
 
-def _fit(texel_uv: np.ndarray, faces: np.ndarray, target: int, padding: int, name: str, charts: int):
-    """Re-pack the charts (``texel_uv`` (V', 2) in texels, ``faces`` (T, 3)) to fit target × target texels.
+def _fit(texel_uv: np.ndarray, faces: np.ndarray, longest: int, target: int, padding: int, name: str, charts: int):
+    """Re-pack the charts (``texel_uv`` (V', 2) in texels, ``faces`` (T, 3)), which packed into ``longest`` texels
+    at scale 1, to fit target × target texels.
+
+    A pack of xatlas's own output comes out differently from the pack that made it (elongated, a 1342² pack of the
+    dragon's projection charts re-packed at the same scale into 2102 × 905), so projection charts are re-packed
+    from the UV mesh the first pack was given.
 
     Padding stays ``padding`` texels whatever the scale, so the scale is searched (see ``_next_scale``); the
     largest scale that fits wins. Returns (vertex UVs, faces, charted, width, height) like ``_read``."""
-    tried = [(1.0, max(texel_uv.max(initial=1.0), 1.0))]      # the charts as they are: scale 1
+    tried = [(1.0, max(longest, 1))]                          # the charts as they packed: scale 1
     scale = target / tried[0][1]
     best, best_scale = None, 0.0
     uv_mesh = texel_uv.astype(np.float32)

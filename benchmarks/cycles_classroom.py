@@ -187,7 +187,7 @@ def cycles_maps(images: dict, seed: int, uv_layer: str) -> tuple[dict, float]:
     import bpy
 
     bpy.context.scene.cycles.seed = seed
-    for ob in bpy.context.view_layer.objects:
+    for ob in bpy.context.scene.objects:  # (the view layer's list can lag behind objects just linked, in 5.x)
         ob.select_set(ob.name in images)
     bpy.context.view_layer.objects.active = bpy.data.objects[next(iter(images))]
     start, cpu = time.perf_counter(), cpu_seconds()

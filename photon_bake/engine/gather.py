@@ -198,7 +198,7 @@ class TexelGatherer:
             part = slice(first, min(n, first + LIGHT_SAMPLE_BATCH))
             position, normal, u = points.position[:, part], points.normal[:, part], points.u[:, j * n:(j + 1) * n]
             for incident in self.lights.sample_incident(position, normal, u[:, part]):
-                cos = (incident.direction * normal).sum(axis=0)
+                cos = dot(incident.direction, normal)
                 lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
                 if len(lit) == 0:
                     continue

@@ -86,8 +86,7 @@ def projection_charts(positions: np.ndarray, triangles: np.ndarray) -> Charts:
     uv[solid] = _project(corners[solid], across[chart[solid]])
     # a flat chart (a fan of slivers on a cylinder's cap, say) cannot fold: where its faces overlap they overlap
     # on the surface too, within its size times FLAT_RADIANS, and receive the same light
-    worst = np.full(len(across), np.inf)
-    np.minimum.at(worst, chart[solid], np.einsum("ij,ij->i", normal[solid], across[chart[solid]]))
+    worst = _least_facing(normal[solid], chart[solid], across)
     suspect = np.flatnonzero(solid & (worst[chart] < np.cos(FLAT_RADIANS)))  # charts not yet known not to fold
     while len(suspect):
         checked = np.zeros(int(chart.max()) + 1, bool)
@@ -207,11 +206,18 @@ def _projection_directions(normal: np.ndarray, cross: np.ndarray, chart: np.ndar
     (all of each chart's faces)."""
     count = int(chart.max(initial=-1)) + 1
     mean = normalized(np.stack([np.bincount(chart, cross[:, k], count) for k in range(3)])).T
-    worst = np.full(count, np.inf)
-    np.minimum.at(worst, chart, np.einsum("ij,ij->i", normal, mean[chart]))
+    worst = _least_facing(normal, chart, mean)
     axis = np.zeros(count, np.int64)
     axis[chart] = direction
     return np.where((worst >= MIN_FACING)[:, None], mean, _AXES[axis])
+
+
+def _least_facing(normal: np.ndarray, chart: np.ndarray, across: np.ndarray) -> np.ndarray:
+    """(C,) per chart the least cosine between a face's ``normal`` (n, 3) and its chart's direction ``across``
+    (C, 3), for faces in charts ``chart`` (n,); +inf for a chart without faces."""
+    worst = np.full(len(across), np.inf)
+    np.minimum.at(worst, chart, np.einsum("ij,ij->i", normal, across[chart]))
+    return worst
 
 
 def _project(corners: np.ndarray, across: np.ndarray) -> np.ndarray:

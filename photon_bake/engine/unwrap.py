@@ -86,9 +86,7 @@ def _existing_uv(mesh: MeshObject, texels_per_unit: float, max_resolution: int) 
     uv = np.clip(mesh.lightmap_uv, 0.0, 1.0).astype(np.float32)
     size = mesh.resolution
     if size == 0:
-        d = uv.astype(np.float64)
-        e1, e2 = d[:, 1] - d[:, 0], d[:, 2] - d[:, 0]
-        uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+        uv_area = _uv_area(uv.astype(np.float64))
         if uv_area <= 0:
             raise ValueError(f"Object '{mesh.name}': its lightmap UVs have zero area (every face is collapsed to a "
                              "point or line); unwrap the UV map or let photon_bake unwrap the object.")
@@ -171,11 +169,12 @@ def _uv_mesh(charts: Charts, triangles: np.ndarray, vertices: int,
     size = high - low + _SHELF_GAP
     start = np.cumsum(size[:, 0]) - size[:, 0]
     shelf = (start // math.sqrt((size[:, 0] * size[:, 1]).sum())).astype(np.int64)
-    first_on_shelf = np.flatnonzero(np.diff(shelf, prepend=-1))
-    x = start - start[first_on_shelf][np.searchsorted(first_on_shelf, np.arange(charts.count), side="right") - 1]
+    opens = np.diff(shelf, prepend=-1) != 0                  # the first chart of each shelf
+    rank = np.cumsum(opens) - 1                              # each chart's shelf, counted from 0
+    first_on_shelf = np.flatnonzero(opens)
     shelf_height = np.maximum.reduceat(size[:, 1], first_on_shelf)
-    y = (np.cumsum(shelf_height) - shelf_height)[np.searchsorted(first_on_shelf, np.arange(charts.count),
-                                                                 side="right") - 1]
+    x = start - start[first_on_shelf][rank]
+    y = (np.cumsum(shelf_height) - shelf_height)[rank]
     uv += (np.stack([x, y], axis=1) - low)[chart, None, :]
     key = chart[:, None] * vertices + triangles[faces_in]
     unique, local = np.unique(key.ravel(), return_inverse=True)

@@ -1,12 +1,13 @@
 """The photon density windows the final gather reads (``photon_density``): the window sums against a direct sum,
-each texel's window against the deposits it must hold, and what the estimate keeps of a uniform field. All
-deterministic: no sampling here."""
+each half's window against the other half's deposits, what the estimate keeps of a uniform field, and that it
+is unbiased on random ones (seeded)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from analytic_scenes import t_bound
 from photon_bake.engine.photon_density import DEPOSITS_PER_WINDOW, MAX_RADIUS, SummedArea, smoothed_irradiance
 
 
@@ -35,17 +36,23 @@ def test_a_window_of_zeros_sums_to_zero_beside_bright_texels(rng):
 
 
 def window_estimate(flux, count, area, photons, y, x):
-    """The estimate at (y, x) as the module defines it, by direct sums: the smallest window holding
-    DEPOSITS_PER_WINDOW deposits, else the widest."""
-    for r in range(MAX_RADIUS + 1):
-        if direct_window_sum(count, y, x, r) >= DEPOSITS_PER_WINDOW or r == MAX_RADIUS:
-            return direct_window_sum(flux, y, x, r) / (photons * direct_window_sum(area, y, x, r))
+    """The estimate at (y, x) as the module defines it, by direct sums: each half over the smallest window that
+    holds DEPOSITS_PER_WINDOW of the other half's deposits (else the widest), weighted by its photons."""
+    total = 0.0
+    for half in (0, 1):
+        for r in range(MAX_RADIUS + 1):
+            if direct_window_sum(count[1 - half], y, x, r) >= DEPOSITS_PER_WINDOW or r == MAX_RADIUS:
+                break
+        estimate = direct_window_sum(flux[half], y, x, r) / (photons[half] * direct_window_sum(area, y, x, r))
+        total = total + photons[half] / sum(photons) * estimate
+    return total
 
 
-def test_each_texel_takes_the_smallest_window_that_holds_enough_deposits(rng):
-    h, w, photons = 20, 30, 1000
-    count = rng.poisson(rng.choice([0.2, 3.0, 40.0], size=(h, w))).astype(np.float64)  # sparse, medium, dense
-    flux = count[..., None] * rng.random((h, w, 3))
+def test_each_half_takes_the_window_the_other_half_chooses(rng):
+    h, w, photons = 20, 30, (1000, 700)
+    rates = rng.choice([0.1, 1.5, 20.0], size=(h, w))  # sparse, medium, dense
+    count = rng.poisson(np.stack([rates, rates])).astype(np.float64)
+    flux = count[..., None] * rng.random((2, h, w, 3))
     area = rng.uniform(0.2, 1.0, (h, w)) * 1e-4
     area[3, 4] = 0.0  # a texel without open surface
     out = smoothed_irradiance(flux, count, area, photons)
@@ -55,28 +62,60 @@ def test_each_texel_takes_the_smallest_window_that_holds_enough_deposits(rng):
             np.testing.assert_allclose(out[y, x], expected, rtol=1e-10)
 
 
+@pytest.mark.parametrize("rate", [0.3, 16.0])
+def test_the_estimate_is_unbiased_on_a_uniform_field_of_deposits(rate):
+    """Deposits of unit flux scattered as a Poisson field of ``rate`` per texel (half in each half) over open
+    texels of unit area: the estimate's mean over the inner texels is ``rate`` (per photon of each half) whatever
+    the windows do. The band: ``t_bound`` standard errors of the mean over 40 independent fields (fixed seed).
+    A window chosen from the deposits it sums reads high: the smallest holding 16 of all deposits 5 % at 0.3
+    deposits per texel and 9 % at 16, each half's own 8 deposits 10 % and 12 %."""
+    fields, side, inner = 40, 96, slice(8, -8)
+    rng = np.random.default_rng(20261217)
+    means = []
+    for _ in range(fields):
+        count = rng.poisson(rate / 2, (2, side, side)).astype(np.float64)
+        flux = np.repeat(count[..., None], 3, axis=-1)
+        out = smoothed_irradiance(flux, count, np.ones((side, side)), (1, 1))
+        means.append(out[inner, inner, 0].mean() / (rate / 2))
+    means = np.array(means)
+    stderr = means.std(ddof=1) / np.sqrt(fields)
+    assert abs(means.mean() - 1.0) < t_bound(fields - 1) * stderr, (means.mean(), stderr)
+
+
+def test_a_half_without_photons_leaves_the_other_over_its_widest_window():
+    # one batch of photons makes one half only (photons = 1 has two batches of 1 and 0): the other half's
+    # empty counts choose the widest window, and the estimate is the full half's over it
+    h, w = 20, 20
+    count = np.zeros((2, h, w))
+    count[0, 10, 10] = 3.0
+    flux = count[..., None] * np.ones(3)
+    out = smoothed_irradiance(flux, count, np.ones((h, w)), (5, 0))
+    window = (2 * MAX_RADIUS + 1) ** 2
+    np.testing.assert_allclose(out[10, 10], 3.0 / (5 * window), rtol=1e-12)
+
+
 def test_a_sliver_texel_that_caught_one_photon_is_no_firefly():
-    # Densely hit texels (20 deposits each: their own window suffices) around one with 1e-3 of their open area
-    # that caught one photon of the same power: alone it would read 50 times their irradiance (a window radius
-    # chosen per map, from its mean deposits, left it alone); its own window holds 16 deposits and reads theirs.
-    h, w, photons = 9, 9, 100
+    # Densely hit texels (20 deposits each, 10 per half: their own window suffices) around one with 1e-3 of
+    # their open area that caught one photon of the same power: alone it would read 50 times their irradiance; its
+    # own window holds 8 deposits of each half and reads theirs.
+    h, w, photons = 9, 9, (100, 100)
     area = np.full((h, w), 1e-4)
-    count = np.full((h, w), 20.0)
-    area[4, 4], count[4, 4] = 1e-7, 1.0
+    count = np.full((2, h, w), 10.0)
+    area[4, 4], count[:, 4, 4] = 1e-7, (1.0, 0.0)
     flux = np.repeat(count[..., None], 3, axis=-1) * 0.5
     out = smoothed_irradiance(flux, count, area, photons)
-    neighbour = 20 * 0.5 / (photons * 1e-4)
+    neighbour = 20 * 0.5 / (sum(photons) * 1e-4)
     np.testing.assert_allclose(out[3, 3], neighbour, rtol=1e-12)
     assert out[4, 4, 0] < 1.02 * neighbour
 
 
 def test_a_uniform_field_stays_uniform_and_closed_texels_stay_zero():
-    h, w, photons, irradiance = 16, 24, 1000, 2.5  # W/m²
+    h, w, photons, irradiance = 16, 24, (1000, 600), 2.5  # W/m²
     open_area = np.full((h, w), 0.01)
     open_area[:, 10] = 0.0  # a closed column (no open surface)
     open_area[3, 3] = 0.004  # a partly open texel gets flux in proportion
-    flux = (irradiance * photons * open_area)[..., None] * np.ones(3)
-    count = np.full((h, w), 0.2)  # sparse: wide windows
+    flux = np.stack([(irradiance * n * open_area)[..., None] * np.ones(3) for n in photons])
+    count = np.full((2, h, w), 0.2)  # sparse: wide windows
     out = smoothed_irradiance(flux, count, open_area, photons)
     np.testing.assert_allclose(out[open_area > 0], irradiance, rtol=1e-12)
     assert (out[:, 10] == 0).all()

@@ -35,7 +35,9 @@ def test_same_seed_gives_the_same_maps_with_one_and_two_workers(seed):
 
 
 def test_different_seeds_give_different_noise(seed):
-    settings = dict(photons=100_000, texels_per_unit=8, workers=1, batch_photons=16384)
+    # the pure histogram: its texels are independent, which the standard error below assumes (the final gather's
+    # texels share photon lookups, so their errors are correlated)
+    settings = dict(photons=100_000, texels_per_unit=8, workers=1, batch_photons=16384, gather="NONE")
     a = bake(small_scene(), BakeSettings(seed=seed, **settings)).lightmaps[0]
     b = bake(small_scene(), BakeSettings(seed=seed + 1, **settings)).lightmaps[0]
     assert np.abs(a.pixels - b.pixels)[a.covered].max() > 0

@@ -21,7 +21,7 @@ from .estimators import estimator
 from .memory import check_memory
 from .object_map import ObjectMap, per_triangle_map
 from .photon_density import smoothed_irradiance
-from .plan import TracePlan, TraceRules
+from .plan import TracePlan, TraceRules, batch_sizes, half_photons
 from .scene import Scene
 from .settings import BakeSettings
 from .validation import validate
@@ -176,12 +176,14 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         # -- final gather: one bounce over the known irradiance, from points on every texel (workers) -----------
         if settings.gathers_direct:
             open_area = area * open_fraction  # photons land on the open part of a texel only
-            flux = photons.flux[:, :3]
+            flux = plan.rules.summed_rgb(photons.flux)
             indirect = np.divide(flux, (photons.photons * open_area)[:, None], out=np.zeros_like(flux),
                                  where=open_area[:, None] > 0)
             if settings.gathers_final:  # the world's light is shown from the final gather's escaping rays
                 start = time.perf_counter()
-                density = _photon_density(maps, photons, open_area, indirect)
+                sizes = batch_sizes(settings.photons, plan.rules.batch_photons, plan.rules.halves)
+                halves = half_photons(sizes, plan.rules.halves)
+                density = _photon_density(maps, photons.flux, halves, open_area, indirect)
                 tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples,
                                                          direct + world + density, open_fraction, workers,
                                                          job_dir, stage("final", "Final gather: points"),
@@ -218,7 +220,8 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         valid = [maps[i].grid.covered & usable[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
         opened = [open_fraction[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
     else:
-        values = method.lightmaps([photons.flux[slices[i], :3] for i in baked],
+        rgb = plan.rules.summed_rgb(photons.flux)
+        values = method.lightmaps([rgb[slices[i]] for i in baked],
                                   [maps[i].grid.area_m2 for i in baked], photons.photons)
         valid = [maps[i].grid.covered for i in baked]
         opened = [np.ones(maps[i].grid.covered.shape) for i in baked]
@@ -268,11 +271,12 @@ def _dark_objects(lightmaps: list[Lightmap]) -> tuple[str, ...]:
             "light (Mesh ▸ Normals ▸ Recalculate Outside, or Flip) or it is enclosed by other geometry.",)
 
 
-def _photon_density(maps: dict[int, ObjectMap], photons, open_area: np.ndarray,
+def _photon_density(maps: dict[int, ObjectMap], flux: np.ndarray, photons: list[int], open_area: np.ndarray,
                     histogram: np.ndarray) -> np.ndarray:
-    """(texels + 1, 3) W/m² the photons' indirect irradiance as the final gather reads it: over a window of
-    texels per lightmap (``photon_density``), per triangle (the ``histogram`` itself) for one-texel-per-triangle
-    maps, whose texels are whole triangles already."""
+    """(texels + 1, 3) W/m² the photons' indirect irradiance as the final gather reads it, from a halved photon
+    tally's ``flux`` (texels + 1, 8) and each half's ``photons``: over windows of texels per lightmap
+    (``photon_density``), per triangle (the ``histogram`` itself) for one-texel-per-triangle maps, whose texels
+    are whole triangles already."""
     out = histogram.copy()
     first = 0
     for i in sorted(maps):
@@ -281,9 +285,9 @@ def _photon_density(maps: dict[int, ObjectMap], photons, open_area: np.ndarray,
         if not maps[i].per_triangle:
             part = slice(first, first + size)
             shape = (grid.height, grid.width)
-            out[part] = smoothed_irradiance(photons.flux[part, :3].reshape(*shape, 3),
-                                            photons.flux[part, 3].reshape(shape), open_area[part].reshape(shape),
-                                            photons.photons).reshape(size, 3)
+            halves = flux[part].reshape(*shape, 2, 4)
+            out[part] = smoothed_irradiance(np.moveaxis(halves[..., :3], 2, 0), np.moveaxis(halves[..., 3], 2, 0),
+                                            open_area[part].reshape(shape), tuple(photons)).reshape(size, 3)
         first += size
     return out
 

@@ -33,7 +33,9 @@ SURFACE_OFFSET = 2e-5
 @dataclass(frozen=True)
 class TraceRules:
     """How photons are traced (JSON-serialisable): the estimator's name and survival rule, the bounce limit, the
-    seed and the photons per batch (batch i uses random stream (seed, i))."""
+    seed and the photons per batch (batch i uses random stream (seed, i)). ``halves`` 2: the even and the odd
+    batches are tallied apart, each with a count of its deposits, for the final gather's density estimate
+    (``photon_density``)."""
 
     method: str = "PHYSICAL"
     survival: str = "AUTO"
@@ -41,19 +43,30 @@ class TraceRules:
     seed: int = 0
     batch_photons: int = 262144
     deposit_from_bounce: int = 0
+    halves: int = 1
+
+    @property
+    def half_channels(self) -> int:
+        """Channels of one half's photon tally: RGB, and a count of the deposits where the tally is halved."""
+        return 4 if self.halves == 2 else 3
 
     @property
     def tally_channels(self) -> int:
-        """Channels of the photon tally: RGB, and a count of the deposits when the final gather smooths them
-        (``photon_density``)."""
-        return 4 if self.deposit_from_bounce else 3
+        """Channels of the photon tally: each half's ``half_channels`` side by side."""
+        return self.half_channels * self.halves
+
+    def summed_rgb(self, flux: np.ndarray) -> np.ndarray:
+        """(n, 3) the RGB deposits of a photon tally's ``flux`` (n, ``tally_channels``), both halves added."""
+        rgb = flux[:, 0:3]
+        return rgb + flux[:, 4:7] if self.halves == 2 else rgb
 
     @classmethod
     def from_settings(cls, settings: BakeSettings) -> "TraceRules":
         """The rules of ``settings``; photons deposit from their second hit on when the direct light is
-        gathered instead (their first hits are the direct light)."""
+        gathered instead (their first hits are the direct light), in two halves when the final gather reads
+        them."""
         return cls(settings.method, settings.survival, settings.max_bounces, settings.seed, settings.batch_photons,
-                   1 if settings.gathers_direct else 0)
+                   1 if settings.gathers_direct else 0, 2 if settings.gathers_final else 1)
 
 
 @dataclass(frozen=True)
@@ -190,8 +203,18 @@ def _affine(c: np.ndarray, u: np.ndarray, a: np.ndarray, v: np.ndarray, b: np.nd
     return out
 
 
-def batch_sizes(photons: int, batch_photons: int) -> list[int]:
-    """Split ``photons`` into batches of ``batch_photons`` (the last one smaller); batch i always has the same
-    size and random stream, whatever the number of workers."""
+def batch_sizes(photons: int, batch_photons: int, at_least: int = 1) -> list[int]:
+    """Split ``photons`` into batches of ``batch_photons`` (the last one smaller), or into ``at_least`` batches
+    of (nearly) equal size where that makes fewer; batch i always has the same size and random stream, whatever
+    the number of workers."""
     full, rest = divmod(int(photons), int(batch_photons))
-    return [int(batch_photons)] * full + ([rest] if rest else [])
+    sizes = [int(batch_photons)] * full + ([rest] if rest else [])
+    if len(sizes) < at_least:
+        share, extra = divmod(int(photons), at_least)
+        sizes = [share + (k < extra) for k in range(at_least)]
+    return sizes
+
+
+def half_photons(sizes: list[int], halves: int) -> list[int]:
+    """Photons in each half of the batches ``sizes``: half h holds the batches i with i mod ``halves`` = h."""
+    return [sum(sizes[h::halves]) for h in range(halves)]

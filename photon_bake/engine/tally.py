@@ -81,13 +81,8 @@ class FluxTally:
         return self._flux.T
 
     def save(self, path: str) -> None:
-        """Write the texel sums to ``path`` (.npy) for the parent process, as float32 (half the bytes; 6e-8
-        relative rounding, far below the Monte Carlo noise), converted straight into the file."""
-        self._flush()
-        rows = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=self._flux.shape)
-        rows[:] = self._flux
-        rows.flush()
-        del rows
+        """Write the texel sums to ``path`` (.npy) for the parent process (``save_tallies``)."""
+        save_tallies([self], path)
 
     def merge_saved(self, path: str, photons: int, segments: int) -> None:
         """Add the texel sums that ``save`` wrote to ``path``, read in place (no copy), and their photon and
@@ -100,3 +95,19 @@ class FluxTally:
         del rows  # closes the file (Windows cannot delete an open one)
         self.photons += photons
         self.segments += segments
+
+
+def save_tallies(tallies: list[FluxTally], path: str) -> None:
+    """Write the texel sums of ``tallies`` (of one texel count), their channels one after another, to ``path``
+    (.npy) for the parent process, as float32 (half the bytes; 6e-8 relative rounding, far below the Monte Carlo
+    noise), converted straight into the file: the parent reads them as one tally of all their channels."""
+    for tally in tallies:
+        tally._flush()
+    channels = sum(len(t._flux) for t in tallies)
+    rows = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=(channels, tallies[0]._flux.shape[1]))
+    first = 0
+    for tally in tallies:
+        rows[first:first + len(tally._flux)] = tally._flux
+        first += len(tally._flux)
+    rows.flush()
+    del rows

@@ -35,7 +35,7 @@ import time
 import traceback
 
 from .plan import TracePlan, batch_sizes
-from .tally import FluxTally
+from .tally import FluxTally, save_tallies
 from .unwrap_job import load_meshes, save_object_map
 
 
@@ -152,14 +152,16 @@ def trace_task(plan_path: str, photons: str, tally_path: str) -> None:
 
     plan = TracePlan.load(plan_path)
     tracer = PhotonTracer(plan)
-    sizes = batch_sizes(int(photons), plan.rules.batch_photons)
-    tally = FluxTally(plan.texel_count, plan.rules.tally_channels)
+    halves = plan.rules.halves
+    sizes = batch_sizes(int(photons), plan.rules.batch_photons, halves)
+    tallies = [FluxTally(plan.texel_count, plan.rules.half_channels) for _ in range(halves)]
     for batch in _work_items():
+        tally = tallies[batch % halves]
         before = tally.segments
         tracer.trace_batch(batch, sizes[batch], tally)
         print(json.dumps({"batch": batch, "photons": sizes[batch], "segments": tally.segments - before}),
               flush=True)
-    tally.save(tally_path)
+    save_tallies(tallies, tally_path)
 
 
 def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str, open_path: str,

@@ -427,7 +427,7 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
 
     ``progress(photons_done, photons)`` is called as batches finish; when ``cancel()`` turns true the workers are
     terminated and ``BakeCancelled`` is raised. A worker that fails raises ``WorkerError``."""
-    sizes = batch_sizes(photons, plan.rules.batch_photons)
+    sizes = batch_sizes(photons, plan.rules.batch_photons, plan.rules.halves)
     workers = max(1, min(workers, len(sizes)))
     plan_path = os.path.join(job_dir, "plan.npz")
     plan.save(plan_path)

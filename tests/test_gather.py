@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analytic_scenes import box_on_floor, normal_bound, planar_uv, quad_mesh, t_bound, texel_centres
+from analytic_scenes import (box_on_floor, grid_plane, normal_bound, planar_uv, quad_mesh, t_bound,
+                             texel_centres)
 from photon_bake.engine import gather
 from photon_bake.engine.bake import bake
 from photon_bake.engine.gather import (CHANNELS, LIGHT_SAMPLES_PER_POINT, MIN_POINTS_PER_TEXEL, WEIGHT,
@@ -24,7 +25,7 @@ from photon_bake.engine.gather import (CHANNELS, LIGHT_SAMPLES_PER_POINT, MIN_PO
                                        samples_per_point)
 from photon_bake.engine.lights import SceneLights
 from photon_bake.engine.object_map import ObjectMap, per_triangle_map
-from photon_bake.engine.plan import TracePlan, TraceRules
+from photon_bake.engine.plan import TracePlan, TraceRules, shading_normals
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, SunLight
 from photon_bake.engine.settings import BakeSettings, UnwrapSettings
@@ -67,6 +68,74 @@ def test_uniform_world_over_an_open_plane_is_pi_radiance(seed):
     # the sky is shown from the final gather's escaping rays: the passes hold it there, and nothing as direct
     assert lm.valid.all() and (lm.direct == 0).all()
     np.testing.assert_allclose(lm.indirect, lm.pixels, rtol=1e-6)
+
+
+def tilted_plane(half, res, tilt_rad, albedo=0.0):
+    """A plane facing up whose every corner normal leans ``tilt_rad`` towards +x."""
+    plane = replace(black_plane(half, res), albedo=np.full((2, 3), albedo, np.float32))
+    lean = np.array([math.sin(tilt_rad), 0.0, math.cos(tilt_rad)])
+    return replace(plane, corner_normals=np.broadcast_to(lean, (len(plane.triangles), 3, 3)))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_shading_normals_turn_the_sun_and_the_sky(seed, workers):
+    """A plane whose shading normals lean 40° from its face (ChairWood_032 of the classroom leans 23°): a sun
+    straight down gives E·cos 40° in every texel, exactly (one sample per point, all unblocked); a uniform sky of
+    radiance L gives πL·(1 + cos 40°)/2 (a tilted surface sees the sky above the face's plane, the isotropic-sky
+    formula: the directions below it enter the object and add nothing; the plane is grey, so a gather ray let
+    through below would find the plane itself). The sky's texels are Monte Carlo means of 128 stratified rays
+    each: their mean is held to ``normal_bound`` standard errors measured from the texels themselves. A sun 5°
+    below the face's plane, 45° above the shading normal's, gives nothing (without the rule, shadow rays from
+    the points along the far edge pass the plane's edge). With face normals the sun would read E and the sky
+    πL. Two workers read the normals from the plan file."""
+    tilt, irradiance, radiance = math.radians(40.0), 3.0, 0.7
+    settings = BakeSettings(photons=1000, seed=seed, workers=workers)
+    sun = bake(Scene([tilted_plane(1.0, 16, tilt)], [SunLight((0, 0, -1), irradiance)]), settings)
+    np.testing.assert_allclose(np.pi * sun.lightmaps[0].pixels, irradiance * math.cos(tilt), rtol=1e-5)
+    below = (-math.sin(math.radians(95)), 0, -math.cos(math.radians(95)))  # travelling towards −x, upwards
+    grazing = bake(Scene([tilted_plane(1.0, 16, tilt)], [SunLight(below, irradiance)]), settings)
+    assert (grazing.lightmaps[0].pixels == 0).all()
+    sky = bake(Scene([tilted_plane(1.0, 16, tilt, albedo=0.5)], world_radiance=np.full(3, radiance)), settings)
+    e = np.pi * sky.lightmaps[0].pixels[..., 0].astype(np.float64).ravel()
+    expected = np.pi * radiance * (1 + math.cos(tilt)) / 2
+    stderr = e.std(ddof=1) / math.sqrt(len(e))
+    assert abs(e.mean() - expected) < normal_bound() * stderr + 1e-5 * expected, (e.mean(), expected, stderr)
+    assert abs(e.mean() - np.pi * radiance) > 0.1 * expected
+
+
+def test_smooth_normals_are_interpolated_over_each_face(seed):
+    """Corner normals of a dome (n ∝ (x, y, 2) at each vertex of a 16 × 16-cell plane) under a sun straight
+    down: each texel shows E·n_z of its own points' normals, between the least and the largest n_z over the
+    texel's square (n_z falls with the distance from the centre; the interpolated normal between two corners
+    stays within their range up to 1e-3 here). A per-face normal would read E everywhere."""
+    half, res, irradiance = 1.0, 32, 2.0
+    plane = grid_plane("dome", half, 16, albedo=0.0, emission=0.0, resolution=res)
+    plane = replace(plane, lightmap_uv=planar_uv(plane, half))
+    p = plane.positions.astype(np.float64)
+    field = np.column_stack([p[:, 0], p[:, 1], np.full(len(p), 2.0)])
+    plane = replace(plane, corner_normals=field[plane.triangles])
+    result = bake(Scene([plane], [SunLight((0, 0, -1), irradiance)]), BakeSettings(photons=1000, seed=seed,
+                                                                                     workers=1))
+    e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64) / irradiance
+    x, y = texel_centres(res, half)
+    texel = 2 * half / res
+    r_near = np.hypot(np.maximum(np.abs(x) - texel / 2, 0), np.maximum(np.abs(y) - texel / 2, 0))
+    r_far = np.hypot(np.abs(x) + texel / 2, np.abs(y) + texel / 2)
+    high, low = 2 / np.sqrt(4 + r_near**2), 2 / np.sqrt(4 + r_far**2)
+    assert np.all((e >= low - 1e-3) & (e <= high + 1e-3))
+    assert e.min() < 0.85
+
+
+def test_shading_normals_are_unit_and_on_the_front_side():
+    """A corner normal behind its face is mirrored through the face's plane; a missing or broken one (zero,
+    not finite) is the face's normal."""
+    face = np.array([[0.0, 0.0, 1.0]] * 2)
+    corners = np.array([[[0.0, 0.6, -0.8], [0.0, 0.0, 0.0], [np.nan, 0.0, 1.0]],
+                        [[3.0, 0.0, 4.0], [0.0, 0.0, -1.0], [0.0, 0.0, 2.0]]])
+    n = shading_normals(corners, face)
+    np.testing.assert_allclose(n, [[[0, 0.6, 0.8], [0, 0, 1], [0, 0, 1]], [[0.6, 0, 0.8], [0, 0, 1], [0, 0, 1]]],
+                               atol=1e-7)
+    np.testing.assert_array_equal(shading_normals(None, face), np.repeat(face[:, None], 3, axis=1))
 
 
 @pytest.mark.parametrize("gather", ["FULL", "DIRECT", "NONE"])

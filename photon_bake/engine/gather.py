@@ -13,6 +13,12 @@
   the shown map takes the world's light from here and the other lights' from the direct pass; the lookups E(y)
   hold both.
 
+Both passes shade about each point's interpolated shading normal (``TexelPoints.shading``: smooth shading and
+custom normals, as Cycles bakes them), so a smooth low-poly object's map is smooth rather than faceted: θ is the
+angle to the shading normal, and a direction below the face's geometric plane adds nothing (Cycles' rule for a
+diffuse surface; such a ray would enter the object). The photons deposit about the geometric normal
+(``transport``), so the lookups E(y) and the ``DIRECT`` and ``NONE`` modes' photon light are per face.
+
 The direct pass also finds the points buried in geometry (under a box standing on the floor, inside a wall that
 meets it): each point casts four rays along the surface, at a random angle, ``PROBE_TEXELS`` texels long, and is
 buried when one of them hits a back face (Godot's unocclude rays and Unity's backface test do the same). Buried
@@ -196,10 +202,12 @@ class TexelGatherer:
         lights, world = np.zeros((3, n)), np.zeros((3, n))
         for j, first in ((j, first) for j in range(m) for first in range(0, n, LIGHT_SAMPLE_BATCH)):
             part = slice(first, min(n, first + LIGHT_SAMPLE_BATCH))
-            position, normal, u = points.position[:, part], points.normal[:, part], points.u[:, j * n:(j + 1) * n]
-            for incident in self.lights.sample_incident(position, normal, u[:, part]):
-                cos = dot(incident.direction, normal)
-                lit = np.flatnonzero((cos > 0) & (incident.value.max(axis=0) > 0))
+            position, shading, u = points.position[:, part], points.shading[:, part], points.u[:, j * n:(j + 1) * n]
+            normal = points.normal[:, part]
+            for incident in self.lights.sample_incident(position, shading, u[:, part]):
+                cos = dot(incident.direction, shading)
+                above = dot(incident.direction, normal) > 0
+                lit = np.flatnonzero((cos > 0) & above & (incident.value.max(axis=0) > 0))
                 if len(lit) == 0:
                     continue
                 reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
@@ -221,15 +229,16 @@ class TexelGatherer:
         escaped = np.zeros(n, np.intp)
         for j in range(m):
             u = points.u[:, j * n:(j + 1) * n]
-            direction = square_to_cosine_hemisphere(points.normal, u[0], u[1])  # not unit: Embree needs none
+            direction = square_to_cosine_hemisphere(points.shading, u[0], u[1])  # not unit: Embree needs none
             hit = self._intersect(points.position, direction)
-            found = np.flatnonzero(hit["front"])
+            above = dot(direction, points.normal) > 0
+            found = np.flatnonzero(hit["front"] & above)
             rows = hit["rows"][found]
             col = np.take(self.sampler.table_rows, rows, axis=1)
             texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered,
                                self.plan.fallback_texel)
             total[:, found] += col[columns.ALBEDO] * np.take(self.irradiance, texel, axis=1)
-            escaped += hit["rows"] == 0
+            escaped += (hit["rows"] == 0) & above
         mean = total / np.float64(m)
         if self.world_irradiance is not None:
             mean += self.world_irradiance[:, None] * (escaped / m)

@@ -82,6 +82,9 @@ class TracePlan:
     ``surface_offset_m``: how far new rays start off a surface.
     ``sample_density``: (T + 1,) float64 texel sample points per m² for one point per texel on average over the
     triangle's map (covered texels / surface area; per triangle for one-texel-per-triangle maps); 0 without a map.
+    ``shading_normals``: (T, 3, 3) float32 unit shading normal at each triangle corner, on the front side of its
+    geometric normal (``shading_normals``); the geometric normal itself for flat triangles and objects without a
+    map.
     """
 
     corners: np.ndarray
@@ -92,6 +95,7 @@ class TracePlan:
     rules: TraceRules
     surface_offset_m: float
     sample_density: np.ndarray
+    shading_normals: np.ndarray
 
     @classmethod
     def build(cls, scene: scene_types.Scene, maps: list[ObjectMap | None], rules: TraceRules) -> "TracePlan":
@@ -100,7 +104,7 @@ class TracePlan:
         dummy = np.zeros((1, COLUMNS), np.float32)
         dummy[:, MAP].view(np.int32)[:] = (texel_count, 1, 0, 0)
         corners, tables, fallbacks, covered = [], [dummy], [np.array([texel_count])], []
-        densities = [np.zeros(1)]
+        densities, shading = [np.zeros(1)], []
         first = 0
         for obj, entry in zip(scene.objects, maps):
             c = obj.corners
@@ -127,11 +131,13 @@ class TracePlan:
                 densities.append(_sample_density(entry, obj.triangle_areas()))
             corners.append(c.astype(np.float32))
             tables.append(table)
+            shading.append(shading_normals(obj.corner_normals if entry is not None else None,
+                                           table[:, NORMAL].astype(np.float64)))
         covered.append(np.ones(1, bool))
         lights = SceneLights.from_scene(scene)
         return cls(np.concatenate(corners), np.concatenate(tables), np.concatenate(fallbacks).astype(np.intp),
                    np.concatenate(covered), lights, rules, SURFACE_OFFSET * lights.radius_m,
-                   np.concatenate(densities))
+                   np.concatenate(densities), np.concatenate(shading))
 
     @property
     def texel_count(self) -> int:
@@ -143,7 +149,7 @@ class TracePlan:
                   for light in self.lights.lights]
         meta = {"rules": asdict(self.rules), "lights": lights, "surface_offset_m": self.surface_offset_m}
         np.savez(path, corners=self.corners, table=self.table, fallback_texel=self.fallback_texel,
-                 sample_density=self.sample_density,
+                 sample_density=self.sample_density, shading_normals=self.shading_normals,
                  covered=self.covered, emissive_corners=self.lights.emissive_corners,
                  emissive_radiance=self.lights.emissive_radiance, world_radiance=self.lights.world_radiance,
                  centre=self.lights.centre, half_extent=self.lights.half_extent, meta=np.array(json.dumps(meta)))
@@ -160,7 +166,25 @@ class TracePlan:
             lights = SceneLights(tuple(records), data["emissive_corners"], data["emissive_radiance"],
                                  data["world_radiance"], data["centre"], data["half_extent"])
             return cls(data["corners"], data["table"], data["fallback_texel"], data["covered"], lights,
-                       TraceRules(**meta["rules"]), meta["surface_offset_m"], data["sample_density"])
+                       TraceRules(**meta["rules"]), meta["surface_offset_m"], data["sample_density"],
+                       data["shading_normals"])
+
+
+def shading_normals(corner_normals: np.ndarray | None, normal: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) float32 unit shading normals at the corners of triangles with unit geometric ``normal`` (T, 3):
+    ``corner_normals`` (T, 3, 3), or the geometric normal where they are None, not finite or of zero length. A
+    corner normal behind its face (from a flipped or broken custom normal) is mirrored to the front side through
+    the face's plane, so that every interpolated normal lies on the side the face is lit from."""
+    flat = np.repeat(normal[:, None, :], 3, axis=1)
+    if corner_normals is None:
+        return flat.astype(np.float32)
+    n = corner_normals.astype(np.float64)
+    length = np.linalg.norm(n, axis=2, keepdims=True)
+    usable = np.isfinite(length) & (length > 1e-12)
+    n = np.where(usable, n / np.where(usable, length, 1.0), flat)
+    behind = np.minimum((n * flat).sum(axis=2, keepdims=True), 0.0)
+    n -= 2.0 * behind * flat
+    return (n / np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-300)).astype(np.float32)
 
 
 def _sample_density(entry: ObjectMap, areas_m2: np.ndarray) -> np.ndarray:

@@ -45,6 +45,9 @@ class MeshObject:
     ``resolution`` × ``resolution`` texels.
     ``lightmap_uv``: optional (T, 3, 2) float32 per-corner UVs in [0, 1] (V up, Blender's convention) to bake into
     instead of unwrapping with xatlas.
+    ``corner_normals``: optional (T, 3, 3) float32 world-space unit shading normals at each triangle's corners
+    (Blender's corner normals: smooth shading, custom normals), which the gathering passes interpolate over the
+    triangle as Cycles does; ``None``: every triangle is shaded with its geometric normal (flat).
     """
 
     name: str
@@ -57,6 +60,7 @@ class MeshObject:
     lightmap_uv: np.ndarray | None = None
     emission_two_sided: np.ndarray | bool = False
     unwrap_like: int | None = None
+    corner_normals: np.ndarray | None = None
 
     def __post_init__(self):
         _set(self, "positions", np.ascontiguousarray(self.positions, dtype=np.float32).reshape(-1, 3))
@@ -68,6 +72,9 @@ class MeshObject:
              np.ascontiguousarray(np.broadcast_to(self.emission_two_sided, (n,)), dtype=bool))
         if self.lightmap_uv is not None:
             _set(self, "lightmap_uv", np.ascontiguousarray(self.lightmap_uv, dtype=np.float32).reshape(n, 3, 2))
+        if self.corner_normals is not None:
+            _set(self, "corner_normals",
+                 np.ascontiguousarray(self.corner_normals, dtype=np.float32).reshape(n, 3, 3))
 
     @property
     def corners(self) -> np.ndarray:

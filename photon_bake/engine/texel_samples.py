@@ -20,7 +20,7 @@ import numpy as np
 
 from . import plan as columns
 from .plan import TracePlan, hit_texels
-from .sampling import square_to_uniform_triangle
+from .sampling import dot, square_to_uniform_triangle
 
 POINTS_PER_CHUNK = 1 << 16
 """Sample points handed to a worker at once."""
@@ -36,12 +36,15 @@ _R2_WORDS_32 = (_R2_WORDS >> np.uint64(32)).astype(np.uint32)
 @dataclass(frozen=True)
 class TexelPoints:
     """Sample points of one chunk: ``position`` (3, n) float32 m, lifted the plan's surface offset off the front
-    face along ``normal`` (3, n) float32, the flat ``texel`` (n,) they belong to, their ``weight`` (n,) m², the
+    face along its geometric ``normal`` (3, n) float32, the unit ``shading`` normal (3, n) float32 there (the
+    plan's corner shading normals interpolated, on the front side of ``normal``), the flat ``texel`` (n,) they
+    belong to, their ``weight`` (n,) m², the
     texel ``density`` (n,) per m² of their map (one over a texel's world area), and ``u`` (2, m·n) float32 in
     [0, 1)² the points' own m samples for their pass, sample j of point i at column j·n + i."""
 
     position: np.ndarray
     normal: np.ndarray
+    shading: np.ndarray
     texel: np.ndarray
     weight: np.ndarray
     density: np.ndarray
@@ -71,8 +74,8 @@ def _areas(plan: TracePlan) -> np.ndarray:
 
 class TexelSampler:
     """The sample points of a plan at ``per_texel`` points per texel, each with ``samples_per_point`` samples,
-    chunk by chunk; what every point of a triangle shares (its lifted first corner, edges, normal, weight,
-    sequence shift) is computed once."""
+    chunk by chunk; what every point of a triangle shares (its lifted first corner, edges, normal, corner shading
+    normals, weight, sequence shift) is computed once."""
 
     def __init__(self, plan: TracePlan, per_texel: int, samples_per_point: int = 1):
         self.plan = plan
@@ -83,10 +86,12 @@ class TexelSampler:
         self.bounds = chunk_bounds(self.counts)
         c = plan.corners.astype(np.float64)
         normal = plan.table[1:, columns.NORMAL].astype(np.float64)
-        # one row per triangle: lifted first corner, edges, normal (float32, gathered per point)
+        s = plan.shading_normals.astype(np.float64)
+        # one column per triangle: lifted first corner, edges, normal, first corner's shading normal and the
+        # other two's differences from it (float32, gathered per point)
         self.rows = np.ascontiguousarray(np.concatenate(
-            [c[:, 0] + normal * plan.surface_offset_m, c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], normal],
-            axis=1).T.astype(np.float32))
+            [c[:, 0] + normal * plan.surface_offset_m, c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], normal,
+             s[:, 0], s[:, 1] - s[:, 0], s[:, 2] - s[:, 0]], axis=1).T.astype(np.float32))
         self.weight = np.divide(area, self.counts, out=np.zeros(len(c)), where=self.counts > 0)
         self.shift = _hashed_words(plan.rules.seed, np.arange(len(c)), 2)
         self.table_rows = np.ascontiguousarray(plan.table.T)  # (COLUMNS, T + 1), for the texel mapping
@@ -110,10 +115,12 @@ class TexelSampler:
         b1, b2 = square_to_uniform_triangle(*_unit_floats(u))
         per = np.take(self.rows, tri, axis=1)
         position = per[0:3] + b1 * per[3:6] + b2 * per[6:9]
+        shading = per[12:15] + b1 * per[15:18] + b2 * per[18:21]
+        shading /= np.sqrt(dot(shading, shading))
         rows = tri + 1  # table row 0 is the miss row
         col = np.take(self.table_rows, rows, axis=1)
         texel = hit_texels(col, b1, b2, rows, self.uncovered, self.plan.fallback_texel)
-        return TexelPoints(position, np.ascontiguousarray(per[9:12]), texel, self.weight[tri],
+        return TexelPoints(position, np.ascontiguousarray(per[9:12]), shading, texel, self.weight[tri],
                            self.plan.sample_density[rows], self._texel_samples(texel, chunk))
 
     def _texel_samples(self, texel: np.ndarray, chunk: int) -> np.ndarray:

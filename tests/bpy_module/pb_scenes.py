@@ -78,6 +78,35 @@ def box(name, size=1.0, mat=None, location=(0, 0, 0), inward=False):
     return mesh_object(name, v, faces, mat, location)
 
 
+def uv_sphere(name, radius=0.5, segments=12, rings=6, mat=None, location=(0, 0, 0)):
+    """A smooth-shaded UV sphere: ``segments`` around, ``rings`` from pole to pole, quads between triangle fans
+    at the poles, counter-clockwise seen from outside."""
+    verts = [(0.0, 0.0, radius)]
+    for i in range(1, rings):
+        theta = math.pi * i / rings
+        verts += [(radius * math.sin(theta) * math.cos(2 * math.pi * j / segments),
+                   radius * math.sin(theta) * math.sin(2 * math.pi * j / segments), radius * math.cos(theta))
+                  for j in range(segments)]
+    verts.append((0.0, 0.0, -radius))
+    ring = lambda i, j: 1 + (i - 1) * segments + j % segments  # noqa: E731
+    bottom = len(verts) - 1
+    faces = [(0, ring(1, j), ring(1, j + 1)) for j in range(segments)]
+    faces += [(ring(i, j), ring(i + 1, j), ring(i + 1, j + 1), ring(i, j + 1))
+              for i in range(1, rings - 1) for j in range(segments)]
+    faces += [(ring(rings - 1, j), bottom, ring(rings - 1, j + 1)) for j in range(segments)]
+    ob = mesh_object(name, verts, faces, mat, location)
+    ob.data.shade_smooth()
+    return ob
+
+
+def lean_normals(ob, normal):
+    """Give every corner of ``ob``'s mesh the custom normal ``normal`` (object space)."""
+    me = ob.data
+    me.normals_split_custom_set([tuple(map(float, normal))] * len(me.loops))
+    me.update()
+    return ob
+
+
 def light(kind, energy, location=(0, 0, 2), rotation=(0, 0, 0), **fields):
     data = bpy.data.lights.new(f"{kind.lower()}_light", kind)
     data.energy = energy

@@ -135,7 +135,7 @@ def footprint(P):
     return 0.5 * np.max(change, axis=0)
 
 
-def compare(objects):
+def compare(objects, gather_modes=True):
     p1, p2 = photon_maps(0), photon_maps(1)
     c1, c2 = cycles_maps(objects, 0), cycles_maps(objects, 1)
     report = []
@@ -155,7 +155,9 @@ def compare(objects):
         report.append(f"{name}: photon {mp.round(4)} cycles {mc.round(4)} tol {tol.round(4)} mean z² {z2:.2f}")
         assert np.all(np.abs(mp - mc) <= tol), "\n".join(report)
         assert z2 <= 3.0, "\n".join(report)
-    compare_gather_modes(objects, p1, p2)
+    print("\n".join(report))
+    if gather_modes:
+        compare_gather_modes(objects, p1, p2)
 
 
 def compare_gather_modes(objects, f1, f2):
@@ -227,3 +229,20 @@ def test_emissive_mesh(empty):
     assert not lamp_obj.emission_two_sided.any()  # the one-sided idiom is understood: front face only
     assert np.allclose(lamp_obj.emission, np.array([1.0, 0.9, 0.7]) * 25.0)
     compare(objects)
+
+
+def test_shading_normals(empty):
+    """Cycles shades about the interpolated shading normal, and so do the gathering passes. A plate 0.6 m above
+    the floor whose custom normals all lean 35° towards a sun 45° from the zenith (the classroom's ChairWood_032
+    leans 23°) reads cos 10° of the sun's irradiance in both; with face normals photon_bake read cos 45°, 0.72 of
+    Cycles' mean. A smooth-shaded low-poly sphere (12 × 6 faces) checks the interpolation, and that the
+    directions below a face's plane count as Cycles counts them, near the terminator. Only ``FULL`` is
+    compared: the photons of ``DIRECT`` and ``NONE`` deposit about the face normal."""
+    objects = room()
+    plate = S.plane("Plate", 0.6, z=0.6, mat=S.material("PlateMat", (0.8, 0.8, 0.8)), location=(0.45, -0.5, 0))
+    S.lean_normals(plate, (-math.sin(math.radians(35)), 0.0, math.cos(math.radians(35))))
+    ball = S.uv_sphere("Ball", 0.3, 12, 6, mat=S.material("BallMat", (0.8, 0.8, 0.8)), location=(0.5, 0.4, 0.3))
+    for ob in (plate, ball):
+        ob.photon_bake.resolution = RES
+    S.light("SUN", 2.0, rotation=(0, math.radians(-45), 0), angle=math.radians(2))
+    compare(objects + [plate, ball], gather_modes=False)

@@ -269,6 +269,34 @@ def test_mirrored_object_keeps_its_rendered_front_face(empty):
     assert np.allclose(extracted.scene.objects[1].positions.mean(axis=0), (3, 0, 0))
 
 
+def test_smooth_normals_reach_the_engine_in_world_space(empty):
+    """A smooth UV sphere squashed, stretched, mirrored and turned: every corner's shading normal is the
+    ellipsoid's normal there (the inverse transpose of the object's matrix applied to the radial direction, which
+    the sphere's vertex normals follow to within a few degrees), on the side of the engine's front face. The
+    object's matrix itself in place of the inverse transpose tilts them by over 60° here, and a sign lost to the
+    mirroring turns them inward."""
+    S.light("SUN", 2.0)
+    ob = S.uv_sphere("Ball", radius=1.0, segments=16, rings=8, location=(1.0, 2.0, 3.0))
+    ob.scale = (-2.0, 1.0, 0.5)
+    ob.rotation_euler = (0.3, 0.2, 0.1)
+    bpy.context.view_layer.update()
+    obj = extracted_object(extract(bpy.context), "Ball")
+    m = np.array(ob.matrix_world)
+    local = (obj.positions.astype(np.float64) - m[:3, 3]) @ np.linalg.inv(m[:3, :3]).T  # on the unit sphere
+    expected = local @ np.linalg.inv(m[:3, :3])  # (M⁻ᵀ p)ᵀ = pᵀ M⁻¹
+    expected /= np.linalg.norm(expected, axis=1, keepdims=True)
+    normals = obj.corner_normals / np.linalg.norm(obj.corner_normals, axis=2, keepdims=True)
+    cos = (normals * expected[obj.triangles]).sum(axis=2)
+    assert cos.min() > math.cos(math.radians(5)), math.degrees(math.acos(cos.min()))
+    c = obj.corners
+    front = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    assert ((normals * front[:, None]).sum(axis=2) > 0).all()
+
+
+def extracted_object(extracted, name):
+    return next(o for o in extracted.scene.objects if o.name == name)
+
+
 def test_shape_key_moves_the_baked_face(empty):
     """The evaluated mesh is baked: a shape key that lifts one face is where the bake sees that face, and the
     lightmap UVs still go to the object's own mesh (same topology)."""

@@ -99,7 +99,8 @@ def _mesh_objects(chosen, depsgraph, props, uv_name, reader, warnings):
         objects.append(MeshObject(name=ob.name, positions=read.positions.astype(np.float32), triangles=tri_verts,
                                   albedo=albedo, emission=emission, bake=wants_map, resolution=resolution,
                                   lightmap_uv=read.lightmap_uv, emission_two_sided=two_sided,
-                                  unwrap_like=unwrap_like.get(index)))
+                                  unwrap_like=unwrap_like.get(index),
+                                  corner_normals=read.corner_normals if wants_map else None))
         if not wants_map:
             continue
         # the user's own UV map travels through the modifiers at render time; generated UVs need a mesh copy

@@ -26,7 +26,9 @@ class MeshRead:
     that the rendered front face is counter-clockwise (reversed for mirrored objects). ``tri_loops``: (T, 3) int32
     loop of each corner in the evaluated mesh, in the same order. ``tri_poly``, ``tri_material``: (T,) int32
     polygon and material slot. ``materials``: the user's material per slot. ``lightmap_uv``: (T, 3, 2) float32
-    per-corner UVs of the user's UV map, or None. ``topology``: (vertices, edges, polygons, loops) of the
+    per-corner UVs of the user's UV map, or None. ``corner_normals``: (T, 3, 3) float32 world-space shading normal
+    at each corner (smooth shading, sharp edges and custom normals as Blender renders them; not normalised).
+    ``topology``: (vertices, edges, polygons, loops) of the
     evaluated mesh. ``changes_topology``: the evaluated mesh is not the object's own mesh corner for corner.
     """
 
@@ -37,6 +39,7 @@ class MeshRead:
     tri_material: np.ndarray
     materials: tuple
     lightmap_uv: np.ndarray | None
+    corner_normals: np.ndarray
     topology: tuple[int, int, int, int]
     changes_topology: bool
     mirrored: bool
@@ -71,6 +74,15 @@ def _triangle_field(me, name: str, width: int) -> np.ndarray:
     return out.reshape(-1, width) if width > 1 else out
 
 
+def normal_matrix(m: np.ndarray) -> np.ndarray:
+    """(3, 3) the matrix that takes object-space normals to world space for the linear part ``m`` (3, 3): the
+    inverse transpose up to a positive factor (the cofactor matrix, times the sign of the determinant), which
+    also exists for a flattening scale of 0. Under a mirroring ``m`` it keeps the rendered side: Blender and
+    Cycles flip the geometric normal of a mirrored object, not the shading normals."""
+    cofactor = np.stack([np.cross(m[:, 1], m[:, 2]), np.cross(m[:, 2], m[:, 0]), np.cross(m[:, 0], m[:, 1])], axis=1)
+    return cofactor if np.linalg.det(m) >= 0 else -cofactor
+
+
 def read_mesh(ob, depsgraph, uv_name: str | None = None) -> MeshRead:
     """Read ``ob``'s evaluated mesh; ``uv_name``: also read that UV map (an ``ExtractError`` when missing)."""
     ob_eval = ob.evaluated_get(depsgraph)
@@ -89,6 +101,10 @@ def read_mesh(ob, depsgraph, uv_name: str | None = None) -> MeshRead:
         if mirrored:
             tri_verts = np.ascontiguousarray(tri_verts[:, ::-1])
             tri_loops = np.ascontiguousarray(tri_loops[:, ::-1])
+        loop_normals = np.empty(len(me.loops) * 3, np.float32)
+        me.corner_normals.foreach_get("vector", loop_normals)
+        world_normals = loop_normals.reshape(-1, 3).astype(np.float64) @ normal_matrix(m[:3, :3]).T
+        corner_normals = world_normals.astype(np.float32)[tri_loops]
         uv = None
         if uv_name is not None:
             layer = me.uv_layers.get(uv_name)
@@ -105,7 +121,8 @@ def read_mesh(ob, depsgraph, uv_name: str | None = None) -> MeshRead:
     finally:
         ob_eval.to_mesh_clear()
     return MeshRead(positions=positions, tri_verts=tri_verts, tri_loops=tri_loops, tri_poly=tri_poly,
-                    tri_material=tri_material, materials=materials, lightmap_uv=uv, topology=topology,
+                    tri_material=tri_material, materials=materials, lightmap_uv=uv,
+                    corner_normals=corner_normals, topology=topology,
                     changes_topology=changes, mirrored=mirrored)
 
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from analytic_scenes import t_bound
-from photon_bake.engine.photon_density import DEPOSITS_PER_WINDOW, MAX_RADIUS, SummedArea, smoothed_irradiance
+from photon_bake.engine.photon_density import (DEPOSITS_PER_WINDOW, MAX_RADIUS, SummedArea, chart_labels,
+                                            smoothed_irradiance)
 
 
 def direct_window_sum(values: np.ndarray, y: int, x: int, r: int) -> np.ndarray:
@@ -119,3 +120,73 @@ def test_a_uniform_field_stays_uniform_and_closed_texels_stay_zero():
     out = smoothed_irradiance(flux, count, open_area, photons)
     np.testing.assert_allclose(out[open_area > 0], irradiance, rtol=1e-12)
     assert (out[:, 10] == 0).all()
+
+
+def flood_fill_labels(covered: np.ndarray) -> np.ndarray:
+    """8-connected components by a breadth-first flood fill, numbered in row-major order of their first texel."""
+    h, w = covered.shape
+    labels = np.full((h, w), -1)
+    count = 0
+    for y0, x0 in zip(*np.nonzero(covered)):
+        if labels[y0, x0] >= 0:
+            continue
+        labels[y0, x0], queue = count, [(y0, x0)]
+        while queue:
+            y, x = queue.pop()
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    v, u = y + dy, x + dx
+                    if 0 <= v < h and 0 <= u < w and covered[v, u] and labels[v, u] < 0:
+                        labels[v, u] = count
+                        queue.append((v, u))
+        count += 1
+    return labels
+
+
+@pytest.mark.parametrize("density", [0.3, 0.55, 0.8])
+def test_chart_labels_are_the_8_connected_components(rng, density):
+    covered = rng.random((60, 80)) < density
+    labels, expected = chart_labels(covered), flood_fill_labels(covered)
+    assert (labels[~covered] == -1).all()
+    # the same partition: a one-to-one map between the two numberings
+    pairs = np.unique(np.stack([labels[covered], expected[covered]]), axis=1)
+    assert pairs.shape[1] == expected.max() + 1 == labels.max() + 1
+    assert len(np.unique(pairs[0])) == len(np.unique(pairs[1])) == pairs.shape[1]
+
+
+def test_a_window_does_not_reach_into_a_neighbouring_chart():
+    # a sparsely hit chart (an inside wall: 0.2 deposits per texel, as an even field) two texels from a densely
+    # hit one (an outside wall in the sun, 40 per texel, ten times the power each) in one map: without the charts
+    # the sparse texels' windows reach the bright chart and read its light; with them they read their own field
+    h, w, photons = 24, 40, (1000, 1000)
+    covered = np.zeros((h, w), bool)
+    covered[2:22, 2:18], covered[2:22, 20:38] = True, True
+    count = np.zeros((2, h, w))
+    count[:, 2:22, 2:18] = 0.1  # in each half
+    count[:, 2:22, 20:38] = 20.0
+    power = np.where(np.arange(w) >= 20, 10.0, 1.0)[None, None, :, None]
+    flux = count[..., None] * power * np.ones(3)
+    area = covered * 1e-2
+    sparse = 0.1 * 1.0 / (1000 * 1e-2)  # deposits per texel × power / (photons × area)
+    alone = smoothed_irradiance(flux, count, area, photons, chart_labels(covered))
+    mixed = smoothed_irradiance(flux, count, area, photons)
+    near = (slice(2, 22), slice(14, 18))  # the sparse chart's texels within four texels of the bright one
+    assert mixed[near].mean() > 3 * sparse
+    np.testing.assert_allclose(alone[2:22, 2:18], sparse, rtol=1e-12)
+
+
+def test_charts_on_shelves_read_as_each_chart_alone(rng):
+    # the shelves copy each chart onto a canvas apart from the others: the same as estimating every chart on its
+    # own map, the others' texels emptied
+    h, w, photons = 30, 50, (800, 900)
+    covered = rng.random((h, w)) < 0.6
+    covered[:, 24:26] = False  # at least two charts
+    charts = chart_labels(covered)
+    count = rng.poisson(rng.choice([0.2, 4.0], size=(2, h, w))).astype(np.float64) * covered
+    flux = count[..., None] * rng.random((2, h, w, 3))
+    area = rng.uniform(0.2, 1.0, (h, w)) * 1e-4 * covered
+    out = smoothed_irradiance(flux, count, area, photons, charts)
+    for chart in range(charts.max() + 1):
+        inside = charts == chart
+        own = smoothed_irradiance(flux * inside[..., None], count * inside, area * inside, photons)
+        np.testing.assert_allclose(out[inside], own[inside], rtol=1e-10)

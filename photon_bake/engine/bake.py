@@ -20,7 +20,7 @@ from .errors import BakeCancelled
 from .estimators import estimator
 from .memory import check_memory
 from .object_map import ObjectMap, per_triangle_map
-from .photon_density import smoothed_irradiance
+from .photon_density import chart_labels, smoothed_irradiance
 from .plan import TracePlan, TraceRules, batch_sizes, half_photons
 from .scene import Scene
 from .settings import BakeSettings
@@ -274,8 +274,8 @@ def _dark_objects(lightmaps: list[Lightmap]) -> tuple[str, ...]:
 def _photon_density(maps: dict[int, ObjectMap], flux: np.ndarray, photons: list[int], open_area: np.ndarray,
                     histogram: np.ndarray) -> np.ndarray:
     """(texels + 1, 3) W/m² the photons' indirect irradiance as the final gather reads it, from a halved photon
-    tally's ``flux`` (texels + 1, 8) and each half's ``photons``: over windows of texels per lightmap
-    (``photon_density``), per triangle (the ``histogram`` itself) for one-texel-per-triangle maps, whose texels
+    tally's ``flux`` (texels + 1, 8) and each half's ``photons``: over windows of texels within each chart of a
+    lightmap (``photon_density``), per triangle (the ``histogram`` itself) for one-texel-per-triangle maps, whose texels
     are whole triangles already."""
     out = histogram.copy()
     first = 0
@@ -287,7 +287,8 @@ def _photon_density(maps: dict[int, ObjectMap], flux: np.ndarray, photons: list[
             shape = (grid.height, grid.width)
             halves = flux[part].reshape(*shape, 2, 4)
             out[part] = smoothed_irradiance(np.moveaxis(halves[..., :3], 2, 0), np.moveaxis(halves[..., 3], 2, 0),
-                                            open_area[part].reshape(shape), tuple(photons)).reshape(size, 3)
+                                            open_area[part].reshape(shape), tuple(photons),
+                                            chart_labels(grid.covered)).reshape(size, 3)
         first += size
     return out
 

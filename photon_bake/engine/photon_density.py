@@ -4,8 +4,10 @@ Where photons are sparse (a room lit through its windows: well under one deposit
 few bright texels among empty ones, and a gather ray that happens to hit one brings a speckle; a texel with a
 sliver of open surface that catches one photon is a firefly (one over its tiny area). Photon mapping estimates
 density over the nearest photons instead of one bin; here each texel takes a square window of (2r + 1)² texels
-of its own map, r at most ``MAX_RADIUS``: E = Σ flux / (photons · Σ open area) over the window. Bright, densely
-hit texels keep their own value; sparse ones are averaged over a wider window.
+of its own chart, r at most ``MAX_RADIUS``: E = Σ flux / (photons · Σ open area) over the window. Bright, densely
+hit texels keep their own value; sparse ones are averaged over a wider window. A window never reaches another
+chart of the map (``chart_labels``): charts packed side by side are unrelated surfaces, and in the classroom the
+windows of sparsely lit inside walls that reached sunlit neighbours read Wall_073 10 % and Black_005 4 % high.
 
 A window chosen from the very deposits it then sums is biased: the smallest window that holds k deposits stops
 early where the deposits happen to crowd, and reads high (on a uniform field of deposits, +5 % at 0.3 per texel
@@ -19,6 +21,8 @@ histogram.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 DEPOSITS_PER_WINDOW = 8
@@ -29,17 +33,80 @@ MAX_RADIUS = 8
 """Largest window radius, texels."""
 
 
-def smoothed_irradiance(flux: np.ndarray, count: np.ndarray, open_area: np.ndarray,
-                        photons: tuple[int, int]) -> np.ndarray:
+def smoothed_irradiance(flux: np.ndarray, count: np.ndarray, open_area: np.ndarray, photons: tuple[int, int],
+                        charts: np.ndarray | None = None) -> np.ndarray:
     """(H, W, 3) W/m² indirect irradiance of one map from the two halves' summed deposits ``flux`` (2, H, W, 3)
     W, their ``count`` (2, H, W), each half's ``photons`` and each texel's ``open_area`` (H, W) m², over the
-    windows the module describes; 0 where no surface is open."""
+    windows the module describes, each within its texel's chart (``charts`` (H, W): the chart of every texel,
+    as ``chart_labels`` numbers them, −1 for none; None: the map is one chart); 0 where no surface is open.
+
+    A window must not reach into a neighbouring chart: charts packed side by side in a map are unrelated
+    surfaces (an outside wall beside an inside one), and a sparse texel's window that reached a densely hit
+    neighbour read its light. So each chart's texels are copied, alone, onto shelves of a canvas with
+    ``MAX_RADIUS`` + 1 empty texels around each chart, and the windows are taken there."""
+    values = np.concatenate([count.transpose(1, 2, 0), open_area[..., None], *flux], axis=-1)
+    if sum(photons) == 0:
+        return np.zeros(flux.shape[1:])
+    if charts is None:
+        return _windowed(values, photons)
     out = np.zeros(flux.shape[1:])
-    y, x = np.nonzero(open_area > 0)
+    for shelf in _shelves(charts):
+        canvas = np.zeros((*shelf.shape, values.shape[-1]))
+        for chart, box, at in shelf.charts:
+            inside = charts[box] == chart
+            canvas[at][inside] = values[box][inside]
+        estimate = _windowed(canvas, photons)
+        for chart, box, at in shelf.charts:
+            inside = charts[box] == chart
+            out[box][inside] = estimate[at][inside]
+    return out
+
+
+class _Shelf(NamedTuple):
+    """One row of charts on the canvas: its ``shape`` (rows, columns) and, per chart, (chart number, its box in
+    the map, its box on the shelf)."""
+
+    shape: tuple[int, int]
+    charts: list
+
+
+def _shelves(charts: np.ndarray) -> list[_Shelf]:
+    """The charts' bounding boxes laid out on shelves at most as wide as the map plus margins, tallest first,
+    each with a margin of ``MAX_RADIUS`` + 1 empty texels on every side."""
+    labels = charts.ravel()
+    count = int(labels.max(initial=-1)) + 1
+    if count == 0:
+        return []
+    y, x = np.divmod(np.flatnonzero(labels >= 0), charts.shape[1])
+    chart = labels[labels >= 0]
+    y0, x0 = np.full(count, charts.shape[0]), np.full(count, charts.shape[1])
+    y1, x1 = np.zeros(count, np.int64), np.zeros(count, np.int64)
+    np.minimum.at(y0, chart, y), np.minimum.at(x0, chart, x)
+    np.maximum.at(y1, chart, y + 1), np.maximum.at(x1, chart, x + 1)
+    margin = MAX_RADIUS + 1
+    width = charts.shape[1] + 2 * margin
+    shelves, placed, cursor, height = [], [], margin, 0
+    for k in np.argsort(-(y1 - y0), kind="stable"):
+        h, w = int(y1[k] - y0[k]), int(x1[k] - x0[k])
+        if placed and cursor + w + margin > width:
+            shelves.append(_Shelf((height + 2 * margin, width), placed))
+            placed, cursor, height = [], margin, 0
+        box = slice(int(y0[k]), int(y1[k])), slice(int(x0[k]), int(x1[k]))
+        placed.append((int(k), box, (slice(margin, margin + h), slice(cursor, cursor + w))))
+        cursor, height = cursor + w + margin, max(height, h)
+    shelves.append(_Shelf((height + 2 * margin, width), placed))
+    return shelves
+
+
+def _windowed(values: np.ndarray, photons: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) the estimate over windows of the whole of ``values`` (H, W, 9): both halves' counts, the open
+    area, both halves' flux."""
+    out = np.zeros((*values.shape[:2], 3))
+    y, x = np.nonzero(values[..., 2] > 0)
     total = sum(photons)
-    if len(y) == 0 or total == 0:
+    if len(y) == 0:
         return out
-    tables = SummedArea(np.concatenate([count.transpose(1, 2, 0), open_area[..., None], *flux], axis=-1))
+    tables = SummedArea(values)
     for half in (0, 1):
         if photons[half] == 0:
             continue
@@ -52,6 +119,49 @@ def smoothed_irradiance(flux: np.ndarray, count: np.ndarray, open_area: np.ndarr
             estimate = np.divide(sums, photons[half] * area, out=np.zeros_like(sums), where=area > 0)
             out[y[at], x[at]] += (photons[half] / total) * estimate
     return out
+
+
+def chart_labels(covered: np.ndarray) -> np.ndarray:
+    """(H, W) int64 the chart of every covered texel (H, W): its 8-connected component of covered texels,
+    numbered from 0; −1 for the others. The unwrap's padding keeps charts apart in texel space, so each is one
+    component (or several, where a chart's coverage breaks). Runs of covered texels along the rows are joined
+    where they touch a run of the next row, by union-find over the runs."""
+    h, w = covered.shape
+    edges = np.diff(np.pad(covered, ((0, 0), (1, 1))).astype(np.int8), axis=1)
+    row, start = np.nonzero(edges == 1)  # runs [start, end) in row order
+    end = np.nonzero(edges == -1)[1]
+    labels = np.full((h, w), -1, np.int64)
+    if len(row) == 0:
+        return labels
+    stride = w + 2
+    key_start, key_end = row * stride + start, row * stride + end
+    # the runs of the next row that touch [start − 1, end + 1): end > start − 1 and start < end + 1
+    lo = np.searchsorted(key_end, (row + 1) * stride + start - 1, side="right")
+    hi = np.searchsorted(key_start, (row + 1) * stride + end + 1, side="left")
+    links = np.maximum(hi - lo, 0)
+    a = np.repeat(np.arange(len(row)), links)
+    b = np.arange(links.sum()) - np.repeat(np.cumsum(links) - links, links) + np.repeat(lo, links)
+    parent = np.arange(len(row))
+    while len(a):
+        parent = _roots(parent)
+        ra, rb = parent[a], parent[b]
+        apart = ra != rb
+        a, b, ra, rb = a[apart], b[apart], ra[apart], rb[apart]
+        np.minimum.at(parent, np.maximum(ra, rb), np.minimum(ra, rb))  # hook the larger root under the smaller
+    _, run_chart = np.unique(_roots(parent), return_inverse=True)
+    lengths = end - start
+    flat = np.repeat(row * w + start - np.cumsum(lengths) + lengths, lengths) + np.arange(lengths.sum())
+    labels.ravel()[flat] = np.repeat(run_chart, lengths)
+    return labels
+
+
+def _roots(parent: np.ndarray) -> np.ndarray:
+    """Every node's root in the forest ``parent`` (each node's parent, roots their own), by pointer jumping."""
+    while True:
+        up = parent[parent]
+        if np.array_equal(up, parent):
+            return parent
+        parent = up
 
 
 def window_radii(tables: "SummedArea", y: np.ndarray, x: np.ndarray, channel: int) -> np.ndarray:

@@ -6,13 +6,17 @@ of (0.3, 0.35, 0.45) as the world, as ``bench.py`` bakes it). photon_bake bakes 
 (extract, bake, assign; a quick pure-histogram bake at 10 texels/m) so the lightmap UV layer exists; then, in
 turn, photon_bake at its default settings with ``unwrap='EXISTING'`` and Cycles (DIFFUSE, pass filter DIRECT +
 INDIRECT, no COLOR, 16 samples, CPU, no denoising, 64 diffuse bounces, no caustics) into float images of each
-map's size, each twice with two seeds. Both give E/π per texel.
+map's size, each twice with two seeds; then Cycles twice more at ``--reference-samples`` (128), the reference
+for the means. Both give E/π per texel.
 
 Figures on the compared texels (``compared_texels``: interior texels, covered with their 8 neighbours, that
 photon_bake baked from wholly open surface in both seeds), per object and in total:
 the relative noise of one bake (RMS of the two seeds' difference / √2, over texels and RGB, divided by the
 mean), noise-per-time 1 / (noise² · seconds), and the ratio of the means (photon_bake / Cycles, per texel, RGB
-summed). Texels that Cycles bakes (about) 0 in both seeds where photon_bake does not are left out: its DIFFUSE
+summed) against the reference bakes, with its standard error (``mean_and_error``, both sides' seeds). At 16
+samples Cycles' own noise per texel is 55–130 % on the black boards and some walls, so an object mean of a few
+hundred texels there is uncertain by several per cent: the means are judged against the reference, and an object
+counts as within 3 % when its ratio is (the standard error is printed beside it). Texels that Cycles bakes (about) 0 in both seeds where photon_bake does not are left out: its DIFFUSE
 bake without COLOR is 0 where the diffuse colour is (black and metallic materials). The summary noise is the
 median over objects with at least ``MIN_TEXELS`` of those texels. The two bakes define a texel's value alike only
 there: Cycles jitters each sample within the texel (its bake's anti-aliasing, kept inside the triangle of the
@@ -71,6 +75,15 @@ def interior(covered: np.ndarray) -> np.ndarray:
 def noise(a: np.ndarray, b: np.ndarray) -> float:
     """Relative noise of one bake from two seeds' texels (n, 3): RMS of the difference / √2 over the mean."""
     return float(np.sqrt(np.mean((a - b) ** 2) / 2) / max(np.mean((a + b) / 2), 1e-30))
+
+
+def mean_and_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """The mean of two seeds' texels (n, 3) (RGB summed, averaged over texels and seeds) and its standard error,
+    from each texel's variance estimate (a − b)²/4 (texels independent: true of Cycles, and of photon_bake up to
+    the photon lookups its final gather shares between neighbours)."""
+    first, second = a.sum(axis=1), b.sum(axis=1)
+    n = max(len(first), 1)
+    return float((first + second).mean() / 2), float(np.sqrt(((first - second) ** 2 / 4).sum()) / n)
 
 
 def load_classroom(path: pathlib.Path):
@@ -202,10 +215,12 @@ def cycles_maps(images: dict, seed: int, uv_layer: str) -> tuple[dict, float]:
     return out, seconds, cpu
 
 
-def report(photon: list, cycles: list, texels_per_unit: float, samples: int) -> dict:
-    """Prints the figures on the compared texels (``compared_texels``) of two photon_bake and two Cycles bakes
-    ([(maps, seconds, CPU seconds)] each) and returns them."""
-    rows, pooled = [], {k: [] for k in ("p1", "p2", "c1", "c2")}
+def report(photon: list, cycles: list, reference: list, texels_per_unit: float, samples: int,
+           reference_samples: int) -> dict:
+    """Prints the figures on the compared texels (``compared_texels``) of two photon_bake bakes, two Cycles
+    bakes at ``samples`` and two at the reference's samples ([(maps, seconds, CPU seconds)] each) and returns
+    them."""
+    rows, pooled = [], {k: [] for k in ("p1", "p2", "c1", "c2", "r1", "r2")}
     for name, first in photon[0][0].items():
         p1 = first[0]
         mask = compared_texels(first, photon[1][0][name])
@@ -214,17 +229,23 @@ def report(photon: list, cycles: list, texels_per_unit: float, samples: int) -> 
         cycles_max = np.maximum(cycles[0][0][name].sum(axis=2), cycles[1][0][name].sum(axis=2))
         mask &= ~(cycles_max < 1e-6 * (p1 + photon[1][0][name][0]).sum(axis=2))
         values = {"p1": p1[mask], "p2": photon[1][0][name][0][mask], "c1": cycles[0][0][name][mask],
-                  "c2": cycles[1][0][name][mask]}
+                  "c2": cycles[1][0][name][mask], "r1": reference[0][0][name][mask],
+                  "r2": reference[1][0][name][mask]}
         n = int(mask.sum())
         if n == 0:
             continue
-        for k, v in values.items():
-            pooled[k].append(v)
-        ratio = (values["p1"] + values["p2"]).sum() / max((values["c1"] + values["c2"]).sum(), 1e-30)
+        for k in pooled:
+            pooled[k].append(values[k])
+        (p_mean, p_error), (r_mean, r_error) = (mean_and_error(values[a], values[b]) for a, b in
+                                                (("p1", "p2"), ("r1", "r2")))
+        ratio = p_mean / max(r_mean, 1e-30)
+        error = ratio * float(np.hypot(p_error / max(p_mean, 1e-30), r_error / max(r_mean, 1e-30)))
         rows.append({"object": name, "interior": n, "photon_noise": noise(values["p1"], values["p2"]),
-                     "cycles_noise": noise(values["c1"], values["c2"]), "means_ratio": float(ratio)})
+                     "cycles_noise": noise(values["c1"], values["c2"]),
+                     "reference_noise": noise(values["r1"], values["r2"]), "means_ratio": float(ratio),
+                     "means_ratio_error": error})
     pooled = {k: np.concatenate(v) for k, v in pooled.items()}
-    total_ratio = float((pooled["p1"] + pooled["p2"]).sum() / (pooled["c1"] + pooled["c2"]).sum())
+    total_ratio = float((pooled["p1"] + pooled["p2"]).sum() / (pooled["r1"] + pooled["r2"]).sum())
     big = [r for r in rows if r["interior"] >= MIN_TEXELS] or rows  # (a coarse test layout may have none)
     p_noise = float(np.median([r["photon_noise"] for r in big]))
     c_noise = float(np.median([r["cycles_noise"] for r in big]))
@@ -235,12 +256,14 @@ def report(photon: list, cycles: list, texels_per_unit: float, samples: int) -> 
     within = sum(abs(r["means_ratio"] - 1) <= TARGET_MEANS for r in big)
     worst = max(big, key=lambda r: abs(r["means_ratio"] - 1))
 
-    print(f"  {'object':<28} {'interior':>9} {'photon':>8} {'Cycles':>8} {'means':>7}   (noise per texel; means: "
-          "photon_bake / Cycles)")
+    print(f"  {'object':<28} {'interior':>9} {'photon':>8} {'Cycles':>8} {'ref.':>8} {'means':>7} {'± s.e.':>7}"
+          f"   (noise per texel at the defaults, {samples} and {reference_samples} samples; means: photon_bake / "
+          "Cycles' reference)")
     for r in sorted(rows, key=lambda r: -r["interior"]):
         mark = "" if r["interior"] >= MIN_TEXELS else "   (few texels)"
         print(f"  {r['object'][:28]:<28} {r['interior']:>9,} {r['photon_noise'] * 100:7.1f}% "
-              f"{r['cycles_noise'] * 100:7.1f}% {r['means_ratio']:7.3f}{mark}")
+              f"{r['cycles_noise'] * 100:7.1f}% {r['reference_noise'] * 100:7.1f}% {r['means_ratio']:7.3f} "
+              f"{r['means_ratio_error']:7.3f}{mark}")
     texels = sum(r["interior"] for r in rows)
     print(f"  compared   {texels:,} texels in {len(rows)} objects ({len(big)} with ≥ {MIN_TEXELS:,}): interior, "
           "wholly open in both photon_bake bakes, those Cycles bakes 0 left out; "
@@ -255,10 +278,12 @@ def report(photon: list, cycles: list, texels_per_unit: float, samples: int) -> 
           "sensitive to the machine's other load than wall time)")
     verdict = "met" if abs(total_ratio - 1) <= TARGET_MEANS and within == len(big) else "NOT met"
     median = float(np.median([r["means_ratio"] for r in big]))
-    print(f"  means      total {total_ratio:.4f}; per object median {median:.4f}, {within} of {len(big)} within "
-          f"{TARGET_MEANS * 100:.0f} %, worst {worst['object']} {worst['means_ratio']:.3f}; target within "
+    print(f"  means      against Cycles at {reference_samples} samples: total {total_ratio:.4f}; per object median "
+          f"{median:.4f}, {within} of {len(big)} within {TARGET_MEANS * 100:.0f} %, worst {worst['object']} "
+          f"{worst['means_ratio']:.3f} ± {worst['means_ratio_error']:.3f}; target within "
           f"{TARGET_MEANS * 100:.0f} %: {verdict}", flush=True)
-    return {"texels_per_unit": texels_per_unit, "cycles_samples": samples,
+    return {"texels_per_unit": texels_per_unit, "cycles_samples": samples, "reference_samples": reference_samples,
+            "reference_seconds": [run[1] for run in reference],
             "photon_seconds": [run[1] for run in photon], "cycles_seconds": [run[1] for run in cycles],
             "photon_cpu_seconds": [run[2] for run in photon], "cycles_cpu_seconds": [run[2] for run in cycles],
             "noise_per_cpu_time_ratio": cpu_ratio,
@@ -273,6 +298,8 @@ def main(argv=None) -> int:
                         help="folder of the shared test scenes (holding japanese-classroom/)")
     parser.add_argument("--texels-per-unit", type=float, default=10.0)
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples (default 16)")
+    parser.add_argument("--reference-samples", type=int, default=128,
+                        help="Cycles samples of the reference for the means (default 128)")
     parser.add_argument("--photons", type=int, help="photons per photon_bake bake (default: the engine's)")
     args = parser.parse_args(argv)
     path = pathlib.Path(args.scenes) / "japanese-classroom" / "japanese_classroom.glb"
@@ -322,7 +349,16 @@ def main(argv=None) -> int:
         cycles.append((maps, seconds, cpu))
         print(f"  Cycles      seed {seed}: {seconds:6.1f} s, {cpu:6.1f} CPU s ({args.samples} samples)", flush=True)
 
-    print(json.dumps(report(photon, cycles, args.texels_per_unit, args.samples)))
+    reference = []
+    bpy.context.scene.cycles.samples = args.reference_samples
+    for seed in (3, 4):  # other seeds than the bakes above, whose first samples these would repeat
+        maps, seconds, cpu = cycles_maps(images, seed, s.uv_layer)
+        reference.append((maps, seconds, cpu))
+        print(f"  Cycles      seed {seed}: {seconds:6.1f} s, {cpu:6.1f} CPU s ({args.reference_samples} samples, the "
+              "reference for the means)", flush=True)
+
+    print(json.dumps(report(photon, cycles, reference, args.texels_per_unit, args.samples,
+                            args.reference_samples)))
     return 0
 
 

@@ -305,6 +305,45 @@ def test_photons_deposit_nothing_at_their_first_hit_when_the_direct_light_is_gat
     assert totals[0] > 0 and totals[1] == 0.0
 
 
+def test_photons_deposit_at_back_faces_per_triangle_where_the_final_gather_reads_them(seed):
+    """An instrumented count: a sun shining up at a black floor's back face, where every photon dies at its first
+    hit. With ``back_faces`` every photon's flux lands in the floor's triangles' rows after the texels (the sun's
+    irradiance times the floor's area, per photon), and nothing in the texels."""
+    floor = quad_mesh("floor", (0, 0, 0), 1.0, 1.0, albedo=0.0, emission=0.0)
+    plan = TracePlan.build(Scene([floor], [SunLight((0, 0, 1), 1.5)]), [per_triangle_map(floor.triangle_areas())],
+                           TraceRules(seed=seed, deposit_from_bounce=1, back_faces=True))
+    assert plan.photon_rows == plan.texel_count + 2
+    tally = FluxTally(plan.photon_rows)
+    PhotonTracer(plan).trace_batch(0, 20_000, tally)
+    flux = tally.flux / 20_000
+    assert flux[:plan.texel_count + 1].sum() == 0.0
+    # the sun's photons cross a rectangle a little wider than the floor, so the share that hits it is binomial:
+    # 2 % is over 5 of its standard errors at 20 000 photons
+    np.testing.assert_allclose(flux[plan.texel_count + 1:, 0].sum(), 1.5 * 4.0, rtol=0.02)
+
+
+def test_a_back_face_reflects_into_the_final_gather(seed):
+    """A grey plate 0.5 m up, facing down, takes a sun straight down on its back face; a plate beside and above
+    it, facing down too, sees only that back face. Its light comes from the back face alone: the final gather
+    (FULL) reads it from the photons' back-face rows and agrees with the pure histogram (NONE), each bake's
+    object mean held to 4 standard errors of the two modes' seed-to-seed noise plus 1 % (per-triangle back-face
+    light against per-texel deposits); with back faces black it read 0."""
+    reflector = quad_mesh("reflector", (0, 0, 0.5), 0.5, 0.5, facing_up=False, albedo=0.8, emission=0.0, bake=False)
+    receiver = quad_mesh("receiver", (1.6, 0, 1.5), 1.0, 1.0, facing_up=False, albedo=0.5, emission=0.0,
+                         resolution=16)
+    scene = Scene([receiver, reflector], [SunLight((0, 0, -1), 3.0)])
+    means = {}
+    for gather_mode in ("FULL", "NONE"):
+        maps = [bake(scene, BakeSettings(photons=400_000, seed=s, workers=2, gather=gather_mode)).lightmaps[0]
+                for s in (seed, seed + 1)]
+        ok = maps[0].valid & maps[1].valid
+        a, b = (m.pixels[ok, 0].astype(np.float64) for m in maps)
+        means[gather_mode] = ((a + b).mean() / 2, np.sqrt(((a - b) ** 2 / 4).sum()) / ok.sum())
+    (full, se_full), (none, se_none) = means["FULL"], means["NONE"]
+    assert full > 0.3 * none
+    assert abs(full - none) < 4 * np.hypot(se_full, se_none) + 0.01 * none, means
+
+
 def test_an_object_lit_only_from_behind_is_named_in_one_warning(seed):
     """Two planes under a sun, one with its normals flipped (its front faces the floor): the bake lights only the
     front, so the flipped one is black, and the result says so once, naming it."""

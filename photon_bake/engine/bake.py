@@ -176,7 +176,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         # -- final gather: one bounce over the known irradiance, from points on every texel (workers) -----------
         if settings.gathers_direct:
             open_area = area * open_fraction  # photons land on the open part of a texel only
-            flux = plan.rules.summed_rgb(photons.flux)
+            flux = plan.rules.summed_rgb(photons.flux[:plan.texel_count + 1])
             indirect = np.divide(flux, (photons.photons * open_area)[:, None], out=np.zeros_like(flux),
                                  where=open_area[:, None] > 0)
             if settings.gathers_final:  # the world's light is shown from the final gather's escaping rays
@@ -184,10 +184,10 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
                 sizes = batch_sizes(settings.photons, plan.rules.batch_photons, plan.rules.halves)
                 halves = half_photons(sizes, plan.rules.halves)
                 density = _photon_density(maps, photons.flux, halves, open_area, indirect)
-                tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples,
-                                                         direct + world + density, open_fraction, workers,
-                                                         job_dir, stage("final", "Final gather: points"),
-                                                         bar.cancel)
+                lookups = np.concatenate([direct + world + density, _back_face_irradiance(plan, photons)])
+                tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples, lookups,
+                                                         open_fraction, workers, job_dir,
+                                                         stage("final", "Final gather: points"), bar.cancel)
                 indirect, final_weight, _ = _weighted_mean(tally)  # over the open points: buried ones left out
                 # a texel with direct-light points but no final-gather point at all (a sliver of a triangle at a
                 # chart's edge: the final gather has fewer points per texel) reads what the lookups hold there; one
@@ -269,6 +269,18 @@ def _dark_objects(lightmaps: list[Lightmap]) -> tuple[str, ...]:
     return (f"{len(dark)} object(s) get almost no light on the front of their faces ({names}): only the side a "
             "face's normal points to is baked, so if one renders black, its normals probably point away from the "
             "light (Mesh ▸ Normals ▸ Recalculate Outside, or Flip) or it is enclosed by other geometry.",)
+
+
+def _back_face_irradiance(plan: TracePlan, photons) -> np.ndarray:
+    """(T, 3) W/m² the irradiance on each triangle's back face (table rows 1 … T), from the photons' back-face
+    deposits (``TraceRules.back_faces``): flux / (photons · triangle area), 0 for triangles of no area; none
+    (0, 3) where the rules tally no back faces."""
+    if not plan.rules.back_faces:
+        return np.zeros((0, 3))
+    flux = plan.rules.summed_rgb(photons.flux[plan.texel_count + 1:])
+    c = plan.corners.astype(np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
+    return np.divide(flux, (photons.photons * area)[:, None], out=np.zeros_like(flux), where=area[:, None] > 0)
 
 
 def _photon_density(maps: dict[int, ObjectMap], flux: np.ndarray, photons: list[int], open_area: np.ndarray,

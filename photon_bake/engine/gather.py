@@ -8,7 +8,9 @@
   surface y adds ρ(y)·E(y), where E = E_d + E_i is the irradiance already known there (E_i: the photons'
   indirect light, as ``photon_density`` estimates it), and a ray that leaves the scene adds π·L, the world's
   radiance L, so E_g(x) = mean over rays of π·L_in estimates ∫ L_in cos θ dω: the indirect irradiance plus the
-  world's direct light (L_o(y) = ρ(y)·E(y)/π). Back faces add nothing. The final gather has several times the
+  world's direct light (L_o(y) = ρ(y)·E(y)/π). A ray that hits a back face adds ρ(y)·E_b(y), the irradiance on
+  that side of y's triangle as the photons found it (faces reflect on both sides, as Cycles renders them; a
+  back face has no lightmap, so its light is one value per triangle). The final gather has several times the
   direct pass's rays per texel, and a point indoors sees the sky through windows along only a few of them, so
   the shown map takes the world's light from here and the other lights' from the direct pass; the lookups E(y)
   hold both.
@@ -112,8 +114,9 @@ def points_per_texel(kind: str, samples: int, lights: SceneLights) -> int:
 class TexelGatherer:
     """Runs one gathering pass (``kind``: one of ``PASSES``) on chunks of a plan's texel sample points.
 
-    ``irradiance``: (texel_count + 1, 3) W/m² E = E_d + E_i per texel, and ``open_fraction`` (texel_count + 1,)
-    each texel's open share as the direct pass found it, for the final gather."""
+    ``irradiance``: (texel_count + 1, 3) W/m² E = E_d + E_i per texel, optionally followed by (T, 3) the
+    irradiance on each triangle's back face, and ``open_fraction`` (texel_count + 1,) each texel's open share as
+    the direct pass found it, for the final gather."""
 
     def __init__(self, plan: TracePlan, kind: str, per_texel: int, irradiance: np.ndarray | None = None,
                  open_fraction: np.ndarray | None = None):
@@ -128,6 +131,9 @@ class TexelGatherer:
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
         # E per texel as (3, T + 1) float32 rows: the lookups gather three contiguous rows
         self.irradiance = None if irradiance is None else np.ascontiguousarray(np.asarray(irradiance).T, np.float32)
+        # lookups that go on past the texels hold each triangle's back-face irradiance, table row r at texel_count + r
+        has_back = self.irradiance is not None and self.irradiance.shape[1] > plan.texel_count + 1
+        self.back_row = plan.texel_count if has_back else None
         self.open_fraction = open_fraction
         world = np.pi * np.asarray(plan.lights.world_radiance, np.float64)
         self.world_irradiance = world if kind == "final" and world.max() > 0 else None  # π·L, W/m²
@@ -222,8 +228,9 @@ class TexelGatherer:
 
     def _final(self, points) -> np.ndarray:
         """The mean over each point's cosine rays (``FINAL_RAYS_PER_POINT``) of ρ(y)·E(y) at the ray's front-face hit
-        y, π·L for a ray that leaves the scene (the world's radiance L), 0 for back faces. The rays are cast one
-        round of n (one per point) at a time, so a chunk's memory is that of n rays."""
+        y, ρ(y)·E_b(y) at a back-face hit where the lookups hold back faces, π·L for a ray that leaves the scene (the
+        world's radiance L). The rays are cast one round of n (one per point) at a time, so a chunk's memory is
+        that of n rays."""
         m, n = self.sampler.samples_per_point, points.position.shape[1]
         total = np.zeros((3, n), np.float32)  # ≤ m terms per point: float32 sums lose < 1e-6
         escaped = np.zeros(n, np.intp)
@@ -238,6 +245,11 @@ class TexelGatherer:
             texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered,
                                self.plan.fallback_texel)
             total[:, found] += col[columns.ALBEDO] * np.take(self.irradiance, texel, axis=1)
+            if self.back_row is not None:
+                back = np.flatnonzero(hit["back"] & above)
+                rows = hit["rows"][back]
+                total[:, back] += (np.take(self.sampler.table_rows[columns.ALBEDO], rows, axis=1)
+                                   * np.take(self.irradiance, self.back_row + rows, axis=1))
             escaped += (hit["rows"] == 0) & above
         mean = total / np.float64(m)
         if self.world_irradiance is not None:

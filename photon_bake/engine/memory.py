@@ -26,7 +26,9 @@ the workers) and the result's two passes (float32 RGB each)."""
 
 BYTES_PER_TEXEL_GATHERED_PER_WORKER = 8 * 9 + 8 * 5
 """Bytes per texel that every worker adds while gathering: its 9-channel float64 tally (``gather.CHANNELS``),
-and its photon tally's five more channels."""
+and its photon tally's five more channels. (The final gather's photon tally also holds a row per triangle for the
+back faces, 64 bytes per triangle in every process, which this per-texel model leaves out: the triangles are far
+fewer than the texels, 104 k against 3.4 M in the classroom.)"""
 
 FREE_FRACTION = 0.8
 """Share of the free memory a bake may plan to use; the rest is left to Blender and the system."""

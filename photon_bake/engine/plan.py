@@ -35,7 +35,9 @@ class TraceRules:
     """How photons are traced (JSON-serialisable): the estimator's name and survival rule, the bounce limit, the
     seed and the photons per batch (batch i uses random stream (seed, i)). ``halves`` 2: the even and the odd
     batches are tallied apart, each with a count of its deposits, for the final gather's density estimate
-    (``photon_density``)."""
+    (``photon_density``). ``back_faces``: photons also deposit at every back-face hit, per triangle, into the
+    tally rows after the texels' (``TracePlan.photon_rows``), for the final gather's rays that meet a back face
+    (faces reflect on both sides, as Cycles renders them, but only front faces have lightmaps)."""
 
     method: str = "PHYSICAL"
     survival: str = "AUTO"
@@ -44,6 +46,7 @@ class TraceRules:
     batch_photons: int = 262144
     deposit_from_bounce: int = 0
     halves: int = 1
+    back_faces: bool = False
 
     @property
     def half_channels(self) -> int:
@@ -63,10 +66,10 @@ class TraceRules:
     @classmethod
     def from_settings(cls, settings: BakeSettings) -> "TraceRules":
         """The rules of ``settings``; photons deposit from their second hit on when the direct light is
-        gathered instead (their first hits are the direct light), in two halves when the final gather reads
-        them."""
+        gathered instead (their first hits are the direct light), in two halves and at back faces too when the
+        final gather reads them."""
         return cls(settings.method, settings.survival, settings.max_bounces, settings.seed, settings.batch_photons,
-                   1 if settings.gathers_direct else 0, 2 if settings.gathers_final else 1)
+                   1 if settings.gathers_direct else 0, 2 if settings.gathers_final else 1, settings.gathers_final)
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,12 @@ class TracePlan:
     @property
     def texel_count(self) -> int:
         return len(self.covered) - 1
+
+    @property
+    def photon_rows(self) -> int:
+        """Rows of the photon tally but its last (``FluxTally``'s size): the texels, the dummy texel, and where
+        the rules tally back faces, one row per triangle after them (table row r at ``texel_count`` + r)."""
+        return self.texel_count + (len(self.corners) if self.rules.back_faces else 0)
 
     def save(self, path: str) -> None:
         """Write the plan to ``path`` (.npz, no pickled objects) for a worker process."""

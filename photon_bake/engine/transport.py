@@ -51,6 +51,7 @@ class PhotonTracer:
         self.rows_table = np.ascontiguousarray(plan.table.T) if len(plan.table) <= ROW_TABLE_LIMIT else None
         self.fallback = plan.fallback_texel
         self.uncovered = ~plan.covered
+        self.back_row = plan.texel_count  # a back face of table row r deposits into row texel_count + r
         self.offset = np.float32(plan.surface_offset_m)
         self.wavefront = 32768  # rays per Embree call: large enough to amortise numpy, small enough for cache
 
@@ -116,6 +117,10 @@ class PhotonTracer:
             deposits = front  # back faces add 0; with gathered direct light, the first hits add 0 too
             if self.rules.deposit_from_bounce:
                 deposits = front & (bounces >= self.rules.deposit_from_bounce)
+            if self.rules.back_faces:  # every back-face hit, into its triangle's row after the texels'
+                back = ~front & (tri > 0)
+                texel = np.where(back, self.back_row + tri, texel)
+                deposits = deposits | back
             tally.add(texel, method.deposit(power, reflected), deposits)
 
             # Russian roulette (and the bounce limit)

@@ -154,7 +154,7 @@ def trace_task(plan_path: str, photons: str, tally_path: str) -> None:
     tracer = PhotonTracer(plan)
     halves = plan.rules.halves
     sizes = batch_sizes(int(photons), plan.rules.batch_photons, halves)
-    tallies = [FluxTally(plan.texel_count, plan.rules.half_channels) for _ in range(halves)]
+    tallies = [FluxTally(plan.photon_rows, plan.rules.half_channels) for _ in range(halves)]
     for batch in _work_items():
         tally = tallies[batch % halves]
         before = tally.segments

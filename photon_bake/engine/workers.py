@@ -439,7 +439,7 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
             progress(done[0], photons)
 
     args = [["trace", plan_path, photons, os.path.join(job_dir, f"tally_{k}.npy")] for k in range(workers)]
-    return _tally_pass(args, job_dir, len(sizes), plan.texel_count, plan.rules.tally_channels, on_event, cancel)[0]
+    return _tally_pass(args, job_dir, len(sizes), plan.photon_rows, plan.rules.tally_channels, on_event, cancel)[0]
 
 
 def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, open_fraction, workers: int,

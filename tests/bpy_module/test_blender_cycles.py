@@ -246,3 +246,16 @@ def test_shading_normals(empty):
         ob.photon_bake.resolution = RES
     S.light("SUN", 2.0, rotation=(0, math.radians(-45), 0), angle=math.radians(2))
     compare(objects + [plate, ball], gather_modes=False)
+
+
+def test_light_from_a_back_face(empty):
+    """Faces reflect on both sides in Cycles. A plate over the room, facing down, takes the sun on its back
+    face and throws it onto the upper wall; the final gather's rays that meet that back face read the photons'
+    back-face light (with back faces black the wall's texels were far from Cycles', mean z² 13.8, its mean 0.96
+    of Cycles')."""
+    objects = room()
+    plate = S.plane("Plate", 1.0, z=1.3, flip=True, mat=S.material("PlateMat", (0.9, 0.9, 0.9)),
+                    location=(0.0, 0.2, 0.0))
+    plate.photon_bake.resolution = RES
+    S.light("SUN", 2.0, rotation=(math.radians(35), math.radians(20), 0), angle=math.radians(2))
+    compare(objects + [plate])

@@ -9,7 +9,7 @@ import pytest
 
 from analytic_scenes import t_bound
 from photon_bake.engine.photon_density import (DEPOSITS_PER_WINDOW, MAX_RADIUS, SummedArea, chart_labels,
-                                            smoothed_irradiance)
+                                            smoothed_irradiance, triangle_irradiance)
 
 
 def direct_window_sum(values: np.ndarray, y: int, x: int, r: int) -> np.ndarray:
@@ -190,3 +190,20 @@ def test_charts_on_shelves_read_as_each_chart_alone(rng):
         inside = charts == chart
         own = smoothed_irradiance(flux * inside[..., None], count * inside, area * inside, photons)
         np.testing.assert_allclose(out[inside], own[inside], rtol=1e-10)
+
+
+def test_sparse_triangles_share_their_object_s_back_face_light():
+    # two objects of three triangles: a big one well hit (own estimate), and slivers with a deposit or none that
+    # share one value over their object, their summed flux over their summed area (no firefly of 1 / tiny area)
+    area = np.array([1.0, 1e-6, 2e-6, 0.5, 0.5, 1e-6])
+    group = np.array([0, 0, 0, 1, 1, 1])
+    count = np.array([[40, 1, 0, 0, 0, 1], [40, 0, 1, 0, 0, 0]], np.float64)
+    flux = count[..., None] * np.ones(3) * 0.1
+    photons = (100, 100)
+    out = triangle_irradiance(flux, count, area, group, photons)
+    np.testing.assert_allclose(out[0], 40 * 0.1 / (100 * 1.0))  # its own: each half's 40 deposits
+    sliver = 0.5 * (0.1 / (100 * 3e-6)) + 0.5 * (0.1 / (100 * 3e-6))  # each half: one deposit over the pool
+    np.testing.assert_allclose(out[1], sliver, rtol=1e-12)
+    np.testing.assert_allclose(out[2], sliver, rtol=1e-12)
+    pooled = 0.5 * 0.1 / (100 * (1.0 + 1e-6))  # one half's one deposit over the object's three triangles
+    np.testing.assert_allclose(out[3:], pooled, rtol=1e-12)

@@ -20,7 +20,7 @@ from .errors import BakeCancelled
 from .estimators import estimator
 from .memory import check_memory
 from .object_map import ObjectMap, per_triangle_map
-from .photon_density import chart_labels, smoothed_irradiance
+from .photon_density import chart_labels, smoothed_irradiance, triangle_irradiance
 from .plan import TracePlan, TraceRules, batch_sizes, half_photons
 from .scene import Scene
 from .settings import BakeSettings
@@ -184,7 +184,8 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
                 sizes = batch_sizes(settings.photons, plan.rules.batch_photons, plan.rules.halves)
                 halves = half_photons(sizes, plan.rules.halves)
                 density = _photon_density(maps, photons.flux, halves, open_area, indirect)
-                lookups = np.concatenate([direct + world + density, _back_face_irradiance(plan, photons)])
+                back = _back_face_irradiance(plan, scene, photons, halves)
+                lookups = np.concatenate([direct + world + density, back])
                 tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples, lookups,
                                                          open_fraction, workers, job_dir,
                                                          stage("final", "Final gather: points"), bar.cancel)
@@ -271,16 +272,19 @@ def _dark_objects(lightmaps: list[Lightmap]) -> tuple[str, ...]:
             "light (Mesh ▸ Normals ▸ Recalculate Outside, or Flip) or it is enclosed by other geometry.",)
 
 
-def _back_face_irradiance(plan: TracePlan, photons) -> np.ndarray:
+def _back_face_irradiance(plan: TracePlan, scene: Scene, photons, halves: list[int]) -> np.ndarray:
     """(T, 3) W/m² the irradiance on each triangle's back face (table rows 1 … T), from the photons' back-face
-    deposits (``TraceRules.back_faces``): flux / (photons · triangle area), 0 for triangles of no area; none
-    (0, 3) where the rules tally no back faces."""
+    deposits (``TraceRules.back_faces``) in ``halves``, per triangle where enough photons hit it and pooled over
+    the object's other triangles (``photon_density.triangle_irradiance``); none (0, 3) where the rules tally no
+    back faces."""
     if not plan.rules.back_faces:
         return np.zeros((0, 3))
-    flux = plan.rules.summed_rgb(photons.flux[plan.texel_count + 1:])
+    rows = photons.flux[plan.texel_count + 1:].reshape(len(plan.corners), 2, 4)
     c = plan.corners.astype(np.float64)
     area = 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
-    return np.divide(flux, (photons.photons * area)[:, None], out=np.zeros_like(flux), where=area[:, None] > 0)
+    group = np.repeat(np.arange(len(scene.objects)), [len(o.triangles) for o in scene.objects])
+    return triangle_irradiance(np.moveaxis(rows[..., :3], 1, 0), np.moveaxis(rows[..., 3], 1, 0), area, group,
+                               tuple(halves))
 
 
 def _photon_density(maps: dict[int, ObjectMap], flux: np.ndarray, photons: list[int], open_area: np.ndarray,

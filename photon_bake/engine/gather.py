@@ -10,10 +10,10 @@
   radiance L, so E_g(x) = mean over rays of π·L_in estimates ∫ L_in cos θ dω: the indirect irradiance plus the
   world's direct light (L_o(y) = ρ(y)·E(y)/π). A ray that hits a back face adds ρ(y)·E_b(y), the irradiance on
   that side of y's triangle as the photons found it (faces reflect on both sides, as Cycles renders them; a
-  back face has no lightmap, so its light is one value per triangle). The final gather has several times the
-  direct pass's rays per texel, and a point indoors sees the sky through windows along only a few of them, so
-  the shown map takes the world's light from here and the other lights' from the direct pass; the lookups E(y)
-  hold both.
+  back face has no lightmap, so its light is one value per triangle: ``photon_density.triangle_irradiance``).
+  The final gather has several times the direct pass's rays per texel, and a point indoors sees the sky through
+  windows along only a few of them, so the shown map takes the world's light from here and the other lights'
+  from the direct pass; the lookups E(y) hold both.
 
 Both passes shade about each point's interpolated shading normal (``TexelPoints.shading``: smooth shading and
 custom normals, as Cycles bakes them), so a smooth low-poly object's map is smooth rather than faceted: θ is the

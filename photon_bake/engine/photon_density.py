@@ -16,7 +16,8 @@ and +9 % at 16, where k = 16). So the photons come in two independent halves (th
 *other* half's deposits, so its window does not depend on its own deposits and its estimate of the window's mean
 is unbiased; the two estimates are averaged, weighted by their photons. Only the final gather's lookups use it
 (one more bounce away from what the map shows, where blur costs little); the ``DIRECT`` mode shows the plain
-histogram.
+histogram. Back faces, which have no map, get one estimate per triangle the same way
+(``triangle_irradiance``).
 """
 
 from __future__ import annotations
@@ -118,6 +119,33 @@ def _windowed(values: np.ndarray, photons: tuple[int, int]) -> np.ndarray:
             sums = tables.window(y[at], x[at], int(r), channels=flux_channels)
             estimate = np.divide(sums, photons[half] * area, out=np.zeros_like(sums), where=area > 0)
             out[y[at], x[at]] += (photons[half] / total) * estimate
+    return out
+
+
+def triangle_irradiance(flux: np.ndarray, count: np.ndarray, area: np.ndarray, group: np.ndarray,
+                        photons: tuple[int, int]) -> np.ndarray:
+    """(T, 3) W/m² one irradiance per triangle (the back faces' light, which has no map) from the two halves'
+    summed deposits ``flux`` (2, T, 3) W and their ``count`` (2, T), the triangles' ``area`` (T,) m², their
+    ``group`` (T,) (the object each belongs to) and each half's ``photons``. A triangle keeps its own estimate
+    where the other half left ``DEPOSITS_PER_WINDOW`` deposits on it; the others of its object share one, their
+    summed flux over their summed area, so that a sliver that caught one photon is no firefly. As for the
+    windows, each half's choice comes from the other half's deposits, and the halves are averaged by photons."""
+    out = np.zeros(flux.shape[1:])
+    total = sum(photons)
+    groups = int(group.max(initial=-1)) + 1
+    for half in (0, 1):
+        if photons[half] == 0 or groups == 0:
+            continue
+        own = count[1 - half] >= DEPOSITS_PER_WINDOW
+        shared = ~own
+        pooled_flux = np.zeros((groups, 3))
+        np.add.at(pooled_flux, group[shared], flux[half][shared])
+        pooled_area = np.bincount(group[shared], area[shared], minlength=groups)
+        summed = np.where(own[:, None], flux[half], pooled_flux[group])
+        summed_area = np.where(own, area, pooled_area[group])
+        estimate = np.divide(summed, photons[half] * summed_area[:, None], out=np.zeros_like(summed),
+                             where=summed_area[:, None] > 0)
+        out += (photons[half] / total) * estimate
     return out
 
 

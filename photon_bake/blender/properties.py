@@ -96,7 +96,7 @@ class PhotonBakeObjectSettings(bpy.types.PropertyGroup):
 class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     photons: IntProperty(
         name="Photons", description="Total number of photons emitted from all lights",
-        default=2_000_000, min=1, soft_min=1000, soft_max=100_000_000,
+        default=8_000_000, min=1, soft_min=1000, soft_max=100_000_000,
     )
     seed: IntProperty(name="Seed", description="Random seed (same seed and settings give the same bake)",
                       default=0, min=0)

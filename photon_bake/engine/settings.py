@@ -44,7 +44,7 @@ class BakeSettings:
     ``gather.FINAL_RAYS_PER_POINT`` from each of its surface points.
     """
 
-    photons: int = 2_000_000
+    photons: int = 8_000_000
     seed: int = 0
     workers: int = 0
     texels_per_unit: float = 20.0

@@ -280,19 +280,17 @@ def _back_face_irradiance(plan: TracePlan, scene: Scene, photons, halves: list[i
     if not plan.rules.back_faces:
         return np.zeros((0, 3))
     rows = photons.flux[plan.texel_count + 1:].reshape(len(plan.corners), 2, 4)
-    c = plan.corners.astype(np.float64)
-    area = 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
     group = np.repeat(np.arange(len(scene.objects)), [len(o.triangles) for o in scene.objects])
-    return triangle_irradiance(np.moveaxis(rows[..., :3], 1, 0), np.moveaxis(rows[..., 3], 1, 0), area, group,
-                               tuple(halves))
+    return triangle_irradiance(np.moveaxis(rows[..., :3], 1, 0), np.moveaxis(rows[..., 3], 1, 0),
+                               plan.triangle_areas(), group, tuple(halves))
 
 
 def _photon_density(maps: dict[int, ObjectMap], flux: np.ndarray, photons: list[int], open_area: np.ndarray,
                     histogram: np.ndarray) -> np.ndarray:
     """(texels + 1, 3) W/m² the photons' indirect irradiance as the final gather reads it, from a halved photon
     tally's ``flux`` (texels + 1, 8) and each half's ``photons``: over windows of texels within each chart of a
-    lightmap (``photon_density``), per triangle (the ``histogram`` itself) for one-texel-per-triangle maps, whose texels
-    are whole triangles already."""
+    lightmap (``photon_density``), per triangle (the ``histogram`` itself) for one-texel-per-triangle maps,
+    whose texels are whole triangles already."""
     out = histogram.copy()
     first = 0
     for i in sorted(maps):

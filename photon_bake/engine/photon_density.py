@@ -6,8 +6,9 @@ sliver of open surface that catches one photon is a firefly (one over its tiny a
 density over the nearest photons instead of one bin; here each texel takes a square window of (2r + 1)² texels
 of its own chart, r at most ``MAX_RADIUS``: E = Σ flux / (photons · Σ open area) over the window. Bright, densely
 hit texels keep their own value; sparse ones are averaged over a wider window. A window never reaches another
-chart of the map (``chart_labels``): charts packed side by side are unrelated surfaces, and in the classroom the
-windows of sparsely lit inside walls that reached sunlit neighbours read Wall_073 10 % and Black_005 4 % high.
+chart of the map (``chart_labels``): charts packed side by side are unrelated surfaces, and in the classroom
+windows that reached from sparsely lit inside walls into sunlit neighbours had ``FULL`` read Wall_073 9.8 % and
+Black_005 4.3 % above the unbiased ``DIRECT`` mode (4.3 % and 1.9 % with the windows kept in their chart).
 
 A window chosen from the very deposits it then sums is biased: the smallest window that holds k deposits stops
 early where the deposits happen to crowd, and reads high (on a uniform field of deposits, +5 % at 0.3 per texel
@@ -45,9 +46,9 @@ def smoothed_irradiance(flux: np.ndarray, count: np.ndarray, open_area: np.ndarr
     surfaces (an outside wall beside an inside one), and a sparse texel's window that reached a densely hit
     neighbour read its light. So each chart's texels are copied, alone, onto shelves of a canvas with
     ``MAX_RADIUS`` + 1 empty texels around each chart, and the windows are taken there."""
-    values = np.concatenate([count.transpose(1, 2, 0), open_area[..., None], *flux], axis=-1)
     if sum(photons) == 0:
         return np.zeros(flux.shape[1:])
+    values = np.concatenate([count.transpose(1, 2, 0), open_area[..., None], *flux], axis=-1)
     if charts is None:
         return _windowed(values, photons)
     out = np.zeros(flux.shape[1:])

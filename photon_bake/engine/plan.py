@@ -146,6 +146,11 @@ class TracePlan:
     def texel_count(self) -> int:
         return len(self.covered) - 1
 
+    def triangle_areas(self) -> np.ndarray:
+        """(T,) float64 world-space areas of the plan's triangles (table rows 1 … T), m²."""
+        c = self.corners.astype(np.float64)
+        return 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
+
     @property
     def photon_rows(self) -> int:
         """Rows of the photon tally but its last (``FluxTally``'s size): the texels, the dummy texel, and where

@@ -55,7 +55,7 @@ def triangle_counts(plan: TracePlan, per_texel: int, area: np.ndarray | None = N
     """Sample points per triangle (T,) int64: about ``per_texel`` per covered texel of its map, at least one for
     every triangle of positive area with a map, none for the others. ``area``: the triangles' areas (m²) when
     already known."""
-    area = _areas(plan) if area is None else area
+    area = plan.triangle_areas() if area is None else area
     density = plan.sample_density[1:] * per_texel
     counts = np.ceil(area * density - 1e-9).astype(np.int64)
     return np.where((area > 0) & (density > 0), np.maximum(counts, 1), 0)
@@ -67,11 +67,6 @@ def chunk_bounds(counts: np.ndarray, points_per_chunk: int = POINTS_PER_CHUNK) -
     return np.append(np.arange(0, total, points_per_chunk), total).astype(np.int64)
 
 
-def _areas(plan: TracePlan) -> np.ndarray:
-    c = plan.corners.astype(np.float64)
-    return 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
-
-
 class TexelSampler:
     """The sample points of a plan at ``per_texel`` points per texel, each with ``samples_per_point`` samples,
     chunk by chunk; what every point of a triangle shares (its lifted first corner, edges, normal, corner shading
@@ -80,7 +75,7 @@ class TexelSampler:
     def __init__(self, plan: TracePlan, per_texel: int, samples_per_point: int = 1):
         self.plan = plan
         self.samples_per_point = samples_per_point
-        area = _areas(plan)
+        area = plan.triangle_areas()
         self.counts = triangle_counts(plan, per_texel, area)
         self.ends = np.cumsum(self.counts)
         self.bounds = chunk_bounds(self.counts)

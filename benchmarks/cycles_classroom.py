@@ -16,10 +16,11 @@ mean), noise-per-time 1 / (noise² · seconds), and the ratio of the means (phot
 summed) against the reference bakes, with its standard error (``mean_and_error``, both sides' seeds). At 16
 samples Cycles' own noise per texel is 55–130 % on the black boards and some walls, so an object mean of a few
 hundred texels there is uncertain by several per cent: the means are judged against the reference, and an object
-counts as within 3 % when its ratio is (the standard error is printed beside it). Texels that Cycles bakes (about) 0 in both seeds where photon_bake does not are left out: its DIFFUSE
-bake without COLOR is 0 where the diffuse colour is (black and metallic materials). The summary noise is the
-median over objects with at least ``MIN_TEXELS`` of those texels. The two bakes define a texel's value alike only
-there: Cycles jitters each sample within the texel (its bake's anti-aliasing, kept inside the triangle of the
+counts as within 3 % when its ratio is (the standard error is printed beside it). Texels that Cycles bakes
+(about) 0 in both seeds where photon_bake does not are left out: its DIFFUSE bake without COLOR is 0 where the
+diffuse colour is (black and metallic materials). The summary noise is the median over objects with at least
+``MIN_TEXELS`` of those texels that are not dark (``DARK_SHARE``); the means are judged on the same objects.
+The two bakes define a texel's value alike only there: Cycles jitters each sample within the texel (its bake's anti-aliasing, kept inside the triangle of the
 texel's centre), so it averages the whole texel, a part buried in other geometry dark; photon_bake averages the
 open part, so that a contact shows no dark rim (Methods in the README). On a desk top's underside half inside the
 frame below it Cycles reads half of what photon_bake does, and chart borders (partly covered) differ likewise. The
@@ -47,6 +48,13 @@ SKY = (0.3, 0.35, 0.45)
 MIN_TEXELS = 200
 """Objects with fewer compared texels are listed but left out of the median noise and the per-object means check:
 with both bakes' per-texel noise of 20–40 %, a mean of 200 texels and two seeds is uncertain by 1–2 %."""
+DARK_SHARE = 0.01
+"""Objects whose reference mean is below this share of the mean over all compared texels are listed as dark and
+left out of the median noise and the per-object means check, as those with few texels are: their light is
+what leaks into a gap, a per-texel noise of several hundred per cent in both bakes, and a ratio of nearly
+nothing. Whiteboard_017 faces the wall 1.85 cm behind it: its reference mean is 0.01 % of the room's, its
+per-texel noise 330–550 % (photon_bake) and 670–700 % (Cycles at 128 samples) in two runs, its ratio 0.43 ± 0.12
+and 0.62 ± 0.21."""
 CYCLES = {"device": 'CPU', "use_denoising": False, "use_adaptive_sampling": False, "light_sampling_threshold": 0.0,
           "max_bounces": 64, "diffuse_bounces": 64, "glossy_bounces": 0, "transmission_bounces": 0,
           "volume_bounces": 0, "transparent_max_bounces": 0, "sample_clamp_direct": 0.0,
@@ -240,13 +248,18 @@ def report(photon: list, cycles: list, reference: list, texels_per_unit: float, 
                                                 (("p1", "p2"), ("r1", "r2")))
         ratio = p_mean / max(r_mean, 1e-30)
         error = ratio * float(np.hypot(p_error / max(p_mean, 1e-30), r_error / max(r_mean, 1e-30)))
-        rows.append({"object": name, "interior": n, "photon_noise": noise(values["p1"], values["p2"]),
+        rows.append({"object": name, "interior": n, "reference_mean": r_mean,
+                     "photon_noise": noise(values["p1"], values["p2"]),
                      "cycles_noise": noise(values["c1"], values["c2"]),
                      "reference_noise": noise(values["r1"], values["r2"]), "means_ratio": float(ratio),
                      "means_ratio_error": error})
     pooled = {k: np.concatenate(v) for k, v in pooled.items()}
     total_ratio = float((pooled["p1"] + pooled["p2"]).sum() / (pooled["r1"] + pooled["r2"]).sum())
-    big = [r for r in rows if r["interior"] >= MIN_TEXELS] or rows  # (a coarse test layout may have none)
+    room = float((pooled["r1"] + pooled["r2"]).sum(axis=1).mean() / 2)  # RGB summed, as the objects' means
+    for r in rows:
+        r["dark"] = r["reference_mean"] < DARK_SHARE * room
+    # (a coarse test layout may have none)
+    big = [r for r in rows if r["interior"] >= MIN_TEXELS and not r["dark"]] or rows
     p_noise = float(np.median([r["photon_noise"] for r in big]))
     c_noise = float(np.median([r["cycles_noise"] for r in big]))
     p_s, p_cpu = (float(np.mean([run[k] for run in photon])) for k in (1, 2))
@@ -260,13 +273,13 @@ def report(photon: list, cycles: list, reference: list, texels_per_unit: float, 
           f"   (noise per texel at the defaults, {samples} and {reference_samples} samples; means: photon_bake / "
           "Cycles' reference)")
     for r in sorted(rows, key=lambda r: -r["interior"]):
-        mark = "" if r["interior"] >= MIN_TEXELS else "   (few texels)"
+        mark = "   (few texels)" if r["interior"] < MIN_TEXELS else "   (dark)" if r["dark"] else ""
         print(f"  {r['object'][:28]:<28} {r['interior']:>9,} {r['photon_noise'] * 100:7.1f}% "
               f"{r['cycles_noise'] * 100:7.1f}% {r['reference_noise'] * 100:7.1f}% {r['means_ratio']:7.3f} "
               f"{r['means_ratio_error']:7.3f}{mark}")
     texels = sum(r["interior"] for r in rows)
-    print(f"  compared   {texels:,} texels in {len(rows)} objects ({len(big)} with ≥ {MIN_TEXELS:,}): interior, "
-          "wholly open in both photon_bake bakes, those Cycles bakes 0 left out; "
+    print(f"  compared   {texels:,} texels in {len(rows)} objects ({len(big)} with ≥ {MIN_TEXELS:,}, not dark): "
+          "interior, wholly open in both photon_bake bakes, those Cycles bakes 0 left out; "
           f"{texels_per_unit:g} texels/m")
     print(f"  noise      photon_bake {p_noise * 100:.1f} % in {p_s:.1f} s, Cycles {c_noise * 100:.1f} % in "
           f"{c_s:.1f} s (median over objects); all compared texels pooled: photon_bake "

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from analytic_scenes import box_on_floor, texel_centres
-from benchmarks.cycles_classroom import compared_texels, interior, photon_bake_texels
+from benchmarks.cycles_classroom import DARK_SHARE, MIN_TEXELS, compared_texels, interior, photon_bake_texels, report
 from photon_bake.engine.bake import bake
 from photon_bake.engine.scene import Scene, SunLight
 from photon_bake.engine.settings import BakeSettings
@@ -53,3 +53,31 @@ def test_only_wholly_open_texels_are_compared(seed):
     assert compared[inside & (share == 1.0)].all()
     assert not compared[half_covered].any()
     np.testing.assert_allclose(e[compared], whole_texel_mean[compared], rtol=FLOAT_RTOL)
+
+
+def test_dark_objects_are_listed_but_not_judged(rng, capsys):
+    """Two objects of 32² texels, one lit and one in the dark (its reference mean 0.9 of ``DARK_SHARE`` of the
+    room's): photon_bake reads the lit one right and the dark one at half. The means check judges the lit one
+    only, and passes; with the dark one at 1.5 of that share, it judges both, and one of the two fails."""
+    size = 32
+    assert size * size > MIN_TEXELS
+    open_maps = np.ones((size, size), bool)
+
+    def run(dark_level, factor):
+        levels = {"lit": (1.0, 1.0), "dark": (dark_level, factor)}
+
+        def maps(scale):  # photon_bake_texels' (pixels, covered, open) per object, 1 % texel noise
+            return {name: (np.full((size, size, 3), level * (scale if name == "dark" else 1.0))
+                           * rng.uniform(0.99, 1.01, (size, size, 3)), open_maps, open_maps)
+                    for name, (level, _) in levels.items()}
+        photon = [(maps(factor), 1.0, 1.0) for _ in range(2)]
+        cycles = [({name: m[0] for name, m in maps(1.0).items()}, 1.0, 1.0) for _ in range(2)]
+        return report(photon, cycles, cycles, 10.0, 16, 128)
+
+    # equal texel counts: the room's mean is (1 + d) / 2 for a dark level d, so d is dark below this
+    threshold = (DARK_SHARE / 2) / (1 - DARK_SHARE / 2)
+    result = run(0.9 * threshold, 0.5)
+    assert result["objects_checked"] == 1 and result["objects_within"] == 1
+    assert "(dark)" in capsys.readouterr().out
+    result = run(1.5 * threshold, 0.5)
+    assert result["objects_checked"] == 2 and result["objects_within"] == 1

@@ -183,7 +183,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
                 start = time.perf_counter()
                 sizes = batch_sizes(settings.photons, plan.rules.batch_photons, plan.rules.halves)
                 halves = half_photons(sizes, plan.rules.halves)
-                density = _photon_density(maps, photons.flux, halves, open_area, indirect)
+                density = _photon_density(maps, plan.rules, photons.flux, halves, open_area, indirect)
                 back = _back_face_irradiance(plan, scene, photons, halves)
                 lookups = np.concatenate([direct + world + density, back])
                 tally, rays["final"] = gather_in_workers(plan, "final", settings.gather_samples, lookups,
@@ -279,18 +279,17 @@ def _back_face_irradiance(plan: TracePlan, scene: Scene, photons, halves: list[i
     back faces."""
     if not plan.rules.back_faces:
         return np.zeros((0, 3))
-    rows = photons.flux[plan.texel_count + 1:].reshape(len(plan.corners), 2, 4)
+    rows = plan.rules.split_halves(photons.flux[plan.texel_count + 1:])  # (2, T, 4)
     group = np.repeat(np.arange(len(scene.objects)), [len(o.triangles) for o in scene.objects])
-    return triangle_irradiance(np.moveaxis(rows[..., :3], 1, 0), np.moveaxis(rows[..., 3], 1, 0),
-                               plan.triangle_areas(), group, tuple(halves))
+    return triangle_irradiance(rows[..., :3], rows[..., 3], plan.triangle_areas(), group, tuple(halves))
 
 
-def _photon_density(maps: dict[int, ObjectMap], flux: np.ndarray, photons: list[int], open_area: np.ndarray,
-                    histogram: np.ndarray) -> np.ndarray:
-    """(texels + 1, 3) W/m² the photons' indirect irradiance as the final gather reads it, from a halved photon
-    tally's ``flux`` (texels + 1, 8) and each half's ``photons``: over windows of texels within each chart of a
-    lightmap (``photon_density``), per triangle (the ``histogram`` itself) for one-texel-per-triangle maps,
-    whose texels are whole triangles already."""
+def _photon_density(maps: dict[int, ObjectMap], rules: TraceRules, flux: np.ndarray, photons: list[int],
+                    open_area: np.ndarray, histogram: np.ndarray) -> np.ndarray:
+    """(texels + 1, 3) W/m² the photons' indirect irradiance as the final gather reads it, from a photon tally's
+    ``flux`` (texels + 1, 8), halved by the ``rules``, and each half's ``photons``: over windows of texels within
+    each chart of a lightmap (``photon_density``), per triangle (the ``histogram`` itself) for
+    one-texel-per-triangle maps, whose texels are whole triangles already."""
     out = histogram.copy()
     first = 0
     for i in sorted(maps):
@@ -299,10 +298,9 @@ def _photon_density(maps: dict[int, ObjectMap], flux: np.ndarray, photons: list[
         if not maps[i].per_triangle:
             part = slice(first, first + size)
             shape = (grid.height, grid.width)
-            halves = flux[part].reshape(*shape, 2, 4)
-            out[part] = smoothed_irradiance(np.moveaxis(halves[..., :3], 2, 0), np.moveaxis(halves[..., 3], 2, 0),
-                                            open_area[part].reshape(shape), tuple(photons),
-                                            chart_labels(grid.covered)).reshape(size, 3)
+            halves = rules.split_halves(flux[part]).reshape(2, *shape, 4)
+            out[part] = smoothed_irradiance(halves[..., :3], halves[..., 3], open_area[part].reshape(shape),
+                                            tuple(photons), chart_labels(grid.covered)).reshape(size, 3)
         first += size
     return out
 

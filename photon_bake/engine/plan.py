@@ -58,10 +58,15 @@ class TraceRules:
         """Channels of the photon tally: each half's ``half_channels`` side by side."""
         return self.half_channels * self.halves
 
+    def split_halves(self, flux: np.ndarray) -> np.ndarray:
+        """(``halves``, n, ``half_channels``) a view of a photon tally's ``flux`` (n, ``tally_channels``), one
+        half after the other: RGB, and the count of deposits where the tally is halved."""
+        return np.moveaxis(flux.reshape(len(flux), self.halves, self.half_channels), 1, 0)
+
     def summed_rgb(self, flux: np.ndarray) -> np.ndarray:
-        """(n, 3) the RGB deposits of a photon tally's ``flux`` (n, ``tally_channels``), both halves added."""
-        rgb = flux[:, 0:3]
-        return rgb + flux[:, 4:7] if self.halves == 2 else rgb
+        """(n, 3) the RGB deposits of a photon tally's ``flux`` (n, ``tally_channels``), the halves added."""
+        halves = self.split_halves(flux)[..., :3]
+        return halves[0] + halves[1] if self.halves == 2 else halves[0]
 
     @classmethod
     def from_settings(cls, settings: BakeSettings) -> "TraceRules":

@@ -486,3 +486,28 @@ def test_eight_gather_rays_per_point_match_four(seed, monkeypatch):
     assert abs(difference.mean()) < normal_bound() * difference.std(ddof=1) / math.sqrt(len(difference))
     noise_four, noise_eight = (np.sqrt(np.mean((a - b)[near] ** 2)) for a, b in (four, eight))
     assert noise_eight < 1.2 * noise_four, (noise_eight, noise_four)
+
+
+def test_the_final_gather_leaves_out_the_points_of_masked_texels(seed):
+    """Texels less than ``MIN_OPEN_FRACTION`` open are filled from their neighbours, so the final gather casts
+    no ray from their points: with every other texel's open fraction just under it, exactly those texels have
+    no final-gather weight, and the rays cast are those of the others' points."""
+    plane = black_plane(1.0, 16)
+    atlas = unwrap(plane, UnwrapSettings())
+    plan = TracePlan.build(Scene([plane], world_radiance=np.ones(3)), [ObjectMap(atlas, rasterize(plane, atlas))],
+                           TraceRules(seed=seed))
+    open_fraction = np.ones(plan.texel_count + 1)
+    masked = np.zeros(plan.texel_count + 1, bool)
+    masked[:-1:2] = plan.covered[:-1:2]
+    open_fraction[masked] = 0.99 * gather.MIN_OPEN_FRACTION
+    gatherer = TexelGatherer(plan, "final", 64, np.zeros((plan.texel_count + 1, 3)), open_fraction)
+    tally = FluxTally(plan.texel_count, CHANNELS)
+    rays = sum(gatherer.run_chunk(chunk, tally) for chunk in range(gatherer.sampler.chunks))
+    probed = tally.flux[:, gather.PROBED]  # (texels + 1,): the last row is the dummy texel
+    others = plan.covered & ~masked
+    others[-1] = False
+    assert masked.any() and np.all(probed[masked] == 0)
+    assert np.all(probed[others] > 0)
+    points = sum(int((open_fraction[gatherer.sampler.points(c).texel] >= gather.MIN_OPEN_FRACTION).sum())
+                 for c in range(gatherer.sampler.chunks))
+    assert rays == points * gatherer.sampler.samples_per_point

@@ -94,11 +94,6 @@ def _largest(scene: Scene, maps: dict[int, ObjectMap]) -> str:
     return f"object '{scene.objects[i].name}' at {maps[i].grid.width}×{maps[i].grid.height} texels"
 
 
-MIN_OPEN_FRACTION = 0.1
-"""A texel with less of its surface open (not buried in other geometry) holds no trusted value: it is filled by
-dilation from its neighbours."""
-
-
 class _Progress:
     """Maps pass-local progress onto one 0–1 bar and checks for cancellation between steps."""
 
@@ -217,7 +212,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         energy = direct + indirect
         values = [per_map(energy, i) for i in baked]
         passes = [(per_map(direct, i), per_map(indirect, i)) for i in baked]
-        usable = (weight > 0) & (open_fraction >= MIN_OPEN_FRACTION)
+        usable = (weight > 0) & (open_fraction >= gather.MIN_OPEN_FRACTION)
         valid = [maps[i].grid.covered & usable[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
         opened = [open_fraction[slices[i]].reshape(maps[i].grid.covered.shape) for i in baked]
     else:
@@ -234,7 +229,8 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     lightmaps = []
     for i, value, ok, open_i, (direct_i, indirect_i) in zip(baked, values, valid, opened, passes):
         atlas, grid = maps[i].atlas, maps[i].grid
-        pixels = dilate(value, ok, max(settings.padding, 1))
+        # an unusable texel's own value is not shown: dilation fills the ones near usable texels, the rest stay 0
+        pixels = dilate(np.where(ok[..., None], value, 0.0), ok, max(settings.padding, 1))
         if direct_i is not None:
             direct_i[~ok] = indirect_i[~ok] = 0.0
         lightmaps.append(Lightmap(scene.objects[i].name, grid.width, grid.height, atlas.uv, pixels,

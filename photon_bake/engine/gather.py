@@ -58,6 +58,9 @@ all its points), and the direct pass's weighted RGB from the world."""
 CHANNELS = 9
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
+MIN_OPEN_FRACTION = 0.1
+"""A texel with less of its surface open (not buried in other geometry) holds no trusted value: it is filled by
+dilation from its neighbours, and the final gather leaves its points out."""
 
 FINAL_RAYS_PER_POINT = 8
 """Gather rays per final-gather sample point. Making a point (its position, texel and sample numbers) costs
@@ -146,6 +149,8 @@ class TexelGatherer:
         number of rays cast."""
         rng = random_generator(self.plan.rules.seed, _STREAM_BASE[self.kind] + chunk)
         points = self.sampler.points(chunk)
+        if self.kind == "final":  # masked texels are filled from their neighbours: their points would cast in vain
+            points = points.subset(np.flatnonzero(self.open_fraction[points.texel] >= MIN_OPEN_FRACTION))
         n = len(points.weight)
         if n == 0:
             return 0

@@ -50,6 +50,15 @@ class TexelPoints:
     density: np.ndarray
     u: np.ndarray
 
+    def subset(self, which: np.ndarray) -> "TexelPoints":
+        """The points ``which`` (indices, in order) with their samples."""
+        n, m = len(self.weight), self.u.shape[1] // max(len(self.weight), 1)
+        if len(which) == n:
+            return self
+        columns = (np.arange(m)[:, None] * n + which).ravel()
+        return TexelPoints(self.position[:, which], self.normal[:, which], self.shading[:, which], self.texel[which],
+                           self.weight[which], self.density[which], self.u[:, columns])
+
 
 def triangle_counts(plan: TracePlan, per_texel: int, area: np.ndarray | None = None) -> np.ndarray:
     """Sample points per triangle (T,) int64: about ``per_texel`` per covered texel of its map, at least one for

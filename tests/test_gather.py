@@ -390,6 +390,47 @@ def test_floor_texels_a_wall_splits_show_only_the_room_side(seed, monkeypatch, r
         assert np.all(split[0] > 2 * split[1]), split
 
 
+def shadowed_corner(res: int, texel: float) -> Scene:
+    """A white floor x in [0, 4], |y| < 4 m (albedo 0.8) and a black wall on its edge x = 0, 4 m tall, facing +x,
+    both with maps of ``texel`` m (``res``² texels over 8 m); a sun of 3 W/m² behind the wall, so high that its
+    shadow on the floor is half a texel wide: the floor texels along the wall are half lit."""
+    def mesh(name, corners, uv_axes, albedo):
+        obj = MeshObject(name, np.array(corners, float), np.array([[0, 1, 2], [0, 2, 3]]), albedo=albedo,
+                         emission=0.0, resolution=res)
+        uv = np.stack([(obj.corners[..., axis] + offset) / (res * texel) for axis, offset in uv_axes], -1)
+        return replace(obj, lightmap_uv=uv.astype(np.float32))
+    floor = mesh("floor", [[0, -4, 0], [4, -4, 0], [4, 4, 0], [0, 4, 0]], ((0, 0), (1, 4)), 0.8)
+    wall = mesh("wall", [[0, -4, 0], [0, 4, 0], [0, 4, 4], [0, -4, 4]], ((1, 4), (2, 0)), 0.0)
+    elevation = math.atan2(4.0, texel / 2)
+    return Scene([floor, wall], [SunLight((math.cos(elevation), 0.0, -math.sin(elevation)), 3.0)])
+
+
+@pytest.mark.parametrize("rule", [True, False], ids=["close hits gathered at the hit", "rule switched off"])
+def test_final_gather_rays_that_land_close_see_the_light_where_they_land(seed, monkeypatch, rule):
+    """The wall's lowest texels (0.125 m) gather the floor's light. Their rays that hit the floor land mostly in
+    the half-lit texels along the wall, and there mostly in the shadowed half, close to the wall: a lookup of
+    the texel's mean reads about 15 % too much on the lowest row (and about 4 % too little on the next, whose
+    rays land further out). Gathered at the hit, FULL agrees with DIRECT, whose light on the wall is the photon
+    histogram of each texel, on the three lowest rows. Band per row: the two bakes' row means over the 48 texels
+    away from the wall's ends, each with its standard error from the spread of its texels (independent samples
+    of the same value), within ``normal_bound(3)`` (5.3) combined standard errors; with the rule off
+    (PHOTON_BAKE_LOOK_UP_CLOSE_HITS=1, read by the workers) the lowest row reads above that band."""
+    if not rule:
+        monkeypatch.setenv("PHOTON_BAKE_LOOK_UP_CLOSE_HITS", "1")
+    scene = shadowed_corner(64, 0.125)
+    rows = {}
+    for mode, photons in (("FULL", 200_000), ("DIRECT", 8_000_000)):
+        result = bake(scene, BakeSettings(photons=photons, seed=seed, gather=mode, workers=1))
+        rows[mode] = np.pi * result.lightmaps[1].pixels[:3, 8:56, 0].astype(np.float64)  # E, W/m²
+    mean = {mode: r.mean(axis=1) for mode, r in rows.items()}
+    stderr = np.sqrt(sum(r.var(axis=1, ddof=1) / r.shape[1] for r in rows.values()))
+    band = normal_bound(3) * stderr
+    if rule:
+        assert np.all(np.abs(mean["FULL"] - mean["DIRECT"]) < band), (mean, band)
+    else:
+        assert mean["FULL"][0] - mean["DIRECT"][0] > band[0], (mean, band)
+
+
 def test_light_samples_per_point_only_where_every_light_has_extent():
     """Several light samples per direct-pass point where every light is extended; one in a scene with a sun or a
     point or spot light of no radius, whose sharp shadow edges need the points' positions instead."""

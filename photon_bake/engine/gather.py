@@ -13,7 +13,11 @@
   back face has no lightmap, so its light is one value per triangle: ``photon_density.triangle_irradiance``).
   The final gather has several times the direct pass's rays per texel, and a point indoors sees the sky through
   windows along only a few of them, so the shown map takes the world's light from here and the other lights'
-  from the direct pass; the lookups E(y) hold both.
+  from the direct pass; the lookups E(y) hold both. A lookup is a mean over y's texel (E_d) or over a window of
+  texels around it (E_i), not the light at y itself, which differs where a ray lands close to its origin, in
+  the corner of a concave edge, so a front-face hit closer than ``NEAR_TEXELS`` texels of y's map estimates E(y) at y
+  instead: one light sample set of the lights but the world, and one more cosine ray that adds its own hit's
+  lookup (or π·L where it leaves the scene) — Jensen's secondary gathering for short rays.
 
 Both passes shade about each point's interpolated shading normal (``TexelPoints.shading``: smooth shading and
 custom normals, as Cycles bakes them), so a smooth low-poly object's map is smooth rather than faceted: θ is the
@@ -30,8 +34,9 @@ leaves the buried ones out too: a point outside a wall that meets the floor woul
 sunlit outside. The photons' indirect light is divided by the open part of the texel's area. Both passes add, per
 texel, ``weight · value`` and the weight of the points that count, the direct pass also the weights of the open
 and of all probed points and the weighted world part, to a ``CHANNELS``-channel ``FluxTally``.
-``PHOTON_BAKE_KEEP_BURIED=1`` in the environment treats every point as open (a switch for tests that show the
-rule's effect).
+``PHOTON_BAKE_KEEP_BURIED=1`` in the environment treats every point as open, and
+``PHOTON_BAKE_LOOK_UP_CLOSE_HITS=1`` looks up the light at every final-gather hit (switches for tests that show
+the rules' effect).
 """
 
 from __future__ import annotations
@@ -68,6 +73,10 @@ several rays' worth of work, and the final gather's light varies slowly over a t
 each point, consecutive terms of its texel's sequence. Cornell box, 128 rays per texel, lookups of a uniform
 irradiance, noise between two seeds and CPU seconds of the pass in one process: 4 rays per point 2.56 %, 3.4 s;
 8: 2.25 %, 2.9 s; 16: 2.18 %, 3.1 s; 32: 2.35 %, 2.8 s (8 keeps 16 points per texel at the default samples)."""
+
+NEAR_TEXELS = 10.0
+"""A final-gather ray that hits a front face closer than this many texels of the hit's map estimates the light
+there anew (``TexelGatherer._irradiance_at``) rather than looking it up."""
 
 LIGHT_SAMPLES_PER_POINT = 4
 """Light samples per direct-pass point where every light has extent (``light_samples_per_point``). A point and
@@ -132,6 +141,8 @@ class TexelGatherer:
         self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel, plan.lights),
                                     samples_per_point(kind, per_texel, plan.lights))
         self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
+        # the final gather's estimates at close hits sample the lights but the world, whose light its rays bring
+        self.local_lights = plan.lights.light_set(plan.surface_offset_m, world=False) if kind == "final" else None
         # E per texel as (3, T + 1) float32 rows: the lookups gather three contiguous rows
         self.irradiance = None if irradiance is None else np.ascontiguousarray(np.asarray(irradiance).T, np.float32)
         # lookups that go on past the texels hold each triangle's back-face irradiance, table row r at texel_count + r
@@ -142,6 +153,10 @@ class TexelGatherer:
         self.world_irradiance = world if kind == "final" and world.max() > 0 else None  # π·L, W/m²
         self.uncovered = ~plan.covered
         self.keep_buried = os.environ.get("PHOTON_BAKE_KEEP_BURIED") == "1"
+        self.regathers = os.environ.get("PHOTON_BAKE_LOOK_UP_CLOSE_HITS") != "1"
+        # per table row, the squared distance (m²) under which a final-gather hit is close: NEAR_TEXELS texels
+        self.near2_m2 = np.divide(NEAR_TEXELS**2, plan.sample_density, out=np.zeros(len(plan.sample_density)),
+                                  where=plan.sample_density > 0).astype(np.float32)
         self.rays = 0
 
     def run_chunk(self, chunk: int, tally: FluxTally) -> int:
@@ -164,7 +179,7 @@ class TexelGatherer:
             probe = np.flatnonzero(self.open_fraction[points.texel] < 1.0)
             counted = points.weight.copy()
             counted[probe[self._buried(points, probe, rng)]] = 0.0
-            value = self._final(points)
+            value = self._final(points, rng)
             weighted[PROBED] = points.weight
         weighted[RGB] = value * counted
         weighted[WEIGHT] = counted
@@ -206,57 +221,104 @@ class TexelGatherer:
 
     def _direct(self, points) -> tuple[np.ndarray, np.ndarray]:
         """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the mean over the
-        point's samples of the sum over its light samples (``LightSet.sample_incident``) of value · cos θ where
-        the shadow ray is clear. The samples are taken one per point for ``LIGHT_SAMPLE_BATCH`` points at a
-        time."""
+        point's samples of ``_light_sums``. The samples are taken one per point for ``LIGHT_SAMPLE_BATCH`` points
+        at a time."""
         m, n = self.sampler.samples_per_point, points.position.shape[1]
         lights, world = np.zeros((3, n)), np.zeros((3, n))
         for j, first in ((j, first) for j in range(m) for first in range(0, n, LIGHT_SAMPLE_BATCH)):
             part = slice(first, min(n, first + LIGHT_SAMPLE_BATCH))
-            position, shading, u = points.position[:, part], points.shading[:, part], points.u[:, j * n:(j + 1) * n]
-            normal = points.normal[:, part]
-            for incident in self.lights.sample_incident(position, shading, u[:, part]):
-                cos = dot(incident.direction, shading)
-                above = dot(incident.direction, normal) > 0
-                lit = np.flatnonzero((cos > 0) & above & (incident.value.max(axis=0) > 0))
-                if len(lit) == 0:
-                    continue
-                reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
-                reach = np.where(np.isfinite(reach), np.maximum(reach, 0.0), _FAR_M).astype(np.float32)
-                blocked = self.embree.run(position[:, lit].T, incident.direction[:, lit].T, dists=reach,
-                                          query="OCCLUDED") != -1
-                self.rays += len(lit)
-                visible = lit[~blocked]
-                into = (world if incident.background else lights)[:, part]  # a view of the points' sums
-                into[:, visible] += incident.value[:, visible] * cos[visible]
+            u = points.u[:, j * n:(j + 1) * n][:, part]
+            self._light_sums(self.lights, points.position[:, part], points.shading[:, part],
+                             points.normal[:, part], u, lights[:, part], world[:, part])
         return lights / m, world / m
 
-    def _final(self, points) -> np.ndarray:
-        """The mean over each point's cosine rays (``FINAL_RAYS_PER_POINT``) of ρ(y)·E(y) at the ray's front-face hit
-        y, ρ(y)·E_b(y) at a back-face hit where the lookups hold back faces, π·L for a ray that leaves the scene (the
-        world's radiance L). The rays are cast one round of n (one per point) at a time, so a chunk's memory is
-        that of n rays."""
+    def _light_sums(self, light_set, position, shading, normal, u, lights: np.ndarray,
+                    world: np.ndarray | None = None) -> None:
+        """Adds one light sample set per point (``LightSet.sample_incident`` from ``u`` (2, n)) to ``lights`` and
+        ``world`` (3, n) W/m²: value · cos θ to the shading normal where the shadow ray is clear and the direction
+        lies above the geometric ``normal``, into ``world`` for the world's samples (a ``light_set`` with the
+        world needs ``world``)."""
+        for incident in light_set.sample_incident(position, shading, u):
+            cos = dot(incident.direction, shading)
+            above = dot(incident.direction, normal) > 0
+            lit = np.flatnonzero((cos > 0) & above & (incident.value.max(axis=0) > 0))
+            if len(lit) == 0:
+                continue
+            reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
+            reach = np.where(np.isfinite(reach), np.maximum(reach, 0.0), _FAR_M).astype(np.float32)
+            blocked = self.embree.run(position[:, lit].T, incident.direction[:, lit].T, dists=reach,
+                                      query="OCCLUDED") != -1
+            self.rays += len(lit)
+            visible = lit[~blocked]
+            into = world if incident.background else lights
+            into[:, visible] += incident.value[:, visible] * cos[visible]
+
+    def _final(self, points, rng) -> np.ndarray:
+        """The mean over each point's cosine rays (``FINAL_RAYS_PER_POINT``) of what ``_bounce`` finds along them,
+        plus π·L for each ray that leaves the scene (the world's radiance L). The rays are cast one round of n (one
+        per point) at a time, so a chunk's memory is that of n rays."""
         m, n = self.sampler.samples_per_point, points.position.shape[1]
         total = np.zeros((3, n), np.float32)  # ≤ m terms per point: float32 sums lose < 1e-6
         escaped = np.zeros(n, np.intp)
         for j in range(m):
             u = points.u[:, j * n:(j + 1) * n]
-            direction = square_to_cosine_hemisphere(points.shading, u[0], u[1])  # not unit: Embree needs none
-            hit = self._intersect(points.position, direction)
-            above = dot(direction, points.normal) > 0
-            found = np.flatnonzero(hit["front"] & above)
-            rows = hit["rows"][found]
-            col = np.take(self.sampler.table_rows, rows, axis=1)
-            texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered,
-                               self.plan.fallback_texel)
-            total[:, found] += col[columns.ALBEDO] * np.take(self.irradiance, texel, axis=1)
-            if self.back_row is not None:
-                back = np.flatnonzero(hit["back"] & above)
-                rows = hit["rows"][back]
-                total[:, back] += (np.take(self.sampler.table_rows[columns.ALBEDO], rows, axis=1)
-                                   * np.take(self.irradiance, self.back_row + rows, axis=1))
-            escaped += (hit["rows"] == 0) & above
+            value, left = self._bounce(points.position, points.shading, points.normal, u, rng, regather=True)
+            total += value
+            escaped += left
         mean = total / np.float64(m)
         if self.world_irradiance is not None:
             mean += self.world_irradiance[:, None] * (escaped / m)
         return mean
+
+    def _bounce(self, position, shading, normal, u, rng, regather: bool) -> tuple[np.ndarray, np.ndarray]:
+        """One cosine ray per point about its ``shading`` normal from ``u`` (2, n); returns ρ(y)·E(y) (3, n) W/m²
+        at each ray's front-face hit y, ρ(y)·E_b(y) at a back-face hit where the lookups hold back faces, 0 else,
+        and (n,) whether the ray left the scene. A direction below the geometric ``normal`` finds nothing.
+
+        E(y) is the lookup of y's texel, except for a hit closer than ``NEAR_TEXELS`` texels of y's map when
+        ``regather``: E(y) is then estimated at y itself (``_irradiance_at``)."""
+        direction = square_to_cosine_hemisphere(shading, u[0], u[1])  # not unit: Embree needs none
+        hit = self._intersect(position, direction)
+        above = dot(direction, normal) > 0
+        value = np.zeros(direction.shape, np.float32)
+        found = np.flatnonzero(hit["front"] & above)
+        rows = hit["rows"][found]
+        if regather and self.regathers:
+            t = hit["tfar"][found]
+            close = t * t * dot(direction, direction)[found] < self.near2_m2[rows]  # squared distances, m²
+            if close.any():
+                near = found[close]
+                far = np.flatnonzero(~close)
+                found, rows = found[far], rows[far]
+                value[:, near] = self._irradiance_at(hit, near, rng)
+        col = np.take(self.sampler.table_rows, rows, axis=1)
+        texel = hit_texels(col, hit["u"][found], hit["v"][found], rows, self.uncovered, self.plan.fallback_texel)
+        value[:, found] = col[columns.ALBEDO] * np.take(self.irradiance, texel, axis=1)
+        if self.back_row is not None:
+            back = np.flatnonzero(hit["back"] & above)
+            rows = hit["rows"][back]
+            value[:, back] = (np.take(self.sampler.table_rows[columns.ALBEDO], rows, axis=1)
+                              * np.take(self.irradiance, self.back_row + rows, axis=1))
+        return value, (hit["rows"] == 0) & above
+
+    def _irradiance_at(self, hit: dict, which: np.ndarray, rng) -> np.ndarray:
+        """ρ(y)·E(y) (3, len(which)) W/m² at the front-face hits ``which`` of ``hit``, with E(y) estimated at y
+        itself: one light sample set of the lights but the world (``_light_sums``) plus one bounce (``_bounce``,
+        whose rays that leave the scene add π·L).
+
+        A lookup returns the mean of y's texel (E_d) or of a window of texels around it (E_i), not the light at y,
+        and a ray that lands within a few texels of its origin lands where that light changes fastest: in the
+        corner of a concave edge, where it falls off towards the edge. Classroom at 10 texels/m, the black panel
+        Black_005's gather rays by the distance to their hit: the lookups read 77 % more than the estimate at y
+        within 0.1 m, 46 % within 0.1–0.3 m, 9 % within 0.3–1 m and 1 % beyond."""
+        rows = hit["rows"][which]
+        y, normal, shading = self.sampler.surface(rows - 1, hit["u"][which], hit["v"][which])
+        u = uniform(rng, 4, len(which))
+        irradiance = np.zeros((3, len(which)))
+        if self.local_lights is not None:
+            self._light_sums(self.local_lights, y, shading, normal, u[:2], irradiance)
+        bounced, left = self._bounce(y, shading, normal, u[2:], rng, regather=False)
+        irradiance += bounced
+        if self.world_irradiance is not None:
+            irradiance += self.world_irradiance[:, None] * left
+        return np.take(self.sampler.table_rows[columns.ALBEDO], rows, axis=1) * irradiance

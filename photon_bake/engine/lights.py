@@ -400,6 +400,11 @@ solid angle: a smaller one (far, tiny) has little variance from area sampling, a
 precision on it; a larger one nearly touches the point."""
 
 
+def emits(source) -> bool:
+    """Whether a light source (one with ``flux_w``) sends out any power."""
+    return float(np.mean(source.flux_w)) > 0.0
+
+
 class LightSet:
     """All light sources of a scene.
 
@@ -409,7 +414,7 @@ class LightSet:
     texel, and one local source (point, spot, area, the emissive triangles) per point, picked ∝ flux."""
 
     def __init__(self, sources: list):
-        self.sources = [s for s in sources if float(np.mean(s.flux_w)) > 0.0]
+        self.sources = [s for s in sources if emits(s)]
         if not self.sources:
             raise ValueError("the scene emits no light: add a light, an emissive material or a world colour")
         flux = np.array([float(np.mean(s.flux_w)) for s in self.sources])
@@ -501,8 +506,9 @@ class SceneLights:
         return cls(tuple(scene.lights), np.concatenate(corners), np.concatenate(radiance),
                    np.asarray(scene.world_radiance, dtype=np.float64), centre, half_extent)
 
-    def light_set(self, surface_offset_m: float) -> LightSet:
-        """A ``LightSet`` over all sources; emissive-triangle photons start ``surface_offset_m`` off the face."""
+    def light_set(self, surface_offset_m: float, world: bool = True) -> LightSet | None:
+        """A ``LightSet`` over all sources, the world among them when ``world``; emissive-triangle photons start
+        ``surface_offset_m`` off the face. None where ``world`` is false and the world is the only source."""
         sources = []
         for light in self.lights:
             if isinstance(light, SunLight):
@@ -513,6 +519,8 @@ class SceneLights:
                 raise TypeError(f"unknown light type {type(light).__name__}")
         if len(self.emissive_corners):
             sources.append(EmissiveTriangles(self.emissive_corners, self.emissive_radiance, surface_offset_m))
-        if np.max(self.world_radiance) > 0:
+        if world and np.max(self.world_radiance) > 0:
             sources.append(WorldSource(self.world_radiance, self.centre, self.half_extent))
+        if not world and not any(emits(s) for s in sources):
+            return None
         return LightSet(sources)

@@ -117,15 +117,22 @@ class TexelSampler:
         u = k * _R2_WORDS[:, None]
         u += self.shift[:, tri]
         b1, b2 = square_to_uniform_triangle(*_unit_floats(u))
+        position, normal, shading = self.surface(tri, b1, b2)
+        rows = tri + 1  # table row 0 is the miss row
+        col = np.take(self.table_rows, rows, axis=1)
+        texel = hit_texels(col, b1, b2, rows, self.uncovered, self.plan.fallback_texel)
+        return TexelPoints(position, normal, shading, texel, self.weight[tri], self.plan.sample_density[rows],
+                           self._texel_samples(texel, chunk))
+
+    def surface(self, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The points of triangles ``tri`` (n,) (plan numbering, from 0) at barycentric weights ``b1``, ``b2`` of
+        their second and third corners (Embree's u, v): (3, n) float32 each, the position lifted the surface
+        offset off the front face, the geometric normal and the unit shading normal."""
         per = np.take(self.rows, tri, axis=1)
         position = per[0:3] + b1 * per[3:6] + b2 * per[6:9]
         shading = per[12:15] + b1 * per[15:18] + b2 * per[18:21]
         shading /= np.sqrt(dot(shading, shading))
-        rows = tri + 1  # table row 0 is the miss row
-        col = np.take(self.table_rows, rows, axis=1)
-        texel = hit_texels(col, b1, b2, rows, self.uncovered, self.plan.fallback_texel)
-        return TexelPoints(position, np.ascontiguousarray(per[9:12]), shading, texel, self.weight[tri],
-                           self.plan.sample_density[rows], self._texel_samples(texel, chunk))
+        return position, np.ascontiguousarray(per[9:12]), shading
 
     def _texel_samples(self, texel: np.ndarray, chunk: int) -> np.ndarray:
         """(2, m·n) float32 in [0, 1)²: for the points of each texel, in order, m consecutive R2 terms each,

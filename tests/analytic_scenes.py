@@ -162,3 +162,16 @@ def icosphere(name: str, radius: float, subdivisions: int, inward: bool = True, 
     if inward:
         triangles = triangles[:, ::-1]
     return MeshObject(name, np.array(v) * radius, triangles, **kwargs)
+
+
+def black_plane(half: float, res: int, **kwargs) -> MeshObject:
+    """A black square of half size ``half`` m facing up at z = 0, with a planar map of ``res``² texels."""
+    plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res, **kwargs)
+    return replace(plane, lightmap_uv=planar_uv(plane, half))
+
+
+def tilted_plane(half: float, res: int, tilt_rad: float, albedo: float = 0.0) -> MeshObject:
+    """``black_plane`` of grey ``albedo`` whose every corner normal leans ``tilt_rad`` towards +x."""
+    plane = replace(black_plane(half, res), albedo=np.full((2, 3), albedo, np.float32))
+    lean = np.array([math.sin(tilt_rad), 0.0, math.cos(tilt_rad)])
+    return replace(plane, corner_normals=np.broadcast_to(lean, (len(plane.triangles), 3, 3)))

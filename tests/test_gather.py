@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analytic_scenes import (box_on_floor, grid_plane, normal_bound, planar_uv, quad_mesh, t_bound,
-                             texel_centres)
+from analytic_scenes import (black_plane, box_on_floor, grid_plane, normal_bound, planar_uv, quad_mesh, t_bound,
+                             texel_centres, tilted_plane)
 from photon_bake.engine import gather
 from photon_bake.engine.bake import bake
 from photon_bake.engine.gather import (CHANNELS, LIGHT_SAMPLES_PER_POINT, MIN_POINTS_PER_TEXEL, WEIGHT,
@@ -35,11 +35,6 @@ from photon_bake.engine.unwrap import unwrap
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from cornell_box import cornell_box_scene  # noqa: E402
-
-
-def black_plane(half, res, **kwargs):
-    plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res, **kwargs)
-    return replace(plane, lightmap_uv=planar_uv(plane, half))
 
 
 def test_point_light_over_a_plane_is_exact_up_to_the_texel_footprint(seed):
@@ -68,13 +63,6 @@ def test_uniform_world_over_an_open_plane_is_pi_radiance(seed):
     # the sky is shown from the final gather's escaping rays: the passes hold it there, and nothing as direct
     assert lm.valid.all() and (lm.direct == 0).all()
     np.testing.assert_allclose(lm.indirect, lm.pixels, rtol=1e-6)
-
-
-def tilted_plane(half, res, tilt_rad, albedo=0.0):
-    """A plane facing up whose every corner normal leans ``tilt_rad`` towards +x."""
-    plane = replace(black_plane(half, res), albedo=np.full((2, 3), albedo, np.float32))
-    lean = np.array([math.sin(tilt_rad), 0.0, math.cos(tilt_rad)])
-    return replace(plane, corner_normals=np.broadcast_to(lean, (len(plane.triangles), 3, 3)))
 
 
 @pytest.mark.parametrize("workers", [1, 2])

@@ -13,13 +13,14 @@ falsely with probability about 1e-6 (``analytic_scenes.FALSE_ALARM``):
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from analytic_scenes import (box_mesh, icosphere, normal_bound, planar_uv, poisson_z_bound, quad_mesh, t_bound,
-                             texel_centres)
+from analytic_scenes import (black_plane, box_mesh, icosphere, normal_bound, planar_uv, poisson_z_bound, quad_mesh,
+                             t_bound, texel_centres, tilted_plane)
 from photon_bake.engine.bake import bake
 from photon_bake.engine.lights import scene_bounds
 from photon_bake.engine.object_map import ObjectMap
@@ -201,6 +202,37 @@ def test_flux_is_conserved_from_deposit_to_tally(seed):
     np.testing.assert_allclose(tally.flux.sum(axis=0), photons * power, rtol=1e-9)
     assert tally.flux[-1].sum() > 0  # the unbaked quad received flux too, in the dummy texel
     assert np.all(tally.flux[:-1][~plan.covered[:-1]] == 0), "flux landed in texels without surface"
+
+
+def test_photons_deposit_about_the_shading_normal(seed):
+    """A sun straight down on a plane whose shading normals lean 40°: every photon arrives along the face's
+    normal, so with the same seed (the weighting draws no random numbers) the NONE map is exactly cos 40° times
+    the flat plane's, up to float32. The paper's rules know only face normals: its map stays the flat one's."""
+    tilt, sun = math.radians(40.0), [SunLight((0, 0, -1), 3.0)]
+    maps = {}
+    for method in ("PHYSICAL", "PAPER"):
+        settings = BakeSettings(photons=100_000, seed=seed, workers=1, method=method, gather="NONE")
+        maps[method] = [bake(Scene([plane], sun), settings).lightmaps[0].pixels
+                        for plane in (black_plane(1.0, 16), tilted_plane(1.0, 16, tilt))]
+    flat, tilted = maps["PHYSICAL"]
+    assert flat.min() > 0
+    np.testing.assert_allclose(tilted, flat * math.cos(tilt), rtol=1e-6)
+    np.testing.assert_array_equal(*maps["PAPER"])
+
+
+def test_photons_from_a_sky_deposit_the_shading_normals_irradiance(seed):
+    """A uniform sky of radiance L over a grey plane whose shading normals lean 40°: the photon histogram
+    (NONE) reads πL(1 + cos 40°)/2, as the gathering passes do (``test_gather``), where face normals would read
+    πL. Its 256 texels are independent photon-count estimates of the same value: their mean is held to
+    ``normal_bound`` standard errors measured from the texels themselves."""
+    tilt, radiance = math.radians(40.0), 0.7
+    result = bake(Scene([tilted_plane(1.0, 16, tilt, albedo=0.5)], world_radiance=np.full(3, radiance)),
+                  BakeSettings(photons=400_000, seed=seed, workers=1, gather="NONE"))
+    e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64).ravel()
+    expected = np.pi * radiance * (1 + math.cos(tilt)) / 2
+    stderr = e.std(ddof=1) / math.sqrt(len(e))
+    assert abs(e.mean() - expected) < normal_bound() * stderr, (e.mean(), expected, stderr)
+    assert abs(np.pi * radiance - expected) > 20 * stderr
 
 
 def test_paper_mode_brightest_texel_is_one_per_channel(seed):

@@ -22,8 +22,9 @@
 Both passes shade about each point's interpolated shading normal (``TexelPoints.shading``: smooth shading and
 custom normals, as Cycles bakes them), so a smooth low-poly object's map is smooth rather than faceted: θ is the
 angle to the shading normal, and a direction below the face's geometric plane adds nothing (Cycles' rule for a
-diffuse surface; such a ray would enter the object). The photons deposit about the geometric normal
-(``transport``), so the lookups E(y) and the ``DIRECT`` and ``NONE`` modes' photon light are per face.
+diffuse surface; such a ray would enter the object). The photons deposit the irradiance about the shading
+normal as well (``PhotonTracer._shade``), so the lookups E(y) and the ``DIRECT`` and ``NONE`` modes' photon
+light are smooth too.
 
 The direct pass also finds the points buried in geometry (under a box standing on the floor, inside a wall that
 meets it): each point casts four rays along the surface, at a random angle, ``PROBE_TEXELS`` texels long, and is

@@ -156,6 +156,19 @@ class TracePlan:
         c = self.corners.astype(np.float64)
         return 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
 
+    def shading_rows(self) -> np.ndarray:
+        """(9, T) float64 per triangle: the first corner's shading normal and the other two's differences from it,
+        so that the interpolated normal at Embree's barycentrics (u, v) is rows[0:3] + u·rows[3:6] + v·rows[6:9]
+        (not of unit length)."""
+        s = self.shading_normals.astype(np.float64)
+        return np.concatenate([s[:, 0], s[:, 1] - s[:, 0], s[:, 2] - s[:, 0]], axis=1).T
+
+    def smooth_triangles(self) -> np.ndarray:
+        """(T,) bool: whether a triangle's shading normals differ from its geometric normal (smooth shading,
+        custom normals)."""
+        flat = self.table[1:, None, NORMAL]
+        return np.any(np.abs(self.shading_normals - flat) > 1e-6, axis=(1, 2))
+
     @property
     def photon_rows(self) -> int:
         """Rows of the photon tally but its last (``FluxTally``'s size): the texels, the dummy texel, and where

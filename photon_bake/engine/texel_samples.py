@@ -90,12 +90,11 @@ class TexelSampler:
         self.bounds = chunk_bounds(self.counts)
         c = plan.corners.astype(np.float64)
         normal = plan.table[1:, columns.NORMAL].astype(np.float64)
-        s = plan.shading_normals.astype(np.float64)
-        # one column per triangle: lifted first corner, edges, normal, first corner's shading normal and the
-        # other two's differences from it (float32, gathered per point)
+        # one column per triangle: lifted first corner, edges, normal and ``TracePlan.shading_rows`` (float32,
+        # gathered per point)
         self.rows = np.ascontiguousarray(np.concatenate(
-            [c[:, 0] + normal * plan.surface_offset_m, c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], normal,
-             s[:, 0], s[:, 1] - s[:, 0], s[:, 2] - s[:, 0]], axis=1).T.astype(np.float32))
+            [np.concatenate([c[:, 0] + normal * plan.surface_offset_m, c[:, 1] - c[:, 0], c[:, 2] - c[:, 0],
+                             normal], axis=1).T, plan.shading_rows()]).astype(np.float32))
         self.weight = np.divide(area, self.counts, out=np.zeros(len(c)), where=self.counts > 0)
         self.shift = _hashed_words(plan.rules.seed, np.arange(len(c)), 2)
         self.table_rows = np.ascontiguousarray(plan.table.T)  # (COLUMNS, T + 1), for the texel mapping

@@ -53,6 +53,12 @@ class PhotonTracer:
         self.uncovered = ~plan.covered
         self.back_row = plan.texel_count  # a back face of table row r deposits into row texel_count + r
         self.offset = np.float32(plan.surface_offset_m)
+        # PHYSICAL photons that hit smooth triangles deposit the irradiance about the shading normal
+        # (``_shade``); the paper's rules know only face normals
+        smooth = plan.smooth_triangles() if plan.rules.method == "PHYSICAL" else np.zeros(0, bool)
+        self.smooth = np.concatenate([[False], smooth]) if smooth.any() else None  # per table row
+        self.shading_rows = (np.ascontiguousarray(np.pad(plan.shading_rows(), ((0, 0), (1, 0))), np.float32)
+                             if self.smooth is not None else None)
         self.wavefront = 32768  # rays per Embree call: large enough to amortise numpy, small enough for cache
 
     def _lookup(self, tri: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -63,6 +69,26 @@ class PhotonTracer:
         for k in range(columns.COLUMNS):  # one strided column copy at a time beats numpy's transposing copy
             out[k] = points[:, k]
         return out
+
+    def _shade(self, power: np.ndarray, direction: np.ndarray, d_dot_n: np.ndarray, tri: np.ndarray,
+               u: np.ndarray, v: np.ndarray) -> None:
+        """Scales the ``power`` (3, n) of the photons whose hits (table rows ``tri``, Embree's barycentrics ``u``,
+        ``v``) lie on smooth triangles by cos θ_s / cos θ_g, in place: the cosine of their arrival to the
+        interpolated shading normal n_s over that to the face's normal n_g, both on the side they hit, 0 where
+        they arrive from below n_s. A photon of flux Φ crossing area A from a direction at θ_g to the face stands
+        for radiance Φ / (A cos θ_g dω), which adds Φ cos θ_s / (A cos θ_g) to the irradiance about n_s that the
+        gathering passes and Cycles shade with; the reflected flux follows it, so light that bounces off a smooth
+        surface leaves it as Cycles' diffuse shading does (Veach's adjoint correction for shading normals)."""
+        k = np.flatnonzero(self.smooth.take(tri))
+        if len(k) == 0:
+            return
+        rows = np.take(self.shading_rows, tri.take(k), axis=1)
+        b1, b2 = u.take(k), v.take(k)
+        shading = rows[0:3] + b1 * rows[3:6] + b2 * rows[6:9]
+        d = direction.take(k, axis=1)
+        g = d_dot_n.take(k) * np.sqrt(dot(shading, shading))  # both cosines carry |d| alike
+        ratio = np.divide(dot(d, shading), g, out=np.zeros_like(g), where=g != 0)
+        power[:, k] *= np.maximum(ratio, np.float32(0))
 
     def _emit(self, into: "_Wavefront", start: int, n: int, rng: np.random.Generator) -> None:
         """Emit ``n`` photons into slots ``start`` … ``start + n − 1`` of ``into``."""
@@ -113,6 +139,8 @@ class PhotonTracer:
             d_dot_n = dot(direction, normal)
             front = d_dot_n < 0.0
             texel = hit_texels(col, u, v, tri, self.uncovered, self.fallback)
+            if self.smooth is not None:
+                self._shade(power, direction, d_dot_n, tri, u, v)
             reflected = power * col[columns.ALBEDO]
             deposits = front  # back faces add 0; with gathered direct light, the first hits add 0 too
             if self.rules.deposit_from_bounce:

@@ -236,8 +236,9 @@ def test_shading_normals(empty):
     the floor whose custom normals all lean 35° towards a sun 45° from the zenith (the classroom's ChairWood_032
     leans 23°) reads cos 10° of the sun's irradiance in both; with face normals photon_bake read cos 45°, 0.72 of
     Cycles' mean. A smooth-shaded low-poly sphere (12 × 6 faces) checks the interpolation, and that the
-    directions below a face's plane count as Cycles counts them, near the terminator. Only ``FULL`` is
-    compared: the photons of ``DIRECT`` and ``NONE`` deposit about the face normal."""
+    directions below a face's plane count as Cycles counts them, near the terminator. ``DIRECT`` and ``NONE``
+    agree with ``FULL``: their photons deposit about the shading normal too (the plate read cos 45° in ``NONE``
+    with face normals)."""
     objects = room()
     plate = S.plane("Plate", 0.6, z=0.6, mat=S.material("PlateMat", (0.8, 0.8, 0.8)), location=(0.45, -0.5, 0))
     S.lean_normals(plate, (-math.sin(math.radians(35)), 0.0, math.cos(math.radians(35))))
@@ -245,7 +246,7 @@ def test_shading_normals(empty):
     for ob in (plate, ball):
         ob.photon_bake.resolution = RES
     S.light("SUN", 2.0, rotation=(0, math.radians(-45), 0), angle=math.radians(2))
-    compare(objects + [plate, ball], gather_modes=False)
+    compare(objects + [plate, ball])
 
 
 def test_light_from_a_back_face(empty):

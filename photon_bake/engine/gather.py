@@ -242,7 +242,8 @@ class TexelGatherer:
         for incident in light_set.sample_incident(position, shading, u):
             cos = dot(incident.direction, shading)
             above = dot(incident.direction, normal) > 0
-            lit = np.flatnonzero((cos > 0) & above & (incident.value.max(axis=0) > 0))
+            value = incident.value
+            lit = np.flatnonzero((cos > 0) & above & ((value[0] > 0) | (value[1] > 0) | (value[2] > 0)))
             if len(lit) == 0:
                 continue
             reach = incident.distance[lit].astype(np.float64) - 2.0 * self.plan.surface_offset_m
@@ -252,7 +253,7 @@ class TexelGatherer:
             self.rays += len(lit)
             visible = lit[~blocked]
             into = world if incident.background else lights
-            into[:, visible] += incident.value[:, visible] * cos[visible]
+            into[:, visible] += value[:, visible] * cos[visible]
 
     def _final(self, points, rng) -> np.ndarray:
         """The mean over each point's cosine rays (``FINAL_RAYS_PER_POINT``) of what ``_bounce`` finds along them,

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .sampling import (TWO_PI, AliasTable, dot, normalized, orthonormal_basis, pick_rescaled, smoothstep,
-                       spherical_triangle_solid_angle, square_to_cosine_hemisphere, square_to_spherical_triangle,
-                       square_to_uniform_cone, square_to_uniform_disk, square_to_uniform_sphere,
-                       square_to_uniform_triangle, uniform)
+                       spherical_triangle_products, spherical_triangle_solid_angle, square_to_cosine_hemisphere,
+                       square_to_spherical_triangle, square_to_uniform_cone, square_to_uniform_disk,
+                       square_to_uniform_sphere, square_to_uniform_triangle, uniform)
 from .scene import AreaLight, PointLight, Scene, SpotLight, SunLight
 
 
@@ -53,7 +53,7 @@ class IncidentLight:
 def _towards(origin: np.ndarray, target: np.ndarray):
     """Unit directions (3, n), distances (n,) and squared distances from ``origin`` to ``target`` (both (3, n))."""
     offset = target - origin
-    squared = np.maximum((offset * offset).sum(axis=0), 1e-20)
+    squared = np.maximum(dot(offset, offset), 1e-20)
     distance = np.sqrt(squared)
     return offset / distance, distance, squared
 
@@ -313,8 +313,8 @@ class WorldSource:
         """Cosine-distributed directions about each normal (pdf cos θ/π): value L·π/cos θ, so that value·cos θ
         is πL for every ray that escapes."""
         direction = square_to_cosine_hemisphere(np.asarray(normals, np.float64), u[0], u[1])
-        direction /= np.linalg.norm(direction, axis=0)
-        cos = np.maximum((direction * normals).sum(axis=0), 1e-6)
+        direction /= np.sqrt(dot(direction, direction))
+        cos = np.maximum(dot(direction, normals), 1e-6)
         value = (np.pi * self.radiance)[:, None] / cos
         return IncidentLight(direction.astype(np.float32), np.full(points.shape[1], np.inf, np.float32),
                              value.astype(np.float32), background=True)
@@ -372,18 +372,20 @@ def _triangle_incident(points: np.ndarray, corners: np.ndarray, normal: np.ndarr
     (``square_to_spherical_triangle``: no variance from its distance or tilt, which dominates close to a lamp),
     or, where Ω is outside ``SOLID_ANGLE_SAMPLED_SR``, towards a point uniform on its area. Returns the unit
     directions (3, n), the distances to the triangle (n,) m and the irradiance per unit radiance on a facing
-    surface (n,) sr: Ω, or cos θ_light · A / r² for area samples; 0 behind the front face."""
+    surface (n,) sr: Ω, or cos θ_light · A / r² for area samples; distance and irradiance 0 behind the front
+    face."""
     p = np.asarray(points, np.float64)
     u1 = np.asarray(u1, np.float64)
     in_front = dot(p - corners[0], normal) > 0
     a, b, c = (normalized(corner - p) for corner in corners)
-    solid_angle = spherical_triangle_solid_angle(a, b, c)
-    by_angle = in_front & (solid_angle > SOLID_ANGLE_SAMPLED_SR[0]) & (solid_angle < SOLID_ANGLE_SAMPLED_SR[1])
+    products = spherical_triangle_products(a, b, c)
+    solid_angle = spherical_triangle_solid_angle(a, b, c, products)
+    by_angle = (solid_angle > SOLID_ANGLE_SAMPLED_SR[0]) & (solid_angle < SOLID_ANGLE_SAMPLED_SR[1])
     with np.errstate(invalid="ignore", divide="ignore"):  # the others are replaced below
-        direction = square_to_spherical_triangle(a, b, c, u0, u1, solid_angle)
+        direction = square_to_spherical_triangle(a, b, c, u0, u1, products, solid_angle)
         distance = dot(corners[0] - p, normal) / np.minimum(dot(direction, normal), -1e-300)
     scale = solid_angle
-    k = np.flatnonzero(~by_angle)
+    k = np.flatnonzero(in_front & ~by_angle)  # the points behind get 0 whatever their direction
     if len(k):
         b1, b2 = square_to_uniform_triangle(u0[k], u1[k])
         c0 = corners[0][:, k]
@@ -391,7 +393,7 @@ def _triangle_incident(points: np.ndarray, corners: np.ndarray, normal: np.ndarr
         direction[:, k], distance[k], d2 = _towards(p[:, k], target)
         cos_light = np.maximum(-dot(normal[:, k], direction[:, k]), 0.0)
         scale[k] = cos_light / d2 * area_m2[k]
-    return direction, distance, scale * in_front
+    return direction, distance * in_front, scale * in_front  # (behind: no distance of meaning)
 
 
 SOLID_ANGLE_SAMPLED_SR = (1e-5, 6.0)

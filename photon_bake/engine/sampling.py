@@ -169,31 +169,38 @@ def normalized(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.sqrt(dot(v, v)), 1e-300)
 
 
-def spherical_triangle_solid_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+def spherical_triangle_products(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The dot products a·b, b·c, c·a and the triple product a·(b×c) (n,) of unit corners ``a``, ``b``, ``c``
+    (3, n): all that the solid angle and the inner angles of a spherical triangle need."""
+    return dot(a, b), dot(b, c), dot(c, a), dot(a, cross(b, c))
+
+
+def spherical_triangle_solid_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray,
+                                   products: tuple[np.ndarray, ...] | None = None) -> np.ndarray:
     """Solid angle (n,) sr of the spherical triangles with unit corners ``a``, ``b``, ``c`` (3, n)
-    (Van Oosterom and Strackee 1983: tan(Ω/2) = |a·(b×c)| / (1 + a·b + b·c + c·a), exact for small ones too)."""
-    return _solid_angle(dot(a, b), dot(b, c), dot(c, a), dot(a, cross(b, c)))
-
-
-def _solid_angle(ab: np.ndarray, bc: np.ndarray, ca: np.ndarray, det: np.ndarray) -> np.ndarray:
-    """Van Oosterom and Strackee's solid angle from the corners' dot products and their triple product."""
+    (Van Oosterom and Strackee 1983: tan(Ω/2) = |a·(b×c)| / (1 + a·b + b·c + c·a), exact for small ones too).
+    ``products``: ``spherical_triangle_products`` of the corners when the caller has them already."""
+    ab, bc, ca, det = spherical_triangle_products(a, b, c) if products is None else products
     return 2.0 * np.arctan2(np.abs(det), 1.0 + ab + bc + ca)
 
 
-def square_to_spherical_triangle(a: np.ndarray, b: np.ndarray, c: np.ndarray, u1: np.ndarray,
-                                 u2: np.ndarray, solid_angle: np.ndarray | None = None) -> np.ndarray:
+def square_to_spherical_triangle(a: np.ndarray, b: np.ndarray, c: np.ndarray, u1: np.ndarray, u2: np.ndarray,
+                                 products: tuple[np.ndarray, ...] | None = None,
+                                 solid_angle: np.ndarray | None = None) -> np.ndarray:
     """Directions (3, n) uniform in solid angle over the spherical triangles with unit corners ``a``, ``b``, ``c``
     (3, n) (Arvo 1995, "Stratified sampling of spherical triangles"): u1 picks the sub-triangle A, B, C' of area
     u1·Ω (C' on the arc AC), u2 a point on the arc from B to C'. Area preserving, so stratified u stay stratified;
-    density ``spherical_triangle_pdf``. ``solid_angle``: Ω (n,) sr (``spherical_triangle_solid_angle``) when the
-    caller has it already. Work in float64: the corners of a triangle a few degrees wide differ by little.
+    density ``spherical_triangle_pdf``. ``products`` (``spherical_triangle_products``) and ``solid_angle``: Ω (n,)
+    sr (``spherical_triangle_solid_angle``), when the caller has them already. Work in float64: the corners of a
+    triangle a few degrees wide differ by little.
 
     Ω comes from the Van Oosterom–Strackee formula rather than Arvo's sum of the three inner angles − π, which
     loses its digits for small triangles. Only the inner angle α at ``a`` is needed then, the angle between the
     arcs' planes a×b and a×c: for unit vectors (a×b)×(a×c) = (a·(b×c))·a and (a×b)·(a×c) = b·c − (a·b)(a·c),
     so it comes from the corners' dot products and triple product."""
-    ab, bc, ca, det = dot(a, b), dot(b, c), dot(c, a), dot(a, cross(b, c))
-    area = _solid_angle(ab, bc, ca, det) if solid_angle is None else solid_angle
+    products = spherical_triangle_products(a, b, c) if products is None else products
+    ab, bc, ca, det = products
+    area = spherical_triangle_solid_angle(a, b, c, products) if solid_angle is None else solid_angle
     alpha = np.arctan2(np.abs(det), bc - ab * ca)
     s, t = np.sin(u1 * area - alpha), np.cos(u1 * area - alpha)  # of Â − α, the sub-triangle's area Â = u1·Ω
     cos_alpha, sin_alpha = np.cos(alpha), np.sin(alpha)

@@ -33,6 +33,21 @@ def texel_centres(resolution: int, half_size: float) -> tuple[np.ndarray, np.nda
     return np.meshgrid(c, c)
 
 
+def point_light_texel_means(power_w: float, height_m: float, half_size: float, resolution: int,
+                            sub: int = 8) -> np.ndarray:
+    """(res, res) the exact texel means of E = I·h/(h² + r²)^{3/2} W/m² on the plane of ``planar_uv`` under a
+    point light of ``power_w`` (I = power / 4π) at ``height_m``, by ``sub``×``sub`` sub-sampling of every texel."""
+    offsets = (np.arange(sub) + 0.5) / sub - 0.5
+    texel = 2 * half_size / resolution
+    x, y = texel_centres(resolution, half_size)
+    exact = np.zeros_like(x)
+    for dx in offsets:
+        for dy in offsets:
+            xs, ys = x + dx * texel, y + dy * texel
+            exact += power_w / (4 * np.pi) * height_m / (height_m**2 + xs**2 + ys**2) ** 1.5
+    return exact / sub**2
+
+
 def normal_bound(tests: int = 1, false_alarm: float = FALSE_ALARM) -> float:
     """z such that ``tests`` standard normal variables all lie within ±z with probability 1 − ``false_alarm``
     (two-sided, Bonferroni): 4.89 for one, 6.11 for a thousand, 6.47 for ten thousand at 1e-6."""

@@ -18,6 +18,7 @@ import pytest
 
 from analytic_scenes import box_mesh
 from photon_bake.engine import bake as bake_module
+from photon_bake.engine import texel_light
 from photon_bake.engine import memory, workers
 from photon_bake.engine.bake import bake
 from photon_bake.engine.errors import BakeError, WorkerError
@@ -194,8 +195,8 @@ def test_not_enough_memory_is_refused_before_the_tracing_starts(monkeypatch):
     def must_not_run(*args, **kwargs):
         raise AssertionError("the tracing started")
 
-    monkeypatch.setattr(bake_module, "trace_in_workers", must_not_run)
-    monkeypatch.setattr(bake_module, "gather_in_workers", must_not_run)
+    monkeypatch.setattr(texel_light, "trace_in_workers", must_not_run)
+    monkeypatch.setattr(texel_light, "gather_in_workers", must_not_run)
     monkeypatch.setattr(memory, "FREE_FRACTION", 1e-9)  # a bake may use ~20 bytes
     with pytest.raises(BakeError, match=r"The lightmaps need [\d,]+ texels \(about [\d.]+ GiB\).*largest is "
                                         r"object 'box' at \d+×\d+ texels\. Lower Texels per Metre"):

@@ -159,7 +159,7 @@ def test_disk_light_on_its_axis(seed):
     power = radiance * np.pi * (np.pi * radius**2)
     scene = Scene([black_plane(half, res)], [AreaLight((0, 0, height), (1, 0, 0), (0, 1, 0), power, "DISK",
                                                         2 * radius)])
-    result = bake(scene, BakeSettings(photons=1000, seed=seed, workers=1))
+    result = bake(scene, BakeSettings(denoiser="NONE", photons=1000, seed=seed, workers=1))
     x, y = texel_centres(res, half)
     near = np.hypot(x, y) < 0.03
     e = np.pi * result.lightmaps[0].pixels[..., 0][near].astype(np.float64)
@@ -175,7 +175,7 @@ def test_sun_shadow_edge_is_sharp_and_in_place(seed):
     half, res, irradiance, edge = 2.0, 128, 3.0, 0.515625
     blocker = quad_mesh("blocker", (0, 0, 1.0), edge, edge, albedo=0.0, emission=0.0, bake=False)
     result = bake(Scene([black_plane(half, res), blocker], [SunLight((0, 0, -1), irradiance)]),
-                  BakeSettings(photons=1000, seed=seed, workers=1))
+                  BakeSettings(denoiser="NONE", photons=1000, seed=seed, workers=1))
     e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)
     x, y = texel_centres(res, half)
     texel = 2 * half / res
@@ -408,7 +408,7 @@ def test_final_gather_rays_that_land_close_see_the_light_where_they_land(seed, m
     scene = shadowed_corner(64, 0.125)
     rows = {}
     for mode, photons in (("FULL", 200_000), ("DIRECT", 8_000_000)):
-        result = bake(scene, BakeSettings(photons=photons, seed=seed, gather=mode, workers=1))
+        result = bake(scene, BakeSettings(denoiser="NONE", photons=photons, seed=seed, gather=mode, workers=1))
         rows[mode] = np.pi * result.lightmaps[1].pixels[:3, 8:56, 0].astype(np.float64)  # E, W/m²
     mean = {mode: r.mean(axis=1) for mode, r in rows.items()}
     stderr = np.sqrt(sum(r.var(axis=1, ddof=1) / r.shape[1] for r in rows.values()))

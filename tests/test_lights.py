@@ -187,7 +187,7 @@ def test_uniform_world_gives_pi_radiance_on_an_open_plane(seed, rng):
     radiance = np.array([0.5, 1.0, 2.0])
     photons = 2_000_000
     scene = Scene([plane], world_radiance=radiance)
-    lm = bake(scene, BakeSettings(photons=photons, seed=seed, workers=1, gather="NONE")).lightmaps[0]
+    lm = bake(scene, BakeSettings(denoiser="NONE", photons=photons, seed=seed, workers=1, gather="NONE")).lightmaps[0]
     sample = SceneLights.from_scene(scene).light_set(1e-6).sources[0].sample_emission(1_000_000, rng)
     rectangle = sample.power[0].astype(np.float64) / (4 * np.pi * radiance[0])
     cos_down = np.maximum(-sample.direction[2] / np.linalg.norm(sample.direction, axis=0), 0.0)

@@ -19,8 +19,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from analytic_scenes import (black_plane, box_mesh, icosphere, normal_bound, planar_uv, poisson_z_bound, quad_mesh,
-                             t_bound, texel_centres, tilted_plane)
+from analytic_scenes import (black_plane, box_mesh, icosphere, normal_bound, planar_uv, point_light_texel_means,
+                             poisson_z_bound, quad_mesh, t_bound, texel_centres, tilted_plane)
 from photon_bake.engine.bake import bake
 from photon_bake.engine.lights import scene_bounds
 from photon_bake.engine.object_map import ObjectMap
@@ -75,18 +75,11 @@ def test_point_light_over_plane_matches_inverse_square_law(seed):
     plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     photons = 2_000_000
     scene = Scene([plane], [PointLight((0, 0, height), power)])
-    result = bake(scene, BakeSettings(photons=photons, seed=seed, workers=1, gather="NONE"))
+    result = bake(scene, BakeSettings(denoiser="NONE", photons=photons, seed=seed, workers=1, gather="NONE"))
     e_over_pi = result.lightmaps[0].pixels[..., 0].astype(np.float64)
-    # exact texel average of E = I·h/(h² + r²)^{3/2}, by 8×8 sub-sampling of every texel
-    sub = (np.arange(8) + 0.5) / 8
+    exact = point_light_texel_means(power, height, half, res)
     texel = 2 * half / res
     x, y = texel_centres(res, half)
-    exact = np.zeros_like(x)
-    for dx in sub:
-        for dy in sub:
-            xs, ys = x + (dx - 0.5) * texel, y + (dy - 0.5) * texel
-            exact += power / (4 * np.pi) * height / (height**2 + xs**2 + ys**2) ** 1.5
-    exact /= 64
     counts = photons * exact * texel**2 / power
     inside = np.hypot(x, y) < 3.0
     assert_poisson(np.pi * e_over_pi[inside], exact[inside], counts[inside])
@@ -99,7 +92,7 @@ def test_sun_casts_a_sharp_shadow_behind_a_blocker(seed):
     blocker = quad_mesh("blocker", (0, 0, 1.0), 0.515625, 0.515625, albedo=0.0, emission=0.0, bake=False)
     photons = 3_000_000
     scene = Scene([floor, blocker], [SunLight((0, 0, -1), irradiance)])
-    result = bake(scene, BakeSettings(photons=photons, seed=seed, workers=1, gather="NONE"))
+    result = bake(scene, BakeSettings(denoiser="NONE", photons=photons, seed=seed, workers=1, gather="NONE"))
     e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)
     x, y = texel_centres(res, half)
     texel = 2 * half / res
@@ -227,7 +220,7 @@ def test_photons_from_a_sky_deposit_the_shading_normals_irradiance(seed):
     ``normal_bound`` standard errors measured from the texels themselves."""
     tilt, radiance = math.radians(40.0), 0.7
     result = bake(Scene([tilted_plane(1.0, 16, tilt, albedo=0.5)], world_radiance=np.full(3, radiance)),
-                  BakeSettings(photons=400_000, seed=seed, workers=1, gather="NONE"))
+                  BakeSettings(denoiser="NONE", photons=400_000, seed=seed, workers=1, gather="NONE"))
     e = np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64).ravel()
     expected = np.pi * radiance * (1 + math.cos(tilt)) / 2
     stderr = e.std(ddof=1) / math.sqrt(len(e))

@@ -21,8 +21,6 @@ from typing import ClassVar
 
 import numpy as np
 
-from . import normalize
-
 
 def _max(c: np.ndarray) -> np.ndarray:
     return np.maximum(np.maximum(c[0], c[1]), c[2])
@@ -68,7 +66,7 @@ class PhysicalEstimator:
 
     def lightmaps(self, fluxes: list[np.ndarray], areas: list[np.ndarray], photons: int) -> list[np.ndarray]:
         """Lightmap values per object from the summed deposits (H·W, 3) and texel areas (H, W) m²."""
-        return normalize.irradiance_over_pi(fluxes, areas, photons)
+        return irradiance_over_pi(fluxes, areas, photons)
 
 
 class PaperEstimator:
@@ -99,7 +97,7 @@ class PaperEstimator:
         """The paper does not reweight survivors."""
 
     def lightmaps(self, fluxes: list[np.ndarray], areas: list[np.ndarray], photons: int) -> list[np.ndarray]:
-        return normalize.brightest_to_one(fluxes, areas)
+        return brightest_to_one(fluxes, areas)
 
 
 ESTIMATORS = {e.name: e for e in (PhysicalEstimator, PaperEstimator)}
@@ -109,3 +107,34 @@ ESTIMATORS = {e.name: e for e in (PhysicalEstimator, PaperEstimator)}
 def estimator(method: str, survival: str = "AUTO"):
     """The estimator for ``method`` with its survival rule (``AUTO``: the method's own)."""
     return ESTIMATORS[method](survival)
+
+
+# The two forms in which the estimators turn summed deposits per texel into lightmap values.
+#
+# ``irradiance_over_pi`` (PHYSICAL): every photon's power is a flux estimate of the whole scene's emission, so
+# the irradiance of a texel is E = Σ power / (photons · texel area) W/m², and the lightmap holds E/π (what Cycles'
+# Diffuse bake without Color stores: the outgoing radiance of a white diffuse surface, W/(m²·sr)).
+# ``brightest_to_one`` (PAPER): flux / texel area, then each channel divided by its maximum over every texel of
+# every object, so the brightest texel is exactly 1 per channel.
+
+
+def flux_per_area(flux: np.ndarray, area_m2: np.ndarray) -> np.ndarray:
+    """(H, W, 3) flux / area for covered texels, 0 elsewhere; ``flux`` is (H·W, 3), ``area_m2`` (H, W)."""
+    h, w = area_m2.shape
+    out = np.zeros((h, w, 3), np.float64)
+    covered = area_m2 > 0
+    out[covered] = flux.reshape(h, w, 3)[covered] / area_m2[covered][:, None]
+    return out
+
+
+def irradiance_over_pi(fluxes: list[np.ndarray], areas: list[np.ndarray], photons: int) -> list[np.ndarray]:
+    """E/π per texel (W/(m²·sr)) from each object's summed photon power (W) and texel areas (m²)."""
+    return [(flux_per_area(f, a) / (photons * np.pi)).astype(np.float32) for f, a in zip(fluxes, areas)]
+
+
+def brightest_to_one(fluxes: list[np.ndarray], areas: list[np.ndarray]) -> list[np.ndarray]:
+    """Flux per area divided by its per-channel maximum over all objects (brightest texel = 1 per channel)."""
+    density = [flux_per_area(f, a) for f, a in zip(fluxes, areas)]
+    peak = np.max([d.reshape(-1, 3).max(axis=0) for d in density], axis=0)
+    peak = np.where(peak > 0, peak, 1.0)
+    return [(d / peak).astype(np.float32) for d in density]

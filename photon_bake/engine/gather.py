@@ -34,7 +34,8 @@ The final gather probes its points the same way where the direct pass found a te
 leaves the buried ones out too: a point outside a wall that meets the floor would otherwise see the sky or the
 sunlit outside. The photons' indirect light is divided by the open part of the texel's area. Both passes add, per
 texel, ``weight · value`` and the weight of the points that count, the direct pass also the weights of the open
-and of all probed points and the weighted world part, to a ``CHANNELS``-channel ``FluxTally``.
+and of all probed points and the weighted world part, to a ``CHANNELS``-channel ``FluxTally``, with what the
+texel's variance and the denoiser's guides need (see ``CHANNELS``).
 ``PHOTON_BAKE_KEEP_BURIED=1`` in the environment treats every point as open, and
 ``PHOTON_BAKE_LOOK_UP_CLOSE_HITS=1`` looks up the light at every final-gather hit (switches for tests that show
 the rules' effect).
@@ -58,10 +59,15 @@ PASSES = ("direct", "final")
 _STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40}  # random streams apart from the photon batches'
 _FAR_M = 1e30  # "unblocked to infinity" for the occlusion query
 RGB, WEIGHT, OPEN, PROBED, WORLD_RGB = slice(0, 3), 3, 4, 5, slice(6, 9)
+SQUARE, SQUARE_ALL, WEIGHT2, POSITION, SHADING = 9, 10, 11, slice(12, 15), slice(15, 18)
 """Tally channels: the weighted RGB value (the direct pass: from the lights but the world), the weight of the
 points that count, the weights of the open points (direct pass) and of all probed points (the final gather: of
-all its points), and the direct pass's weighted RGB from the world."""
-CHANNELS = 9
+all its points), and the direct pass's weighted RGB from the world. For the texel's variance (``texel_variance``):
+the weighted squares of the points' luminance, Y = mean of the RGB value (``SQUARE``; the direct pass's
+``SQUARE_ALL`` of the value with the world's light added, which the ``DIRECT`` mode shows), and the sum of the
+squared weights. The direct pass's guides for the denoiser: the weighted sums of the points' positions (m) and
+of their shading normals."""
+CHANNELS = 18
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 MIN_OPEN_FRACTION = 0.1
@@ -176,6 +182,9 @@ class TexelGatherer:
             value, world = self._direct(points)
             weighted[OPEN], weighted[PROBED] = counted, points.weight
             weighted[WORLD_RGB] = world * counted
+            weighted[SQUARE_ALL] = (value + world).mean(axis=0) ** 2 * counted
+            weighted[POSITION] = points.position * counted
+            weighted[SHADING] = points.shading * counted
         else:  # probe only the points of texels the direct pass found partly buried
             probe = np.flatnonzero(self.open_fraction[points.texel] < 1.0)
             counted = points.weight.copy()
@@ -184,6 +193,8 @@ class TexelGatherer:
             weighted[PROBED] = points.weight
         weighted[RGB] = value * counted
         weighted[WEIGHT] = counted
+        weighted[SQUARE] = value.mean(axis=0) ** 2 * counted
+        weighted[WEIGHT2] = counted * counted
         tally.add_clustered(points.texel, weighted)
         rays, self.rays = self.rays, 0
         return rays

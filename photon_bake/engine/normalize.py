@@ -1,34 +1,74 @@
-"""The normalize pass: summed deposits per texel → lightmap values, in the two forms the estimators use.
-
-``irradiance_over_pi`` (PHYSICAL): every photon's power is a flux estimate of the whole scene's emission, so
-the irradiance of a texel is E = Σ power / (photons · texel area) W/m², and the lightmap holds E/π (what Cycles'
-Diffuse bake without Color stores: the outgoing radiance of a white diffuse surface, W/(m²·sr)).
-``brightest_to_one`` (PAPER): flux / texel area, then each channel divided by its maximum over every texel of
-every object, so the brightest texel is exactly 1 per channel.
-"""
+"""The normalize pass: each texel's measured light (``texel_light.TexelLight``) → each object's raw map
+(``raw_map.RawMap``): the gathered irradiance E as E/π, or the estimator's map values from the photon histogram
+(``estimators``), with the variance of every value, each texel's chart and the denoiser's guides."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from .estimators import estimator
+from .gather import MIN_OPEN_FRACTION
+from .object_map import ObjectMap
+from .photon_density import chart_labels
+from .plan import TraceRules
+from .raw_map import RawMap
+from .scene import Scene
+from .settings import BakeSettings
+from .texel_light import TexelLight, halves_variance
 
-def flux_per_area(flux: np.ndarray, area_m2: np.ndarray) -> np.ndarray:
-    """(H, W, 3) flux / area for covered texels, 0 elsewhere; ``flux`` is (H·W, 3), ``area_m2`` (H, W)."""
-    h, w = area_m2.shape
-    out = np.zeros((h, w, 3), np.float64)
-    covered = area_m2 > 0
-    out[covered] = flux.reshape(h, w, 3)[covered] / area_m2[covered][:, None]
+
+def normalize(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMap], light: TexelLight,
+              texel_count: int) -> list[RawMap]:
+    """One ``RawMap`` per baked object (``scene.objects[i].bake``, in order) from the light passes' ``light``
+    over the maps ``maps`` (every object with a map, flat in index order, ``texel_count`` texels in all):
+    gathered irradiance E → E/π, or the estimator's map values from the photon histogram."""
+    baked = [i for i, o in enumerate(scene.objects) if o.bake]
+    starts, first = {}, 0
+    for i in sorted(maps):
+        starts[i] = first
+        first += maps[i].grid.width * maps[i].grid.height
+    rules = TraceRules.from_settings(settings)
+    rules_flux = light.photons.flux[:texel_count + 1]
+    if not light.gathered:
+        rgb = rules.summed_rgb(rules_flux)
+        part = {i: slice(starts[i], starts[i] + maps[i].grid.width * maps[i].grid.height) for i in baked}
+        values = estimator(settings.method, settings.survival).lightmaps(
+            [rgb[part[i]] for i in baked], [maps[i].grid.area_m2 for i in baked], light.photons.photons)
+        values = dict(zip(baked, values))
+    out = []
+    for i in baked:
+        grid, obj = maps[i].grid, scene.objects[i]
+        shape = (grid.height, grid.width)
+        part = slice(starts[i], starts[i] + grid.width * grid.height)
+
+        def image(flat: np.ndarray, channels: int = 3, scale: float = 1 / np.pi) -> np.ndarray:
+            return (flat[part] * scale).reshape(*shape, channels).astype(np.float32)
+
+        if light.gathered:
+            usable = (light.weight[part] > 0) & (light.open_fraction[part] >= MIN_OPEN_FRACTION)
+            valid = grid.covered & usable.reshape(shape)
+            shading = light.shading[part].reshape(*shape, 3)
+            length = np.linalg.norm(shading, axis=-1, keepdims=True)
+            normal = np.divide(shading, length, out=np.zeros_like(shading), where=length > 0).astype(np.float32)
+            direct, indirect = image(light.direct), image(light.indirect)
+            direct_variance = image(light.direct_variance[:, None], 1, np.pi ** -2)[..., 0]
+            indirect_variance = image(light.indirect_variance[:, None], 1, np.pi ** -2)[..., 0]
+            open_fraction = light.open_fraction[part].reshape(shape).astype(np.float32)
+            position = image(light.position_m, 3, 1.0)
+            for array in (direct, indirect):
+                array[~valid] = 0.0
+        else:
+            valid = grid.covered.copy()
+            direct = direct_variance = None
+            indirect = values[i]
+            indirect_variance = halves_variance(rules, rules_flux[part], light.halves,
+                                                indirect.reshape(-1, 3)).reshape(shape).astype(np.float32)
+            open_fraction = np.ones(shape, np.float32)
+            position = np.zeros((*shape, 3), np.float32)
+            normal = np.zeros((*shape, 3), np.float32)
+        out.append(RawMap(obj.name, grid.width, grid.height, maps[i].atlas.uv, obj.corners.astype(np.float32),
+                          obj.corner_normals, grid.covered, valid, grid.area_m2, open_fraction,
+                          chart_labels(grid.covered), position, normal, direct, direct_variance, indirect,
+                          indirect_variance, filterable=settings.method == "PHYSICAL",
+                          padding=max(settings.padding, 1)))
     return out
-
-
-def irradiance_over_pi(fluxes: list[np.ndarray], areas: list[np.ndarray], photons: int) -> list[np.ndarray]:
-    """E/π per texel (W/(m²·sr)) from each object's summed photon power (W) and texel areas (m²)."""
-    return [(flux_per_area(f, a) / (photons * np.pi)).astype(np.float32) for f, a in zip(fluxes, areas)]
-
-
-def brightest_to_one(fluxes: list[np.ndarray], areas: list[np.ndarray]) -> list[np.ndarray]:
-    """Flux per area divided by its per-channel maximum over all objects (brightest texel = 1 per channel)."""
-    density = [flux_per_area(f, a) for f, a in zip(fluxes, areas)]
-    peak = np.max([d.reshape(-1, 3).max(axis=0) for d in density], axis=0)
-    peak = np.where(peak > 0, peak, 1.0)
-    return [(d / peak).astype(np.float32) for d in density]

@@ -37,7 +37,8 @@ class TraceRules:
     batches are tallied apart, each with a count of its deposits, for the final gather's density estimate
     (``photon_density``). ``back_faces``: photons also deposit at every back-face hit, per triangle, into the
     tally rows after the texels' (``TracePlan.photon_rows``), for the final gather's rays that meet a back face
-    (faces reflect on both sides, as Cycles renders them, but only front faces have lightmaps)."""
+    (faces reflect on both sides, as Cycles renders them, but only front faces have lightmaps). The halves also
+    give each texel's photon estimate its variance (``texel_light.halves_variance``)."""
 
     method: str = "PHYSICAL"
     survival: str = "AUTO"
@@ -71,10 +72,10 @@ class TraceRules:
     @classmethod
     def from_settings(cls, settings: BakeSettings) -> "TraceRules":
         """The rules of ``settings``; photons deposit from their second hit on when the direct light is
-        gathered instead (their first hits are the direct light), in two halves and at back faces too when the
-        final gather reads them."""
+        gathered instead (their first hits are the direct light), always in two halves, and at back faces too
+        when the final gather reads them."""
         return cls(settings.method, settings.survival, settings.max_bounces, settings.seed, settings.batch_photons,
-                   1 if settings.gathers_direct else 0, 2 if settings.gathers_final else 1, settings.gathers_final)
+                   1 if settings.gathers_direct else 0, 2, settings.gathers_final)
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,10 @@ GATHER_MODES = ("FULL", "DIRECT", "NONE")
 DIRECT, the direct light, with the indirect light from the photon histogram; NONE, nothing (the pure photon
 histogram)."""
 
+DENOISERS = ("NLM", "OIDN", "NONE")
+"""How the gathered maps are denoised: NLM, the built-in variance-aware non-local-means filter; OIDN, Open Image
+Denoise's lightmap filter (needs the ``pyoidn`` module); NONE, not at all."""
+
 SURVIVAL_RULES = ("AUTO", "MAX", "MEAN")
 """Russian-roulette rules: survival from the MAX or the MEAN of the photon's colour; AUTO lets the method choose."""
 
@@ -30,6 +34,16 @@ class UnwrapSettings:
 
 
 @dataclass(frozen=True)
+class PostSettings:
+    """What the post-passes do with a raw map: ``denoiser`` one of ``DENOISERS``, ``denoise_strength`` ≥ 0
+    scales the filter (0: off, 1: the default), ``stitch_seams`` whether the UV seams are stitched."""
+
+    denoiser: str = "NLM"
+    denoise_strength: float = 1.0
+    stitch_seams: bool = True
+
+
+@dataclass(frozen=True)
 class BakeSettings:
     """What to bake and how.
 
@@ -41,7 +55,8 @@ class BakeSettings:
     paper's pure histogram). ``direct_samples``: light samples per texel, each a sample of every distant light
     and of one local light and their shadow rays, taken ``gather.light_samples_per_point`` at a time from each of
     its surface points; ``gather_samples``: final-gather rays per texel, cast
-    ``gather.FINAL_RAYS_PER_POINT`` from each of its surface points.
+    ``gather.FINAL_RAYS_PER_POINT`` from each of its surface points. ``denoiser``, ``denoise_strength`` and
+    ``stitch_seams``: the post-passes, see ``PostSettings``.
     """
 
     photons: int = 8_000_000
@@ -57,6 +72,9 @@ class BakeSettings:
     gather: str = "FULL"
     direct_samples: int = 32
     gather_samples: int = 128
+    denoiser: str = "NLM"
+    denoise_strength: float = 1.0
+    stitch_seams: bool = True
 
     @property
     def gathers_direct(self) -> bool:
@@ -72,3 +90,8 @@ class BakeSettings:
     def unwrap(self) -> UnwrapSettings:
         """The layout part of these settings."""
         return UnwrapSettings(self.texels_per_unit, self.max_resolution, self.padding)
+
+    @property
+    def post(self) -> PostSettings:
+        """The post-pass part of these settings."""
+        return PostSettings(self.denoiser, self.denoise_strength, self.stitch_seams)

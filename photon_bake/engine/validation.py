@@ -12,7 +12,7 @@ import numpy as np
 from .errors import BakeError
 from .estimators import ESTIMATORS
 from .scene import MeshObject, Scene
-from .settings import GATHER_MODES, SURVIVAL_RULES, BakeSettings
+from .settings import DENOISERS, GATHER_MODES, SURVIVAL_RULES, BakeSettings, PostSettings
 
 MIN_RESOLUTION = 4
 """Smallest lightmap width or height in texels."""
@@ -63,6 +63,19 @@ def validate_settings(settings: BakeSettings) -> None:
         raise BakeError("Texels per metre must be positive.")
     if settings.padding < 0:
         raise BakeError("Padding must be zero or more texels.")
+    validate_post(settings.post)
+
+
+def validate_post(post: PostSettings) -> None:
+    """Raise ``BakeError`` for post-pass settings the post-passes cannot run (also before a Refine)."""
+    if post.denoiser not in DENOISERS:
+        raise BakeError(f"Unknown denoiser {post.denoiser!r}: use one of {', '.join(DENOISERS)}.")
+    if not (np.isfinite(post.denoise_strength) and post.denoise_strength >= 0):
+        raise BakeError("The denoise strength must be zero (off) or more.")
+    if post.denoiser == "OIDN":
+        from .post.oidn import OIDN_HELP, oidn_available
+        if not oidn_available():
+            raise BakeError(OIDN_HELP)
 
 
 def _validate_object(scene: Scene, index: int, obj: MeshObject) -> None:

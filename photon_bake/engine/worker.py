@@ -184,7 +184,29 @@ def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str,
     tally.save(tally_path)
 
 
-TASKS = {"unwrap": unwrap_task, "trace": trace_task, "gather": gather_task}
+def post_task(settings_json: str, jobs_path: str) -> None:
+    """Run the post-passes (``post.finish``) on the raw maps named on stdin (indices into the JSON list of [raw
+    path, finished path] pairs at ``jobs_path``) and write each finished map."""
+    import numpy as np
+
+    from .post.finish import finish
+    from .raw_map import RawMap
+    from .settings import PostSettings
+
+    settings = PostSettings(**json.loads(settings_json))
+    with open(jobs_path) as file:
+        jobs = json.load(file)
+    for item in _work_items():
+        raw_path, out_path = jobs[item]
+        done = finish(RawMap.load(raw_path), settings)
+        arrays = {"pixels": done.pixels, "indirect": done.indirect, "noise": np.array(done.noise)}
+        if done.direct is not None:
+            arrays["direct"] = done.direct
+        np.savez(out_path, **arrays)
+        print(json.dumps({"item": item, "seconds": done.seconds}), flush=True)
+
+
+TASKS = {"unwrap": unwrap_task, "trace": trace_task, "gather": gather_task, "post": post_task}
 
 
 def main(argv: list[str]) -> int:

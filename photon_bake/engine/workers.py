@@ -37,6 +37,7 @@ import tempfile
 import threading
 import time
 from collections import deque
+from dataclasses import asdict
 from typing import Callable, Iterator
 
 import numpy as np
@@ -46,7 +47,7 @@ from .errors import BakeCancelled, BakeError, WorkerError
 from .plan import TracePlan, batch_sizes
 from .object_map import ObjectMap
 from .scene import MeshObject
-from .settings import UnwrapSettings
+from .settings import PostSettings, UnwrapSettings
 from .tally import FluxTally
 from .unwrap_job import load_object_map, save_meshes
 from .worker import PARENT_ENV, pid_alive
@@ -214,7 +215,8 @@ class _Worker:
         return error
 
 
-_DOING = {"unwrap": "unwrapping", "trace": "tracing photons", "gather": "gathering light"}
+_DOING = {"unwrap": "unwrapping", "trace": "tracing photons", "gather": "gathering light",
+          "post": "post-processing the maps"}
 
 
 def signal_name(number: int) -> str:
@@ -476,3 +478,41 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, op
             for k in range(workers)]
     tally, counted = _tally_pass(args, job_dir, chunks, plan.texel_count, CHANNELS, on_event, cancel)
     return tally, sum(c[1] for c in counted)
+
+
+def post_in_workers(jobs: list[tuple[str, str]], sizes: list[int], settings: PostSettings, workers: int,
+                    job_dir: str, progress: Callable[[int, int], None] | None = None,
+                    cancel: Callable[[], bool] | None = None) -> dict:
+    """Run the post-passes with ``settings`` on raw maps in ``workers`` processes: job k reads the ``RawMap`` file
+    ``jobs[k][0]`` and writes its finished map to ``jobs[k][1]`` (``worker.post_task``); ``sizes[k]`` (texels)
+    orders the work, largest first, so the last one to finish is small. Returns the passes' seconds summed over
+    the jobs (CPU seconds in the workers)."""
+    if not jobs:
+        return {}
+    jobs_path = os.path.join(job_dir, "post_jobs.json")
+    with open(jobs_path, "w") as file:
+        json.dump([list(job) for job in jobs], file)
+    order = iter(sorted(range(len(jobs)), key=lambda k: -sizes[k]))
+    workers = max(1, min(workers, len(jobs)))
+    seconds, done = {}, [0]
+
+    def on_event(worker: int, event: dict) -> None:
+        for name, value in event["seconds"].items():
+            seconds[name] = seconds.get(name, 0.0) + value
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], len(jobs))
+
+    def next_item() -> str | None:
+        item = next(order, None)
+        return None if item is None else str(item)
+
+    watch = MemoryWatch("post-processing", max(sizes) * _POST_BYTES_PER_TEXEL, workers)
+    _run_pool([["post", json.dumps(asdict(settings)), jobs_path] for _ in range(workers)], job_dir, on_event,
+              cancel, next_item, watch)
+    return seconds
+
+
+_POST_BYTES_PER_TEXEL = 400
+"""Estimate of a post worker's bytes per texel of its largest map: the raw map (about 120 B), the denoiser's
+padded float32 planes and temporaries (about 200 B) and the finished map."""

@@ -45,7 +45,7 @@ sys.path[:0] = [str(REPO), str(REPO / "benchmarks"), str(REPO / "tools")]
 
 from glb_scene import cut_ground, load_glb  # noqa: E402
 from cornell_box import cornell_box_scene  # noqa: E402
-from photon_bake.engine.bake import bake  # noqa: E402
+from photon_bake.engine.bake import bake, refine  # noqa: E402
 from photon_bake.engine.gather import CHANNELS, FINAL_RAYS_PER_POINT, PASSES, TexelGatherer  # noqa: E402
 from photon_bake.engine.object_map import ObjectMap, per_triangle_map  # noqa: E402
 from photon_bake.engine.plan import TracePlan, TraceRules  # noqa: E402
@@ -296,6 +296,8 @@ CACHE = REPO / "out" / "bench_cache"
 """Where the Cornell box's reference bake is kept between runs (``out/`` is not tracked)."""
 TARGET_CORNELL_RMSE, TARGET_CORNELL_S = 0.022, 20.0
 TARGET_CLASSROOM_NOISE, TARGET_CLASSROOM_S = 0.08, 180.0
+TARGET_REFINE_S = 10.0
+"""Refine of the classroom at the defaults: the post-passes again on a kept raw bake, in seconds."""
 REFERENCE_WORK = 50
 CLASSROOM = pathlib.PurePath("japanese-classroom", "japanese_classroom.glb")
 
@@ -493,7 +495,14 @@ def classroom_noise(scene, settings: BakeSettings) -> dict:
     (a, ta, stats, ca), (b, tb, _, cb) = runs
     noise = seed_noise(a, b)
     split = pass_noise(*results) if results[0].lightmaps[0].direct is not None else {}
-    del results
+    raw_a, raw_b = ([np.concatenate([(r.indirect if r.direct is None else r.direct + r.indirect)[r.covered]
+                                     for r in result.raw]) for result in results])
+    raw_noise = seed_noise(raw_a, raw_b)
+    start = time.perf_counter()
+    refined = refine(list(results[0].raw), settings.post, settings.workers)
+    refine_s = time.perf_counter() - start
+    del results, refined
+    post = {name: stats.post_seconds.get(name, 0.0) / max(stats.texels, 1) * 1e6 for name in ("denoise", "stitch")}
     zeros = float(np.mean((a.sum(axis=1) == 0) | (b.sum(axis=1) == 0)))
     seconds = max(ta, tb)
     met = "met" if noise <= TARGET_CLASSROOM_NOISE and seconds <= TARGET_CLASSROOM_S else "NOT met"
@@ -503,7 +512,13 @@ def classroom_noise(scene, settings: BakeSettings) -> dict:
         print(f"  passes     direct {split['direct'] * 100:.2f} %, indirect {split['indirect'] * 100:.2f} % of the "
               "mean (texels valid in both bakes; with gather FULL the sky is in the indirect pass)")
     print(f"  target     ≤ {TARGET_CLASSROOM_NOISE * 100:.0f} % in ≤ {TARGET_CLASSROOM_S / 60:.0f} min: {met}")
-    return {"noise": noise, "pass_noise": split, "seconds": [ta, tb], "cpu_seconds": [ca, cb],
+    print(f"  raw        {raw_noise * 100:6.2f} % per texel before the post-passes; the bake's own estimate "
+          f"(median relative standard error) {stats.noise * 100:.2f} %")
+    print(f"  post       denoise {post['denoise']:.2f}, stitch {post['stitch']:.2f} CPU s per million texels; "
+          f"post-passes {stats.seconds.get('post', 0.0):.1f} s of the bake; Refine {refine_s:.1f} s "
+          f"(target ≤ {TARGET_REFINE_S:.0f} s)")
+    return {"noise": noise, "raw_noise": raw_noise, "estimated_noise": stats.noise, "post_cpu_s_per_mtexel": post,
+            "refine_s": refine_s, "pass_noise": split, "seconds": [ta, tb], "cpu_seconds": [ca, cb],
             "pass_seconds": stats.seconds,
             "rays": stats.rays,
             "texels": stats.texels, "covered_texels": len(a), "zero_share": zeros}

@@ -40,6 +40,14 @@ def parser() -> argparse.ArgumentParser:
                         "every light has extent, else one)")
     p.add_argument("--gather-samples", type=_at_least_one, metavar="N",
                    help="final-gather rays per texel, eight from each surface point")
+    p.add_argument("--denoiser", choices=("NLM", "OIDN", "NONE"), type=str.upper,
+                   help="how the maps are denoised: the built-in NLM filter, Open Image Denoise (needs the pyoidn "
+                        "module) or not at all")
+    p.add_argument("--denoise-strength", type=float, metavar="S", help="scales the denoiser's filter (0: off)")
+    p.add_argument("--no-stitch", action="store_true", help="do not stitch the lightmaps' UV seams")
+    p.add_argument("--refine", action="store_true",
+                   help="re-run only the post-passes (denoise, dilate, stitch) on the file's last bake, with the "
+                        "settings given here, tracing nothing")
     p.add_argument("--output", metavar="DIR",
                    help="folder for the OpenEXR lightmaps (relative to the current folder; '//' = the .blend's)")
     p.add_argument("--workers", type=int, help="worker processes (0 = all cores)")
@@ -74,20 +82,23 @@ def main(argv) -> int:
     except RuntimeError as exc:
         return _fail(f"cannot open {args.blend}: {exc}")
     s = bpy.context.scene.photon_bake
-    for name in ("photons", "seed", "method", "gather", "direct_samples", "gather_samples", "workers",
-                 "texels_per_unit", "max_resolution", "unwrap"):
+    for name in ("photons", "seed", "method", "gather", "direct_samples", "gather_samples", "denoiser",
+                 "denoise_strength", "workers", "texels_per_unit", "max_resolution", "unwrap"):
         value = getattr(args, name)
         if value is not None:
             try:
                 setattr(s, name, value)
             except (TypeError, ValueError) as exc:
                 return _fail(f"--{name.replace('_', '-')}: {exc}", 2)
+    if args.no_stitch:
+        s.stitch_seams = False
     if args.output is not None:
         s.output_dir = args.output if args.output.startswith("//") else os.path.abspath(args.output) + os.sep
-    print(f"Photon Bake: baking {path}", flush=True)
+    print(f"Photon Bake: {'refining' if args.refine else 'baking'} {path}", flush=True)
     BakeCancelled, user_errors = operators.error_types()
+    run = operators.run_refine if args.refine else operators.run_bake
     try:
-        msg, warnings = operators.run_bake(bpy.context, progress=operators.StdoutProgress())
+        msg, warnings = run(bpy.context, progress=operators.StdoutProgress())
     except BakeCancelled:
         return _fail("bake cancelled")
     except user_errors as exc:

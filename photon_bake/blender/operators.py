@@ -1,5 +1,6 @@
 """Operators: ``photon_bake.bake`` (modal from the UI, synchronous from scripts and in background mode),
-``photon_bake.cancel`` and ``photon_bake.clear``.
+``photon_bake.refine`` (the post-passes again on the last bake, in seconds), ``photon_bake.cancel`` and
+``photon_bake.clear``.
 
 ``run_bake`` is the whole synchronous pipeline (extract → engine bake → assign → stats) and is what scripts, the
 CLI and tests call through the operator. The modal path starts the same engine bake as a ``BakeJob`` and polls it
@@ -63,11 +64,58 @@ def run_bake(context, progress=None, cancel=None):
     return msg, [*extracted.warnings, *warnings]
 
 
+def run_refine(context, progress=None, cancel=None):
+    """Re-run the post-passes (denoise → dilate → stitch) on every baked object's raw bake with the scene's
+    current settings, tracing nothing. Returns (message, warnings); raises as ``run_bake``."""
+    from ..engine.bake import refine
+    from .assign.refine import load_raw_maps, refinable_objects, write_refined
+    from .properties import bake_settings
+
+    started = time.perf_counter()
+    objects = refinable_objects(context.scene)
+    if not objects:
+        raise AssignError("There is no bake to refine: bake first (Refine re-runs the denoiser and the seam "
+                          "stitching on the last bake without tracing again)")
+    s = context.scene.photon_bake
+    result = refine(load_raw_maps(objects), bake_settings(s).post, int(s.workers), progress, cancel)
+    write_refined(objects, result.lightmaps)
+    s.stat_seconds_post = float(result.stats.seconds.get("post", 0.0))
+    for name in ("denoise", "dilate", "stitch"):
+        setattr(s, f"stat_seconds_{name}", float(result.stats.post_seconds.get(name, 0.0)))
+    msg = f"Refined {len(objects)} lightmap(s) in {time.perf_counter() - started:.1f} s"
+    s.last_message = msg
+    return msg, list(result.warnings)
+
+
 def error_types():
     """(the cancel exception, the errors whose message is for the user)."""
     from ..engine.errors import BakeCancelled, BakeError
 
     return BakeCancelled, (ExtractError, AssignError, BakeError)
+
+
+def run_reporting(op, context, run, what: str) -> set:
+    """Run ``run_bake`` or ``run_refine`` synchronously for the operator ``op``, its outcome reported to the user
+    (and printed): the operator's return value."""
+    BakeCancelled, user_errors = error_types()
+    try:
+        msg, warnings = run(context, progress=StdoutProgress())
+    except BakeCancelled:
+        op.report({'WARNING'}, f"{what} cancelled; nothing was changed")
+        return {'CANCELLED'}
+    except user_errors as exc:
+        op.report({'ERROR'}, str(exc))
+        return {'CANCELLED'}
+    except Exception as exc:  # an engine bug: say so, with the traceback on stderr, scene unchanged
+        traceback.print_exc()
+        op.report({'ERROR'}, f"Photon Bake failed unexpectedly ({type(exc).__name__}: {exc})")
+        return {'CANCELLED'}
+    for w in warnings:
+        op.report({'WARNING'}, w)
+        print(f"Photon Bake: warning: {w}", flush=True)
+    op.report({'INFO'}, msg)
+    print(f"Photon Bake: {msg}", flush=True)
+    return {'FINISHED'}
 
 
 def _redraw(context):
@@ -104,23 +152,7 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
             print(f"Photon Bake: warning: {w}", flush=True)
 
     def execute(self, context):
-        BakeCancelled, user_errors = error_types()
-        try:
-            msg, warnings = run_bake(context, progress=StdoutProgress())
-        except BakeCancelled:
-            self.report({'WARNING'}, "Bake cancelled; nothing was changed")
-            return {'CANCELLED'}
-        except user_errors as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
-        except Exception as exc:  # an engine bug: say so, with the traceback on stderr, scene unchanged
-            traceback.print_exc()
-            self.report({'ERROR'}, f"Photon Bake failed unexpectedly ({type(exc).__name__}: {exc})")
-            return {'CANCELLED'}
-        self._report_warnings(warnings)
-        self.report({'INFO'}, msg)
-        print(f"Photon Bake: {msg}", flush=True)
-        return {'FINISHED'}
+        return run_reporting(self, context, run_bake, "Bake")
 
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
@@ -202,6 +234,22 @@ class PHOTONBAKE_OT_bake(bpy.types.Operator):
         self._end(context)
 
 
+class PHOTONBAKE_OT_refine(bpy.types.Operator):
+    """Re-run the denoiser, dilation and seam stitching on the last bake with the current settings, without
+    tracing again (seconds)"""
+
+    bl_idname = "photon_bake.refine"
+    bl_label = "Refine Lightmaps"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _state["running"] is None and context.scene is not None
+
+    def execute(self, context):
+        return run_reporting(self, context, run_refine, "Refine")
+
+
 class PHOTONBAKE_OT_cancel(bpy.types.Operator):
     """Stop the running bake; the scene stays as it was"""
 
@@ -243,7 +291,7 @@ class PHOTONBAKE_OT_clear(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (PHOTONBAKE_OT_bake, PHOTONBAKE_OT_cancel, PHOTONBAKE_OT_clear)
+classes = (PHOTONBAKE_OT_bake, PHOTONBAKE_OT_refine, PHOTONBAKE_OT_cancel, PHOTONBAKE_OT_clear)
 
 
 def shutdown():

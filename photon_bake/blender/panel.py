@@ -14,7 +14,7 @@ def _stat(layout, label, value):
     row.label(text=value)
 
 
-GATHER_SETTINGS = ("gather", "direct_samples", "gather_samples")
+GATHER_SETTINGS = ("gather", "direct_samples", "gather_samples", "denoiser", "denoise_strength", "stitch_seams")
 """The settings that only the Physical method reads: greyed out (inactive) for Paper."""
 
 
@@ -44,6 +44,7 @@ def draw_controls(layout, context):
         row.operator("photon_bake.cancel", icon='CANCEL')
     else:
         row.operator("photon_bake.bake", icon='RENDER_STILL')
+        row.operator("photon_bake.refine", icon='SHADERFX', text="Refine")
         row.operator("photon_bake.clear", icon='TRASH', text="Clear")
     if wm.photon_bake_running or wm.photon_bake_status:
         if compat.has_layout_progress(bpy) and wm.photon_bake_running:
@@ -62,8 +63,15 @@ class PHOTONBAKE_PT_panel(bpy.types.Panel):
     def draw(self, context):
         draw_controls(self.layout, context)
         _draw_settings(self.layout, context, context.scene.photon_bake,
-                       ("photons", "method", "gather", "direct_samples", "gather_samples", "max_bounces",
-                        "survival", "seed", "workers"))
+                       ("photons", "method", "gather", "direct_samples", "gather_samples", "denoiser",
+                        "denoise_strength", "stitch_seams", "max_bounces", "survival", "seed", "workers"))
+        s = context.scene.photon_bake
+        if s.denoiser == 'OIDN':
+            from ..engine.post.oidn import oidn_available
+            if not oidn_available():
+                box = self.layout.box()
+                box.label(text="OIDN needs the pyoidn module:", icon='ERROR')
+                box.label(text="run Blender's Python with -m pip install pyoidn, then restart Blender")
 
 
 class PHOTONBAKE_PT_lightmaps(bpy.types.Panel):
@@ -102,6 +110,7 @@ class PHOTONBAKE_PT_stats(bpy.types.Panel):
         _stat(col, "Photons / s", f"{s.stat_photons_per_second:,.0f}")
         _stat(col, "Texels", f"{s.stat_texels:,.0f}")
         _stat(col, "Workers", f"{s.stat_workers}")
+        _stat(col, "Noise (before denoising)", f"{s.stat_noise * 100:.1f} %")
         for name, label in PASSES.items():
             value = f"{getattr(s, f'stat_seconds_{name}'):.2f}"
             if name in RAY_PASSES:

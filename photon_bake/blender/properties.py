@@ -44,6 +44,15 @@ GATHERS = [
     ("NONE", "None", "The pure photon histogram, direct light included (noisy: needs many photons per texel)"),
 ]
 """Values of ``gather``, the engine's ``GATHER_MODES``; Physical only (Paper is always the pure histogram)."""
+DENOISERS = [
+    ("NLM", "Built-in (NLM)",
+     "Variance-aware non-local means guided by each texel's chart, position and normal: keeps shadow edges, "
+     "never mixes charts, keeps every chart's light"),
+    ("OIDN", "Open Image Denoise",
+     "OIDN's lightmap filter; needs the pyoidn module installed into Blender's Python (not bundled)"),
+    ("NONE", "None", "Keep the raw, noisy maps"),
+]
+"""Values of ``denoiser``, the engine's ``DENOISERS``."""
 SURVIVALS = [
     ("AUTO", "Method Default", "Max for Physical; the mean of RGB for Paper, as the paper does"),
     ("MAX", "Max Albedo", "Russian roulette with the largest RGB albedo component"),
@@ -91,6 +100,10 @@ class PhotonBakeObjectSettings(bpy.types.PropertyGroup):
     # the EXR file the last bake wrote for this object, kept by Clear as the file is: a later bake of this object
     # may overwrite that file, never one it did not write
     lightmap_file: StringProperty(options={'HIDDEN'})  # as the image's path: '//' = next to the .blend
+    # the raw bake beside that file, which Refine reads (removed by Clear), and a hash of the object's geometry
+    # and transform when it was baked: a Refine after they changed asks for a bake
+    raw_file: StringProperty(options={'HIDDEN'})
+    raw_key: StringProperty(options={'HIDDEN'})
 
 
 class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
@@ -122,6 +135,19 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
         name="Gather Samples",
         description="Final-gather rays per texel, eight from each surface point (Physical, Direct + Final Gather)",
         default=128, min=1, soft_max=1024,
+    )
+    denoiser: EnumProperty(name="Denoiser", items=DENOISERS, default="NLM",
+                           description="How the maps are denoised (Physical only); Refine re-runs it on the last "
+                                       "bake without tracing")
+    denoise_strength: FloatProperty(
+        name="Denoise Strength", description="Scales the denoiser's filter: 0 is off, 1 the default, more "
+                                             "smooths more (NLM)",
+        default=1.0, min=0.0, soft_max=4.0,
+    )
+    stitch_seams: BoolProperty(
+        name="Stitch Seams", description="Make the lightmap agree on both sides of every UV seam of a smooth "
+                                         "surface (least squares; keeps each chart's light)",
+        default=True,
     )
     max_bounces: IntProperty(name="Max Bounces", description="Longest photon path (diffuse bounces)",
                              default=64, min=0, soft_max=256)
@@ -157,7 +183,14 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     stat_seconds_photons: FloatProperty(name="Photons s")
     stat_seconds_final: FloatProperty(name="Final Gather s")
     stat_seconds_normalize: FloatProperty(name="Normalize s")
-    stat_seconds_dilate: FloatProperty(name="Dilate s")
+    stat_seconds_post: FloatProperty(name="Denoise + Seams s",
+                                     description="The post-passes: denoise, dilate and stitch every map")
+    stat_seconds_denoise: FloatProperty(name="Denoise CPU s")
+    stat_seconds_dilate: FloatProperty(name="Dilate CPU s")
+    stat_seconds_stitch: FloatProperty(name="Stitch CPU s")
+    stat_noise: FloatProperty(name="Noise", subtype='FACTOR',
+                              description="The median relative standard error of the baked texels before "
+                                          "denoising")
     stat_seconds_assign: FloatProperty(name="Assign s")
     stat_rays_direct: FloatProperty(name="Shadow Rays", precision=0)
     stat_rays_final: FloatProperty(name="Gather Rays", precision=0)
@@ -170,9 +203,12 @@ PASSES = {
     "photons": "Photons",
     "final": "Final gather",
     "normalize": "Normalize",
-    "dilate": "Dilate",
+    "post": "Denoise + seams",
 }
 """The engine's passes (``BakeStats.seconds``) with their labels under Last Bake: ``stat_seconds_<pass>`` each."""
+
+POST_PASSES = ("denoise", "dilate", "stitch")
+"""The post-passes whose CPU seconds the workers report (``BakeStats.post_seconds``): ``stat_seconds_<pass>``."""
 
 TRACE_PASSES = ("direct", "photons", "final")
 """The passes ``stat_seconds_trace`` adds up: the light transport."""
@@ -189,7 +225,8 @@ def bake_settings(props: PhotonBakeSceneSettings):
                         texels_per_unit=float(props.texels_per_unit), max_resolution=int(props.max_resolution),
                         method=props.method, max_bounces=int(props.max_bounces), survival=props.survival,
                         padding=int(props.padding), gather=props.gather, direct_samples=int(props.direct_samples),
-                        gather_samples=int(props.gather_samples))
+                        gather_samples=int(props.gather_samples), denoiser=props.denoiser,
+                        denoise_strength=float(props.denoise_strength), stitch_seams=bool(props.stitch_seams))
 
 classes = (PhotonBakeSlotRecord, PhotonBakeObjectSettings, PhotonBakeSceneSettings)
 

@@ -134,6 +134,17 @@ def test_headless_script_and_cli(empty, tmp_path, monkeypatch, capsys):
     img = bpy.data.objects["Floor"].photon_bake.image
     assert os.path.dirname(bpy.path.abspath(img.filepath)) == str(tmp_path / "maps")
 
+    # --refine with other post-pass settings re-runs only them on the saved file's bake
+    before = np.array(img.pixels[:])
+    capsys.readouterr()
+    rc = cli.main([str(blend), "--refine", "--denoiser", "none", "--no-stitch", "--save"])
+    out = capsys.readouterr()
+    assert rc == 0 and "Refined" in out.out, out.err
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    s = bpy.context.scene.photon_bake
+    assert (s.denoiser, s.stitch_seams) == ('NONE', False) and s.stat_photons >= 40000
+    assert not np.array_equal(np.array(bpy.data.objects["Floor"].photon_bake.image.pixels[:]), before)
+
     # a failing bake: exit code 1, message on stderr
     for ob in [o for o in bpy.data.objects if o.type == 'LIGHT']:
         bpy.data.objects.remove(ob)
@@ -316,3 +327,34 @@ def test_an_object_lit_from_behind_is_reported(empty):
     _, warnings = operators.run_bake(bpy.context)
     named = [w for w in warnings if "almost no light" in w]
     assert len(named) == 1 and "'Flipped'" in named[0] and "'Lit'" not in named[0], warnings
+
+
+def test_refine_reruns_the_post_passes_on_the_kept_raw_bake(empty, tmp_path):
+    """Refine with another strength gives the maps of a bake with it; Clear removes the raw files; a Refine of
+    a moved object asks for a bake."""
+    small_scene()
+    s = bpy.context.scene.photon_bake
+    s.photons, s.workers, s.output_dir = 20_000, 2, str(tmp_path / "maps") + os.sep
+    s.direct_samples, s.gather_samples = 8, 16
+    s.denoise_strength = 3.0
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    wanted = {ob.name: np.array(ob.photon_bake.image.pixels[:]) for ob in bpy.data.objects if ob.type == 'MESH'}
+    s.denoise_strength = 1.0
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    raws = sorted(p.name for p in (tmp_path / "maps").iterdir() if p.name.endswith(".photon_bake_raw.npz"))
+    assert raws == ["Cube_PhotonBake.photon_bake_raw.npz", "Floor_PhotonBake.photon_bake_raw.npz"]
+    s.denoise_strength = 3.0
+    assert bpy.ops.photon_bake.refine() == {'FINISHED'}
+    assert s.last_message.startswith("Refined 2 lightmap(s)")
+    for ob in (o for o in bpy.data.objects if o.type == 'MESH'):
+        np.testing.assert_array_equal(np.array(ob.photon_bake.image.pixels[:]), wanted[ob.name])
+        ob.photon_bake.image.reload()  # the EXR file holds the refined map too
+        np.testing.assert_array_equal(np.array(ob.photon_bake.image.pixels[:]), wanted[ob.name])
+    bpy.data.objects["Cube"].location.x += 0.5
+    bpy.context.view_layer.update()
+    with pytest.raises(RuntimeError, match="Object 'Cube' changed since it was baked"):
+        bpy.ops.photon_bake.refine()
+    assert bpy.ops.photon_bake.clear() == {'FINISHED'}
+    assert not [p for p in (tmp_path / "maps").iterdir() if p.name.endswith(".photon_bake_raw.npz")]
+    with pytest.raises(RuntimeError, match="There is no bake to refine"):
+        bpy.ops.photon_bake.refine()

@@ -55,12 +55,15 @@ def room():
 
 
 def photon_maps(seed, gather="FULL"):
-    """Bake with the engine (no material wiring): {object: (pixels, valid texels, fully open texels)}."""
+    """Bake with the engine (no material wiring): {object: (pixels, valid texels, fully open texels)}. The maps
+    are not denoised: the comparisons judge the estimators per texel, with the two seeds' difference as each
+    texel's noise (the denoiser keeps every chart's light, tests/test_post.py)."""
     from photon_bake.engine.bake import bake
 
     s = bpy.context.scene.photon_bake
     s.seed = seed
     s.gather = gather
+    s.denoiser = 'NONE'
     extracted = extract(bpy.context)
     result = bake(extracted.scene, extracted.settings)
     if s.unwrap != 'EXISTING':  # the first bake writes the lightmap UV layer that the other bakes reuse

@@ -627,10 +627,11 @@ def test_panel_greys_out_gather_settings_for_paper(empty, panel):
 
 
 def test_last_bake_shows_each_pass(empty):
-    seconds = {"unwrap": 0.5, "direct": 1.25, "photons": 2.0, "final": 4.5, "normalize": 0.125, "dilate": 0.25}
+    seconds = {"unwrap": 0.5, "direct": 1.25, "photons": 2.0, "final": 4.5, "normalize": 0.125, "post": 0.25}
     rays = {"direct": 160_000, "final": 1_280_000}
     stats = BakeStats(photons=1000, ray_segments=2500, seconds=seconds, rays=rays, photons_per_second=500.0,
-                      texels=10_000, workers=2)
+                      texels=10_000, workers=2, noise=0.0625,
+                      post_seconds={"denoise": 0.375, "dilate": 0.0625, "stitch": 0.125})
     store_stats(empty, stats, 0.75, 3)
     s = empty.photon_bake
     s.last_message = "Baked 3 lightmap(s)"
@@ -644,8 +645,10 @@ def test_last_bake_shows_each_pass(empty):
     rows = dict(zip(labels[1::2], labels[2::2]))  # the message, then label/value pairs
     assert rows["Direct light s"] == "1.25  (160,000 rays)"
     assert rows["Final gather s"] == "4.50  (1,280,000 rays)"
-    assert (rows["Unwrap s"], rows["Photons s"], rows["Normalize s"], rows["Dilate s"]) == (
+    assert (rows["Unwrap s"], rows["Photons s"], rows["Normalize s"], rows["Denoise + seams s"]) == (
         "0.50", "2.00", "0.12", "0.25")
+    assert rows["Noise (before denoising)"] == "6.2 %"
+    assert (s.stat_seconds_denoise, s.stat_seconds_dilate, s.stat_seconds_stitch) == (0.375, 0.0625, 0.125)
     assert rows["Assign s"] == "0.75" and rows["Total s"] == "9.38"
     # a bake without the gathering passes (PAPER, or gather NONE) shows them as 0
     store_stats(empty, BakeStats(photons=1000, seconds={"unwrap": 0.5, "photons": 2.0}), 0.75, 3)

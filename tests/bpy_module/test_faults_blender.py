@@ -400,7 +400,8 @@ def test_second_bake_while_one_runs_is_refused(empty, tmp_path):
     floor, cube = bpy.data.objects["Floor"], bpy.data.objects["Cube"]
     assert floor.photon_bake.image is not None and cube.photon_bake.image is not None
     assert empty.photon_bake.has_stats and operators._state["running"] is None
-    assert sorted(os.listdir(tmp_path / "maps")) == ["Cube_PhotonBake.exr", "Floor_PhotonBake.exr"]
+    assert sorted(os.listdir(tmp_path / "maps")) == ["Cube_PhotonBake.exr", "Cube_PhotonBake.photon_bake_raw.npz",
+                                                     "Floor_PhotonBake.exr", "Floor_PhotonBake.photon_bake_raw.npz"]
 
 
 # -- 4. names and paths ------------------------------------------------------------------------------------------

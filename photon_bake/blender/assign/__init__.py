@@ -21,6 +21,7 @@ from ..extract.materials import MaterialReader
 from ..extract.meshes import topology_of
 from ..records import SOURCE_KEY, AssignError, Extracted, Target
 from .clear import clear_object, is_baked
+from .refine import geometry_key, raw_path
 from .images import (folder_entries, make_image, probe_output_dir, save_exr_exact, unique_file, use_file,
                      write_error)
 from .materials import shows_albedo_times_map, wire_materials
@@ -36,6 +37,7 @@ class Item:
     target: Target
     lightmap: object
     loop_uv: LoopUVs | None
+    raw: object = None  # the engine's RawMap, kept beside the EXR file for Refine
 
 
 @dataclass
@@ -92,7 +94,7 @@ def _write_images(ctx: AssignContext, items: list[Item]):
     is renamed into place once all were written. Returns ([(image, EXR path or None)], the paths of files that
     did not exist before). On a failure (a full or read-only disk) removes the images and temporary files and
     raises ``AssignError``: the scene and the folder are as before."""
-    images, temps = [], []
+    images, temps, raw_temps = [], [], []
     used, existing = set(), (folder_entries(ctx.output_dir) if ctx.output_dir is not None else set())
     try:
         for item in items:
@@ -110,16 +112,24 @@ def _write_images(ctx: AssignContext, items: list[Item]):
                     os.close(fd)
                     temps.append(temp)
                     save_exr_exact(img, temp)
+                    if item.raw is not None:  # the raw bake beside it, for Refine
+                        fd, temp = tempfile.mkstemp(prefix=".photon_bake_", suffix=".npz", dir=ctx.output_dir)
+                        os.close(fd)
+                        raw_temps.append((temp, raw_path(path)))
+                        item.raw.save(temp)
                 except Exception as exc:
                     raise write_error(exc, ob.name, path) from exc
     except Exception:
-        for temp in temps:
+        for temp in [*temps, *(temp for temp, _ in raw_temps)]:
             _remove_file(temp)
         for img, _path in images:
             bpy.data.images.remove(img)
         raise
     new_files = [path for _img, path in images if path is not None and not os.path.exists(path)]
+    new_files += [path for _temp, path in raw_temps if not os.path.exists(path)]
     for temp, path in zip(temps, [path for _img, path in images if path is not None]):
+        os.replace(temp, path)
+    for temp, path in raw_temps:
         os.replace(temp, path)
     return images, new_files
 
@@ -135,10 +145,11 @@ def check(extracted: Extracted, result) -> list[Item]:
     """The objects to write, after checking that they are still there, unedited, and that objects sharing a
     mesh got the same UVs. Raises ``AssignError``; changes nothing."""
     lightmaps = list(result.lightmaps)
+    raws = list(result.raw) or [None] * len(lightmaps)
     if len(lightmaps) != len(extracted.targets):
         raise AssignError(f"The engine returned {len(lightmaps)} lightmaps for {len(extracted.targets)} objects")
     items, per_mesh = [], {}
-    for target, lm in zip(extracted.targets, lightmaps):
+    for target, lm, raw in zip(extracted.targets, lightmaps, raws):
         ob = bpy.data.objects.get(target.object_name)
         if ob is None or ob.type != 'MESH' or ob.data.name != target.mesh_name:
             raise AssignError(f"Object '{target.object_name}' was removed or changed during the bake; bake again")
@@ -155,7 +166,7 @@ def check(extracted: Extracted, result) -> list[Item]:
                     "file or bake into your own UV map (Unwrap: Existing UV map)")
             if not target.evaluated:
                 _check_shared_uvs(per_mesh, target, loop_uv)
-        items.append(Item(ob, target, lm, loop_uv))
+        items.append(Item(ob, target, lm, loop_uv, raw))
     return items
 
 
@@ -192,10 +203,13 @@ def _assign_object(ctx: AssignContext, item: Item, img, path: str | None):
     if path is not None:
         use_file(img, path)
         pb.lightmap_file = img.filepath  # kept by Clear, like the file: this object's next bake may overwrite it
+        if item.raw is not None:
+            pb.raw_file = bpy.path.relpath(raw_path(path)) if bpy.data.filepath else raw_path(path)
     else:
         img.pack()
     if ctx.show_in_materials:
         wire_materials(ob, img, target.uv_layer, ctx.multiply_albedo, ctx.reader)
+    pb.raw_key = geometry_key(ob)
 
 
 def _split(ctx: AssignContext, ob, target: Target, loop_uv: LoopUVs) -> np.ndarray:

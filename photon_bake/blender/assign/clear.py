@@ -1,8 +1,11 @@
 """Clear: undo what a bake wrote into the scene (material copies and slot links, added slots, the image, the UV
-map it added, split or copied meshes and the modifiers it turned off), from the records on ``Object.photon_bake``.
+map it added, split or copied meshes and the modifiers it turned off), from the records on ``Object.photon_bake``,
+and remove the raw bake kept for Refine (the EXR file itself stays: see ``images.unique_file``).
 """
 
 from __future__ import annotations
+
+import os
 
 import bpy
 
@@ -72,12 +75,24 @@ def clear_object(ob, keep_mesh: bool = False):
         _remove_uv_layer(ob)
     pb.uv_layer = ""
     pb.baked = False
-    if keep_mesh:
+    if keep_mesh:  # a re-bake: it has just written this object's new raw bake
         return
+    remove_raw_file(ob)
     if pb.mesh_backup is not None:
         _restore_split_mesh(ob)
     if pb.original_mesh is not None or pb.disabled_modifiers:
         restore_evaluated_copy(ob)
+
+
+def remove_raw_file(ob):
+    """Remove the raw bake Refine reads (``Object.photon_bake.raw_file``), which only this add-on reads."""
+    pb = ob.photon_bake
+    if pb.raw_file:
+        try:
+            os.remove(bpy.path.abspath(pb.raw_file))
+        except OSError:
+            pass
+    pb.raw_file = pb.raw_key = ""
 
 
 def clear(objects=None) -> int:

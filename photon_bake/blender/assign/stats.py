@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..properties import PASSES, RAY_PASSES, TRACE_PASSES
+from ..properties import PASSES, POST_PASSES, RAY_PASSES, TRACE_PASSES
 
 
 def store_stats(scene, stats, assign_seconds: float, n_objects: int):
@@ -18,6 +18,9 @@ def store_stats(scene, stats, assign_seconds: float, n_objects: int):
     s.stat_objects = n_objects
     for name in PASSES:
         setattr(s, f"stat_seconds_{name}", float(seconds.get(name, 0.0)))
+    for name in POST_PASSES:
+        setattr(s, f"stat_seconds_{name}", float(stats.post_seconds.get(name, 0.0)))
+    s.stat_noise = float(stats.noise)
     for name in RAY_PASSES:
         setattr(s, f"stat_rays_{name}", float(rays.get(name, 0)))
     s.stat_seconds_trace = float(sum(seconds.get(name, 0.0) for name in TRACE_PASSES))

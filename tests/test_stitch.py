@@ -8,7 +8,7 @@ import pytest
 
 from photon_bake.engine.dilate import dilate
 from photon_bake.engine.photon_density import chart_labels
-from photon_bake.engine.post.flux import chart_flux
+from photon_bake.engine.post.flux import chart_flux, restore_flux
 from photon_bake.engine.post.stitch import Seams, find_seams, seam_mismatch, stitch
 from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import MeshObject
@@ -227,3 +227,11 @@ def test_the_metric_of_a_linear_ramp_is_its_step_across_the_seam():
     pixels = np.broadcast_to(ramp[None, :, None], (50, 100, 3)).astype(np.float32)
     assert seam_mismatch(pixels, seams) == pytest.approx(0.1 / 1.5, rel=1e-5)  # float32 ramp: ~1e-7
     assert seam_mismatch(np.ones((50, 100, 3), np.float32), seams) == 0.0
+
+
+def test_a_map_without_counted_texels_keeps_its_values():
+    # an object whose every texel is masked (buried, or a sliver): nothing to restore, and no error
+    values = np.full((4, 4, 3), 0.5, np.float32)
+    chart = np.zeros((4, 4), np.int64)
+    none = np.zeros((4, 4), bool)
+    np.testing.assert_array_equal(restore_flux(values, values, np.ones((4, 4)), chart, none), values)

@@ -14,7 +14,9 @@ def chart_flux(values: np.ndarray, open_area_m2: np.ndarray, chart: np.ndarray, 
     keep = counted & (chart >= 0)
     label = chart[keep]
     weighted = values[keep].astype(np.float64) * open_area_m2[keep, None]
-    return np.stack([np.bincount(label, weighted[:, c], minlength=charts) for c in range(3)], axis=1)
+    # float64 even where no texel counts (numpy's bincount of nothing is an integer array)
+    return np.stack([np.bincount(label, weighted[:, c], minlength=charts).astype(np.float64) for c in range(3)],
+                    axis=1)
 
 
 def restore_flux(values: np.ndarray, reference: np.ndarray, open_area_m2: np.ndarray, chart: np.ndarray,

@@ -46,7 +46,7 @@ sys.path[:0] = [str(REPO), str(REPO / "benchmarks"), str(REPO / "tools")]
 from glb_scene import cut_ground, load_glb  # noqa: E402
 from cornell_box import cornell_box_scene  # noqa: E402
 from photon_bake.engine.bake import bake, refine  # noqa: E402
-from photon_bake.engine.gather import CHANNELS, FINAL_RAYS_PER_POINT, PASSES, TexelGatherer  # noqa: E402
+from photon_bake.engine.gather import FINAL_RAYS_PER_POINT, PASSES, TexelGatherer  # noqa: E402
 from photon_bake.engine.object_map import ObjectMap, per_triangle_map  # noqa: E402
 from photon_bake.engine.plan import TracePlan, TraceRules  # noqa: E402
 from photon_bake.engine.rasterize import rasterize  # noqa: E402
@@ -131,13 +131,13 @@ def gather_efficiency(plan: TracePlan, kind: str, per_texel: int, irradiance: np
     recorder = RecordingCalls(gatherer.embree)
     gatherer.embree = recorder
     for chunk in picked:  # warm-up and ray capture
-        gatherer.run_chunk(chunk, FluxTally(plan.texel_count, CHANNELS))
+        gatherer.run_chunk(chunk, FluxTally(plan.texel_count, gatherer.channels))
     gatherer.embree = recorder.scene
     calls = recorder.calls
     ray_count = sum(len(o) for o, _, _ in calls)
     shadow = sum(len(o) for o, _, kw in calls if kw.get("query") == "OCCLUDED")
     gathered, raw = [], []
-    tally = FluxTally(plan.texel_count, CHANNELS)
+    tally = FluxTally(plan.texel_count, gatherer.channels)
     for _ in range(rounds):
         rays, start = 0, time.process_time()
         for chunk in picked:

@@ -20,7 +20,7 @@ from analytic_scenes import (black_plane, box_on_floor, grid_plane, normal_bound
                              texel_centres, tilted_plane)
 from photon_bake.engine import gather
 from photon_bake.engine.bake import bake
-from photon_bake.engine.gather import (CHANNELS, LIGHT_SAMPLES_PER_POINT, MIN_POINTS_PER_TEXEL, WEIGHT,
+from photon_bake.engine.gather import (LIGHT_SAMPLES_PER_POINT, MIN_POINTS_PER_TEXEL, WEIGHT,
                                        TexelGatherer, light_samples_per_point, points_per_texel,
                                        samples_per_point)
 from photon_bake.engine.lights import SceneLights
@@ -451,7 +451,7 @@ def gathered_here(plan: TracePlan, kind: str, per_texel: int, *lookups) -> np.nd
     """Red texel values (texels,) W/m² of the gathering pass ``kind`` run in this process (a bake's worker
     processes would not see a patched constant), ``lookups``: the final gather's irradiance and open fractions."""
     gatherer = TexelGatherer(plan, kind, per_texel, *lookups)
-    tally = FluxTally(plan.texel_count, CHANNELS)
+    tally = FluxTally(plan.texel_count, gatherer.channels)
     for chunk in range(gatherer.sampler.chunks):
         gatherer.run_chunk(chunk, tally)
     sums = tally.flux[:-1]
@@ -530,7 +530,7 @@ def test_the_final_gather_leaves_out_the_points_of_masked_texels(seed):
     masked[:-1:2] = plan.covered[:-1:2]
     open_fraction[masked] = 0.99 * gather.MIN_OPEN_FRACTION
     gatherer = TexelGatherer(plan, "final", 64, np.zeros((plan.texel_count + 1, 3)), open_fraction)
-    tally = FluxTally(plan.texel_count, CHANNELS)
+    tally = FluxTally(plan.texel_count, gatherer.channels)
     rays = sum(gatherer.run_chunk(chunk, tally) for chunk in range(gatherer.sampler.chunks))
     probed = tally.flux[:, gather.PROBED]  # (texels + 1,): the last row is the dummy texel
     others = plan.covered & ~masked

@@ -34,8 +34,8 @@ The final gather probes its points the same way where the direct pass found a te
 leaves the buried ones out too: a point outside a wall that meets the floor would otherwise see the sky or the
 sunlit outside. The photons' indirect light is divided by the open part of the texel's area. Both passes add, per
 texel, ``weight · value`` and the weight of the points that count, the direct pass also the weights of the open
-and of all probed points and the weighted world part, to a ``CHANNELS``-channel ``FluxTally``, with what the
-texel's variance and the denoiser's guides need (see ``CHANNELS``).
+and of all probed points and the weighted world part, to a ``FluxTally`` of ``CHANNELS[kind]`` channels, with
+what the texel's variance and the denoiser's guides need (see ``CHANNELS``).
 ``PHOTON_BAKE_KEEP_BURIED=1`` in the environment treats every point as open, and
 ``PHOTON_BAKE_LOOK_UP_CLOSE_HITS=1`` looks up the light at every final-gather hit (switches for tests that show
 the rules' effect).
@@ -66,8 +66,10 @@ all its points), and the direct pass's weighted RGB from the world. For the texe
 the weighted squares of the points' luminance, Y = mean of the RGB value (``SQUARE``; the direct pass's
 ``SQUARE_ALL`` of the value with the world's light added, which the ``DIRECT`` mode shows), and the sum of the
 squared weights. The direct pass's guides for the denoiser: the weighted sums of the points' positions (m) and
-of their shading normals."""
-CHANNELS = 18
+of their shading normals. The final gather has no world part, guides or ``SQUARE_ALL`` to keep, but the channels
+before them."""
+CHANNELS = {"direct": 18, "final": 12}
+"""Tally channels of each pass (the final gather's stop before the guides: 48 bytes a texel less per process)."""
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 MIN_OPEN_FRACTION = 0.1
@@ -143,6 +145,7 @@ class TexelGatherer:
         from embreex.mesh_construction import TriangleMesh
 
         self.plan, self.kind = plan, kind
+        self.channels = CHANNELS[kind]
         self.embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
         self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel, plan.lights),
@@ -176,7 +179,7 @@ class TexelGatherer:
         n = len(points.weight)
         if n == 0:
             return 0
-        weighted = np.zeros((CHANNELS, n))
+        weighted = np.zeros((self.channels, n))
         if self.kind == "direct":
             counted = points.weight * ~self._buried(points, np.arange(n), rng)
             value, world = self._direct(points)

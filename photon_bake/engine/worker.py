@@ -169,14 +169,14 @@ def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str,
     """Gather the chunks of texel sample points named on stdin and write the sum of their tallies."""
     import numpy as np
 
-    from .gather import CHANNELS, TexelGatherer
+    from .gather import TexelGatherer
 
     def array(path: str):
         return None if path == "-" else np.load(path, mmap_mode="r", allow_pickle=False)
 
     plan = TracePlan.load(plan_path)
     gatherer = TexelGatherer(plan, kind, int(per_texel), array(irradiance_path), array(open_path))
-    tally = FluxTally(plan.texel_count, CHANNELS)
+    tally = FluxTally(plan.texel_count, gatherer.channels)
     for chunk in _work_items():
         rays = gatherer.run_chunk(chunk, tally)
         points = int(gatherer.sampler.bounds[chunk + 1] - gatherer.sampler.bounds[chunk])
@@ -199,7 +199,7 @@ def post_task(settings_json: str, jobs_path: str) -> None:
     for item in _work_items():
         raw_path, out_path = jobs[item]
         done = finish(RawMap.load(raw_path), settings)
-        arrays = {"pixels": done.pixels, "indirect": done.indirect, "noise": np.array(done.noise)}
+        arrays = {"pixels": done.pixels, "indirect": done.indirect}
         if done.direct is not None:
             arrays["direct"] = done.direct
         np.savez(out_path, **arrays)

@@ -450,7 +450,7 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, op
     """Run the gathering pass ``kind`` (``gather.PASSES``) with ``per_texel`` points per texel in ``workers``
     processes; ``irradiance`` (texel_count + 1, 3) W/m² is what the final gather looks up, and ``open_fraction``
     (texel_count + 1,) each texel's open share from the direct pass (both None for it). Returns the tally
-    (``gather.CHANNELS``) and the number of rays cast. The plan is read from ``job_dir``'s
+    (``gather.CHANNELS[kind]``) and the number of rays cast. The plan is read from ``job_dir``'s
     plan.npz (``trace_in_workers`` wrote it) or written there first."""
     from .gather import CHANNELS, points_per_texel
     from .texel_samples import chunk_bounds, triangle_counts
@@ -476,7 +476,8 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, op
 
     args = [["gather", plan_path, kind, per_texel, *inputs, os.path.join(job_dir, f"{kind}_{k}.npy")]
             for k in range(workers)]
-    tally, counted = _tally_pass(args, job_dir, chunks, plan.texel_count, CHANNELS, on_event, cancel)
+    tally, counted = _tally_pass(args, job_dir, chunks, plan.texel_count, CHANNELS[kind], on_event,
+                                  cancel)
     return tally, sum(c[1] for c in counted)
 
 

@@ -39,8 +39,8 @@ class Lightmap:
     geometry (1 where the direct light is not gathered, which is where it is measured). ``direct`` and
     ``indirect``: (H, W, 3) float32 E/π of the gathered passes on the valid texels before dilation, where
     ``gather`` is not NONE (else None): the direct pass's light (with ``gather='FULL'`` all but the world's, which
-    the final gather's escaping rays bring) and the rest (the final gather, or the photons); ``pixels`` holds
-    their sum, dilated."""
+    the final gather's escaping rays bring) and the rest (the final gather, or the photons), each denoised;
+    ``pixels`` holds their sum, dilated and with its seams stitched."""
 
     name: str
     width: int
@@ -53,7 +53,6 @@ class Lightmap:
     open_fraction: np.ndarray
     direct: np.ndarray | None = None
     indirect: np.ndarray | None = None
-    noise: float = 0.0
 
 
 @dataclass
@@ -205,8 +204,7 @@ def _post_process(raw: list[RawMap], settings: PostSettings, workers: int, job_d
         with np.load(finished, allow_pickle=False) as done:
             direct = done["direct"] if "direct" in done else None
             lightmaps.append(Lightmap(r.name, r.width, r.height, r.uv, done["pixels"], r.covered, r.texel_area_m2,
-                                      r.valid, r.open_fraction, direct, None if direct is None else done["indirect"],
-                                      float(done["noise"])))
+                                      r.valid, r.open_fraction, direct, None if direct is None else done["indirect"]))
     seconds["post"] = time.perf_counter() - start
     return lightmaps
 

@@ -41,8 +41,9 @@ def normalize(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMap], 
         shape = (grid.height, grid.width)
         part = slice(starts[i], starts[i] + grid.width * grid.height)
 
-        def image(flat: np.ndarray, channels: int = 3, scale: float = 1 / np.pi) -> np.ndarray:
-            return (flat[part] * scale).reshape(*shape, channels).astype(np.float32)
+        def image(flat: np.ndarray, scale: float = 1.0) -> np.ndarray:
+            """This object's part of a flat per-texel array, times ``scale``, as an (H, W, …) float32 image."""
+            return (flat[part] * scale).reshape(*shape, *flat.shape[1:]).astype(np.float32)
 
         if light.gathered:
             usable = (light.weight[part] > 0) & (light.open_fraction[part] >= MIN_OPEN_FRACTION)
@@ -50,11 +51,11 @@ def normalize(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMap], 
             shading = light.shading[part].reshape(*shape, 3)
             length = np.linalg.norm(shading, axis=-1, keepdims=True)
             normal = np.divide(shading, length, out=np.zeros_like(shading), where=length > 0).astype(np.float32)
-            direct, indirect = image(light.direct), image(light.indirect)
-            direct_variance = image(light.direct_variance[:, None], 1, np.pi ** -2)[..., 0]
-            indirect_variance = image(light.indirect_variance[:, None], 1, np.pi ** -2)[..., 0]
-            open_fraction = light.open_fraction[part].reshape(shape).astype(np.float32)
-            position = image(light.position_m, 3, 1.0)
+            direct, indirect = image(light.direct, 1 / np.pi), image(light.indirect, 1 / np.pi)  # E → E/π
+            direct_variance = image(light.direct_variance, np.pi ** -2)
+            indirect_variance = image(light.indirect_variance, np.pi ** -2)
+            open_fraction = image(light.open_fraction)
+            position = image(light.position_m)
             for array in (direct, indirect):
                 array[~valid] = 0.0
         else:

@@ -4,7 +4,6 @@ Refine can run those passes again without tracing (.npz, read without pickle).""
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -65,14 +64,9 @@ class RawMap:
         keep = self.valid & (luminance > 0)
         return np.sqrt(np.maximum(variance[keep], 0.0)) / luminance[keep]
 
-    @property
-    def geometry_key(self) -> str:
-        """A hash of the object's triangles and lightmap UVs: a Refine of a changed object is refused."""
-        return geometry_key(self.corners_m, self.uv)
-
     def save(self, path: str) -> None:
         """Write the record to ``path`` (.npz); None fields are left out."""
-        arrays = {"format": np.array(_FORMAT), "name": np.array(self.name), "key": np.array(self.geometry_key)}
+        arrays = {"format": np.array(_FORMAT), "name": np.array(self.name)}
         for f in fields(self):
             if f.name != "name":
                 value = getattr(self, f.name)
@@ -97,13 +91,3 @@ class RawMap:
             values["width"], values["height"] = int(values["width"]), int(values["height"])
             values["filterable"], values["padding"] = bool(values["filterable"]), int(values["padding"])
             return cls(**values)
-
-
-def geometry_key(corners_m: np.ndarray, uv: np.ndarray) -> str:
-    """Hex digest of an object's world corners (float32) and lightmap UVs (float32)."""
-    digest = hashlib.sha256()
-    for array in (corners_m, uv):
-        array = np.ascontiguousarray(array, np.float32)
-        digest.update(str(array.shape).encode())
-        digest.update(array.tobytes())
-    return digest.hexdigest()[:32]

@@ -22,13 +22,12 @@ from .stitch import find_seams, stitch
 class FinishedMap:
     """One object's map after the post-passes: ``pixels`` (H, W, 3) float32 the map as written (valid texels
     denoised, the gutter dilated, seams stitched), ``direct`` and ``indirect`` (H, W, 3) float32 the denoised
-    passes on the valid texels (0 elsewhere; ``direct`` None without a direct pass), ``noise`` the median relative
-    standard error of the raw map's valid texels, and each pass's ``seconds``."""
+    passes on the valid texels (0 elsewhere; ``direct`` None without a direct pass), and each pass's
+    ``seconds``."""
 
     pixels: np.ndarray
     direct: np.ndarray | None
     indirect: np.ndarray
-    noise: float
     seconds: dict
 
 
@@ -37,9 +36,9 @@ def finish(raw: RawMap, settings: PostSettings) -> FinishedMap:
     dilated: its maps are the paper's."""
     seconds = {}
     start = time.perf_counter()
-    filtering = raw.filterable and settings.denoiser != "NONE" and settings.denoise_strength > 0
-    direct = None if raw.direct is None else denoise(raw, raw.direct, raw.direct_variance, settings, filtering)
-    indirect = denoise(raw, raw.indirect, raw.indirect_variance, settings, filtering)
+    filter_ = _filter(raw, settings)
+    direct = None if raw.direct is None else _denoise(raw, raw.direct, raw.direct_variance, filter_)
+    indirect = _denoise(raw, raw.indirect, raw.indirect_variance, filter_)
     value = indirect if direct is None else direct + indirect
     seconds["denoise"] = time.perf_counter() - start
 
@@ -53,28 +52,33 @@ def finish(raw: RawMap, settings: PostSettings) -> FinishedMap:
         seams = find_seams(raw.uv, raw.corners_m.astype(np.float64), raw.corner_normals, raw.width, raw.height)
         pixels = stitch(pixels, seams, raw.valid, raw.open_area_m2, raw.chart)
     seconds["stitch"] = time.perf_counter() - start
-    errors = raw.relative_errors()
-    noise = float(np.median(errors)) if len(errors) else 0.0
-    return FinishedMap(pixels, direct, indirect, noise, seconds)
+    return FinishedMap(pixels, direct, indirect, seconds)
 
 
-def denoise(raw: RawMap, value: np.ndarray, variance: np.ndarray, settings: PostSettings,
-            filtering: bool) -> np.ndarray:
-    """One pass of ``raw`` (``value`` (H, W, 3), its luminance ``variance`` (H, W)) denoised by
-    ``settings.denoiser`` when ``filtering``, each chart's flux Σ E·A_open restored exactly per channel; invalid
-    texels 0. The per-channel variance the filter reads is the luminance's, scaled by each channel's share of the
-    luminance squared (the photons carry all three channels along one path, so their noise is shared)."""
-    valid = raw.valid
-    if not filtering:
-        return np.where(valid[..., None], value, 0.0).astype(np.float32)
+def _filter(raw: RawMap, settings: PostSettings):
+    """The denoiser of ``settings`` for ``raw``'s passes, as ``filter_(value, variance) → filtered`` ((H, W, 3)
+    each), or None where the map is not filtered."""
+    if not raw.filterable or settings.denoiser == "NONE" or settings.denoise_strength <= 0:
+        return None
     if settings.denoiser == "OIDN":
-        filtered = denoise_oidn(value, valid, raw.chart)
-    else:
-        luminance = value.mean(axis=-1, keepdims=True)
-        share = np.divide(value, luminance, out=np.ones_like(value), where=luminance > 0)
-        # a whole texel's world size: the map has one density, and its border texels hold only part of a texel
-        full = np.percentile(raw.texel_area_m2[raw.covered], 90) if raw.covered.any() else 1.0
-        texel_m = np.full(valid.shape, np.sqrt(full))
-        filtered = denoise_nlm(value, variance[..., None] * share ** 2, valid, raw.chart, raw.position_m,
-                               raw.normal, texel_m, settings.denoise_strength)
-    return restore_flux(filtered, np.where(valid[..., None], value, 0.0), raw.open_area_m2, raw.chart, valid)
+        return lambda value, variance: denoise_oidn(value, raw.valid, raw.chart)
+    # a whole texel's world size: the map has one density, and its border texels hold only part of a texel
+    full = np.percentile(raw.texel_area_m2[raw.covered], 90) if raw.covered.any() else 1.0
+    texel_m = np.full(raw.valid.shape, np.sqrt(full))
+    return lambda value, variance: denoise_nlm(value, variance, raw.valid, raw.chart, raw.position_m, raw.normal,
+                                               texel_m, settings.denoise_strength)
+
+
+def _denoise(raw: RawMap, value: np.ndarray, variance: np.ndarray, filter_) -> np.ndarray:
+    """One pass of ``raw`` (``value`` (H, W, 3), its luminance ``variance`` (H, W)) denoised by ``filter_``
+    (``_filter``; None: as it is), each chart's flux Σ E·A_open restored exactly per channel; invalid texels 0.
+    The per-channel variance the filter reads is the luminance's, scaled by each channel's share of the luminance
+    squared (the photons carry all three channels along one path, so their noise is shared)."""
+    valid = raw.valid
+    kept = np.where(valid[..., None], value, 0.0)
+    if filter_ is None:
+        return kept.astype(np.float32)
+    luminance = value.mean(axis=-1, keepdims=True)
+    share = np.divide(value, luminance, out=np.ones_like(value), where=luminance > 0)
+    filtered = filter_(value, variance[..., None] * share ** 2)
+    return restore_flux(filtered, kept, raw.open_area_m2, raw.chart, valid)

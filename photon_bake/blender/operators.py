@@ -18,7 +18,7 @@ import bpy
 
 from .assign import assign
 from .assign.clear import clear
-from .assign.stats import store_stats
+from .assign.stats import store_post_stats, store_stats
 from .extract import extract
 from .records import AssignError, ExtractError
 
@@ -79,9 +79,7 @@ def run_refine(context, progress=None, cancel=None):
     s = context.scene.photon_bake
     result = refine(load_raw_maps(objects), bake_settings(s).post, int(s.workers), progress, cancel)
     write_refined(objects, result.lightmaps)
-    s.stat_seconds_post = float(result.stats.seconds.get("post", 0.0))
-    for name in ("denoise", "dilate", "stitch"):
-        setattr(s, f"stat_seconds_{name}", float(result.stats.post_seconds.get(name, 0.0)))
+    store_post_stats(context.scene, result.stats)
     msg = f"Refined {len(objects)} lightmap(s) in {time.perf_counter() - started:.1f} s"
     s.last_message = msg
     return msg, list(result.warnings)

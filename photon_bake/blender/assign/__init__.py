@@ -20,7 +20,7 @@ import numpy as np
 from ..extract.materials import MaterialReader
 from ..extract.meshes import topology_of
 from ..records import SOURCE_KEY, AssignError, Extracted, Target
-from .clear import clear_object, is_baked
+from .clear import clear_object, is_baked, remove_raw_file
 from .refine import geometry_key, raw_path
 from .images import (folder_entries, make_image, probe_output_dir, save_exr_exact, unique_file, use_file,
                      write_error)
@@ -200,11 +200,14 @@ def _assign_object(ctx: AssignContext, item: Item, img, path: str | None):
         if ctx.written_meshes[me.name]:  # every object on this mesh shares the layer the bake added
             pb.uv_layer = target.uv_layer
     pb.image = img
+    new_raw = raw_path(path) if path is not None and item.raw is not None else None
+    if pb.raw_file and (new_raw is None or bpy.path.abspath(pb.raw_file) != new_raw):
+        remove_raw_file(ob)  # the previous bake's, which this one replaces
     if path is not None:
         use_file(img, path)
         pb.lightmap_file = img.filepath  # kept by Clear, like the file: this object's next bake may overwrite it
-        if item.raw is not None:
-            pb.raw_file = bpy.path.relpath(raw_path(path)) if bpy.data.filepath else raw_path(path)
+        if new_raw is not None:
+            pb.raw_file = bpy.path.relpath(new_raw) if bpy.data.filepath else new_raw
     else:
         img.pack()
     if ctx.show_in_materials:

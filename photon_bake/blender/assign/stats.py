@@ -18,8 +18,7 @@ def store_stats(scene, stats, assign_seconds: float, n_objects: int):
     s.stat_objects = n_objects
     for name in PASSES:
         setattr(s, f"stat_seconds_{name}", float(seconds.get(name, 0.0)))
-    for name in POST_PASSES:
-        setattr(s, f"stat_seconds_{name}", float(stats.post_seconds.get(name, 0.0)))
+    store_post_stats(scene, stats)
     s.stat_noise = float(stats.noise)
     for name in RAY_PASSES:
         setattr(s, f"stat_rays_{name}", float(rays.get(name, 0)))
@@ -27,3 +26,12 @@ def store_stats(scene, stats, assign_seconds: float, n_objects: int):
     s.stat_seconds_assign = assign_seconds
     s.stat_seconds_total = float(sum(seconds.values())) + assign_seconds
     s.has_stats = True
+
+
+def store_post_stats(scene, stats):
+    """Store the post-passes' seconds of a bake's or a Refine's ``BakeStats``: their wall-clock time and each
+    one's CPU seconds in the workers."""
+    s = scene.photon_bake
+    s.stat_seconds_post = float(stats.seconds.get("post", 0.0))
+    for name in POST_PASSES:
+        setattr(s, f"stat_seconds_{name}", float(stats.post_seconds.get(name, 0.0)))

@@ -68,7 +68,7 @@ def run_refine(context, progress=None, cancel=None):
     """Re-run the post-passes (denoise → dilate → stitch) on every baked object's raw bake with the scene's
     current settings, tracing nothing. Returns (message, warnings); raises as ``run_bake``."""
     from ..engine.bake import refine
-    from .assign.refine import load_raw_maps, refinable_objects, write_refined
+    from .assign.refine import raw_files, refinable_objects, write_refined
     from .properties import bake_settings
 
     started = time.perf_counter()
@@ -77,7 +77,7 @@ def run_refine(context, progress=None, cancel=None):
         raise AssignError("There is no bake to refine: bake first (Refine re-runs the denoiser and the seam "
                           "stitching on the last bake without tracing again)")
     s = context.scene.photon_bake
-    result = refine(load_raw_maps(objects), bake_settings(s).post, int(s.workers), progress, cancel)
+    result = refine(raw_files(objects), bake_settings(s).post, int(s.workers), progress, cancel)
     write_refined(objects, result.lightmaps)
     store_post_stats(context.scene, result.stats)
     msg = f"Refined {len(objects)} lightmap(s) in {time.perf_counter() - started:.1f} s"

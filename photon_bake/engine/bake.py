@@ -187,24 +187,31 @@ def _unwrap(scene: Scene, settings: BakeSettings, baked: list[int], workers: int
     return maps
 
 
-def _post_process(raw: list[RawMap], settings: PostSettings, workers: int, job_dir: str, bar: _Progress,
+def _post_process(raw: list[RawMap | str], settings: PostSettings, workers: int, job_dir: str, bar: _Progress,
                   seconds: dict, post_seconds: dict) -> list[Lightmap]:
-    """The post-passes (``post.finish``: denoise → dilate → stitch) of every raw map, one object per task in the
-    workers; stores their wall-clock seconds as ``seconds["post"]`` and each pass's CPU seconds in
+    """The post-passes (``post.finish``: denoise → dilate → stitch) of every raw map (a ``RawMap``, written to
+    the job folder for the workers, or the path of one's file, which only the workers read), one object per task
+    in the workers; stores their wall-clock seconds as ``seconds["post"]`` and each pass's CPU seconds in
     ``post_seconds``."""
     start = time.perf_counter()
     jobs = []
     for k, r in enumerate(raw):
-        jobs.append((os.path.join(job_dir, f"raw_{k}.npz"), os.path.join(job_dir, f"finished_{k}.npz")))
-        r.save(jobs[-1][0])
-    post_seconds.update(post_in_workers(jobs, [r.width * r.height for r in raw], settings, workers, job_dir,
-                                   bar.stage("post", "Denoised and stitched objects"), bar.cancel))
+        if isinstance(r, RawMap):
+            path = os.path.join(job_dir, f"raw_{k}.npz")
+            r.save(path)
+        else:
+            path = r
+        jobs.append((path, os.path.join(job_dir, f"finished_{k}.npz")))
+    sizes = [os.path.getsize(path) for path, _ in jobs]  # the work grows with the texels, as the file does
+    post_seconds.update(post_in_workers(jobs, sizes, settings, workers, job_dir,
+                                        bar.stage("post", "Denoised and stitched objects"), bar.cancel))
     lightmaps = []
-    for r, (_, finished) in zip(raw, jobs):
-        with np.load(finished, allow_pickle=False) as done:
-            direct = done["direct"] if "direct" in done else None
-            lightmaps.append(Lightmap(r.name, r.width, r.height, r.uv, done["pixels"], r.covered, r.texel_area_m2,
-                                      r.valid, r.open_fraction, direct, None if direct is None else done["indirect"]))
+    for _, finished in jobs:
+        with np.load(finished, allow_pickle=False) as d:
+            direct = d["direct"] if "direct" in d else None
+            lightmaps.append(Lightmap(str(d["name"]), int(d["width"]), int(d["height"]), d["uv"], d["pixels"],
+                                      d["covered"], d["texel_area_m2"], d["valid"], d["open_fraction"], direct,
+                                      None if direct is None else d["indirect"]))
     seconds["post"] = time.perf_counter() - start
     return lightmaps
 
@@ -216,11 +223,13 @@ def _pooled_noise(raw: list[RawMap]) -> float:
     return float(np.median(errors)) if len(errors) else 0.0
 
 
-def refine(raw: list[RawMap], settings: PostSettings, workers: int = 0,
+def refine(raw: list[RawMap | str], settings: PostSettings, workers: int = 0,
            progress: Callable[[float, str], None] | None = None,
            cancel: Callable[[], bool] | None = None) -> BakeResult:
-    """Run the post-passes (denoise → dilate → stitch) of ``settings`` again on a bake's raw maps, tracing
-    nothing: the same maps as a bake with those settings and the bake's seed."""
+    """Run the post-passes (denoise → dilate → stitch) of ``settings`` again on a bake's raw maps (``RawMap``
+    records, or the paths of their files, which the workers read), tracing nothing: the same maps as a bake with
+    those settings and the bake's seed. The raw maps and their noise are the bake's: the result holds neither
+    (``raw`` empty, ``stats.noise`` 0)."""
     validate_post(settings)
     bar = _Progress(progress, cancel, {"post": 1.0})
     workers = workers or default_worker_count()
@@ -228,10 +237,9 @@ def refine(raw: list[RawMap], settings: PostSettings, workers: int = 0,
     with job_folder() as job_dir:
         lightmaps = _post_process(raw, settings, workers, job_dir, bar, seconds, post_seconds)
     bar.report(1.0, "Done")
-    texels = sum(r.width * r.height for r in raw)
-    stats = BakeStats(seconds=seconds, post_seconds=post_seconds, texels=texels, workers=workers,
-                      noise=_pooled_noise(raw))
-    return BakeResult(lightmaps, stats, _dark_objects(lightmaps), tuple(raw))
+    texels = sum(lm.width * lm.height for lm in lightmaps)
+    stats = BakeStats(seconds=seconds, post_seconds=post_seconds, texels=texels, workers=workers)
+    return BakeResult(lightmaps, stats, _dark_objects(lightmaps))
 
 
 DARK_SHARE = 0.01

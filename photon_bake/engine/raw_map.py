@@ -78,8 +78,7 @@ class RawMap:
     def load(cls, path: str) -> "RawMap":
         """Read a record ``save`` wrote; raises ``ValueError`` for a file of another format."""
         with np.load(path, allow_pickle=False) as data:
-            if "format" not in data or int(data["format"]) != _FORMAT:
-                raise ValueError(f"{path} is not a raw bake of this version of photon_bake")
+            _check_format(data, path)
             values = {}
             for f in fields(cls):
                 if f.name == "name":
@@ -91,3 +90,15 @@ class RawMap:
             values["width"], values["height"] = int(values["width"]), int(values["height"])
             values["filterable"], values["padding"] = bool(values["filterable"]), int(values["padding"])
             return cls(**values)
+
+
+def check_file(path: str) -> None:
+    """Raise ``ValueError`` unless ``path`` holds a raw bake of this version (reads only its format number);
+    ``OSError`` when it cannot be read."""
+    with np.load(path, allow_pickle=False) as data:
+        _check_format(data, path)
+
+
+def _check_format(data, path: str) -> None:
+    if "format" not in data or int(data["format"]) != _FORMAT:
+        raise ValueError(f"{path} is not a raw bake of this version of photon_bake")

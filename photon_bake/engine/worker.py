@@ -198,8 +198,12 @@ def post_task(settings_json: str, jobs_path: str) -> None:
         jobs = json.load(file)
     for item in _work_items():
         raw_path, out_path = jobs[item]
-        done = finish(RawMap.load(raw_path), settings)
-        arrays = {"pixels": done.pixels, "indirect": done.indirect}
+        raw = RawMap.load(raw_path)
+        done = finish(raw, settings)
+        # everything the parent's ``bake.Lightmap`` holds, so that it need not read the raw map itself
+        arrays = {"name": np.array(raw.name), "width": raw.width, "height": raw.height, "uv": raw.uv,
+                  "covered": raw.covered, "texel_area_m2": raw.texel_area_m2, "valid": raw.valid,
+                  "open_fraction": raw.open_fraction, "pixels": done.pixels, "indirect": done.indirect}
         if done.direct is not None:
             arrays["direct"] = done.direct
         np.savez(out_path, **arrays)

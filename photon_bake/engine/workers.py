@@ -485,8 +485,8 @@ def post_in_workers(jobs: list[tuple[str, str]], sizes: list[int], settings: Pos
                     job_dir: str, progress: Callable[[int, int], None] | None = None,
                     cancel: Callable[[], bool] | None = None) -> dict:
     """Run the post-passes with ``settings`` on raw maps in ``workers`` processes: job k reads the ``RawMap`` file
-    ``jobs[k][0]`` and writes its finished map to ``jobs[k][1]`` (``worker.post_task``); ``sizes[k]`` (texels)
-    orders the work, largest first, so the last one to finish is small. Returns the passes' seconds summed over
+    ``jobs[k][0]`` and writes its finished map to ``jobs[k][1]`` (``worker.post_task``); ``sizes[k]`` (the raw
+    file's bytes) orders the work, largest first, so the last one to finish is small. Returns the passes' seconds summed over
     the jobs (CPU seconds in the workers)."""
     if not jobs:
         return {}
@@ -508,12 +508,13 @@ def post_in_workers(jobs: list[tuple[str, str]], sizes: list[int], settings: Pos
         item = next(order, None)
         return None if item is None else str(item)
 
-    watch = MemoryWatch("post-processing", max(sizes) * _POST_BYTES_PER_TEXEL, workers)
+    watch = MemoryWatch("post-processing", max(sizes) * _POST_BYTES_PER_RAW_BYTE, workers)
     _run_pool([["post", json.dumps(asdict(settings)), jobs_path] for _ in range(workers)], job_dir, on_event,
               cancel, next_item, watch)
     return seconds
 
 
-_POST_BYTES_PER_TEXEL = 400
-"""Estimate of a post worker's bytes per texel of its largest map: the raw map (about 120 B), the denoiser's
-padded float32 planes and temporaries (about 200 B) and the finished map."""
+_POST_BYTES_PER_RAW_BYTE = 4
+"""Estimate of a post worker's memory per byte of its largest raw map's file (about 80 bytes a texel): the raw
+map itself, the NLM filter's padded float32 planes and temporaries (about 120 bytes a texel), the other pass's
+result and the finished map (36 bytes a texel each)."""

@@ -350,6 +350,12 @@ def test_refine_reruns_the_post_passes_on_the_kept_raw_bake(empty, tmp_path):
         np.testing.assert_array_equal(np.array(ob.photon_bake.image.pixels[:]), wanted[ob.name])
         ob.photon_bake.image.reload()  # the EXR file holds the refined map too
         np.testing.assert_array_equal(np.array(ob.photon_bake.image.pixels[:]), wanted[ob.name])
+    raw = tmp_path / "maps" / "Floor_PhotonBake.photon_bake_raw.npz"
+    kept = raw.read_bytes()
+    raw.write_bytes(b"not a raw bake")
+    with pytest.raises(RuntimeError, match="Object 'Floor': its raw bake .* cannot be read"):
+        bpy.ops.photon_bake.refine()
+    raw.write_bytes(kept)
     bpy.data.objects["Cube"].location.x += 0.5
     bpy.context.view_layer.update()
     with pytest.raises(RuntimeError, match="Object 'Cube' changed since it was baked"):

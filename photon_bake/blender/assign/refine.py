@@ -42,12 +42,12 @@ def refinable_objects(scene) -> list:
     return sorted((ob for ob in scene.objects if is_baked(ob)), key=lambda ob: ob.name)
 
 
-def load_raw_maps(objects) -> list:
-    """Each object's ``RawMap``; ``AssignError`` naming the object when its raw bake is missing, unreadable or of
-    other geometry."""
-    from ...engine.raw_map import RawMap
+def raw_files(objects) -> list[str]:
+    """Each object's raw bake file (which the workers read); ``AssignError`` naming the object when it is
+    missing, of another format or of other geometry."""
+    from ...engine.raw_map import check_file
 
-    raws = []
+    paths = []
     for ob in objects:
         pb = ob.photon_bake
         path = bpy.path.abspath(pb.raw_file) if pb.raw_file else ""
@@ -59,10 +59,11 @@ def load_raw_maps(objects) -> list:
             raise AssignError(f"Object '{ob.name}' changed since it was baked (its mesh or its transform): Refine "
                               "would show the old light on it. Bake again")
         try:
-            raws.append(RawMap.load(path))
-        except (OSError, ValueError, KeyError) as exc:
+            check_file(path)
+        except (OSError, ValueError) as exc:
             raise AssignError(f"Object '{ob.name}': its raw bake '{path}' cannot be read ({exc}): bake again") from exc
-    return raws
+        paths.append(path)
+    return paths
 
 
 def write_refined(objects, lightmaps) -> None:

@@ -16,6 +16,7 @@ from analytic_scenes import planar_uv, point_light_texel_means, quad_mesh, texel
 from photon_bake.engine import workers
 from photon_bake.engine.bake import bake, refine
 from photon_bake.engine.post.flux import chart_flux
+from photon_bake.engine.post.oidn import oidn_available
 from photon_bake.engine.post.stitch import find_seams, seam_mismatch
 from photon_bake.engine.scene import MeshObject, PointLight, Scene
 from photon_bake.engine.settings import BakeSettings
@@ -30,25 +31,36 @@ def relative_rmse(value: np.ndarray, reference: np.ndarray, where: np.ndarray) -
     return float(np.sqrt(np.mean(diff ** 2)) / np.mean(reference[where]))
 
 
-def test_denoising_a_sphere_light_over_a_plane_comes_three_times_closer_to_the_exact_map(seed):
-    # a black plane under a sphere light: only direct light, whose exact texel means are known (a sphere
-    # fully above the plane lights it as a point at its centre would); the raw map's noise comes from the
-    # light samples over the sphere, 4 per texel
+def sphere_light_over_a_plane(seed: int, denoiser: str) -> tuple[float, float]:
+    """(raw, denoised) relative RMSE against the exact map of a black plane under a sphere light: only direct
+    light, whose exact texel means are known (a sphere fully above the plane lights it as a point at its centre
+    would); the raw map's noise comes from the light samples over the sphere, 4 per texel."""
     half, res, height, power = 2.0, 96, 1.0, 100.0
     plane = quad_mesh("plane", (0, 0, 0), half, half, albedo=0.0, emission=0.0, resolution=res)
     plane = replace(plane, lightmap_uv=planar_uv(plane, half))
     scene = Scene([plane], [PointLight((0, 0, height), power, radius_m=0.5)])
-    settings = BakeSettings(photons=20_000, seed=seed, workers=2, direct_samples=4, gather_samples=8)
-    denoised = bake(scene, settings)
-    raw = denoised.raw[0]
-    # a sphere fully above the plane lights it as a point at its centre would
+    result = bake(scene, BakeSettings(photons=20_000, seed=seed, workers=2, direct_samples=4, gather_samples=8,
+                                      denoiser=denoiser))
+    raw = result.raw[0]
     exact = np.repeat((point_light_texel_means(power, height, half, res) / np.pi)[..., None], 3, -1)
     x, y = texel_centres(res, half)
-    inside = np.hypot(x, y) < 1.8
-    before = relative_rmse(raw.direct + raw.indirect, exact, inside & raw.valid)
-    after = relative_rmse(denoised.lightmaps[0].pixels, exact, inside & raw.valid)
+    inside = (np.hypot(x, y) < 1.8) & raw.valid
+    return (relative_rmse(raw.direct + raw.indirect, exact, inside),
+            relative_rmse(result.lightmaps[0].pixels, exact, inside))
+
+
+def test_denoising_a_sphere_light_over_a_plane_comes_three_times_closer_to_the_exact_map(seed):
+    before, after = sphere_light_over_a_plane(seed, "NLM")
     assert before > 0.02  # the raw map is noisy enough for the ratio to mean something
     assert after <= before / 3, (before, after)
+
+
+@pytest.mark.skipif(not oidn_available(), reason="the module pyoidn is not installed "
+                                                   "(pip install -r requirements/oidn.txt)")
+def test_oidn_in_a_bake_comes_twice_as_close_to_the_exact_map(seed):
+    # OIDN, in the post workers, knows no variance: the bound is that it takes out half the raw map's error
+    before, after = sphere_light_over_a_plane(seed, "OIDN")
+    assert after <= before / 2, (before, after)
 
 
 @pytest.mark.slow
@@ -72,12 +84,14 @@ def test_denoising_the_cornell_box_comes_twice_as_close_to_a_converged_bake(seed
     assert after <= before / 2, (before, after)
 
 
-def test_every_charts_light_is_kept_through_denoising_and_stitching(seed):
+@pytest.mark.parametrize("denoiser", ["NLM", pytest.param("OIDN", marks=pytest.mark.skipif(
+    not oidn_available(), reason="the module pyoidn is not installed (pip install -r requirements/oidn.txt)"))])
+def test_every_charts_light_is_kept_through_denoising_and_stitching(seed, denoiser):
     sphere = smooth_uv_sphere("ball", 0.5, 32, 16)
     floor = quad_mesh("floor", (0, 0, -0.6), 2, 2, albedo=0.6, emission=0.0)
     scene = Scene([sphere, floor], [PointLight((1.0, 0.5, 1.5), 200.0, radius_m=0.1)])
     result = bake(scene, BakeSettings(photons=200_000, seed=seed, workers=2, texels_per_unit=40,
-                                      direct_samples=8, gather_samples=32))
+                                      direct_samples=8, gather_samples=32, denoiser=denoiser))
     for lm, raw in zip(result.lightmaps, result.raw):
         want = chart_flux(raw.direct + raw.indirect, raw.open_area_m2, raw.chart, raw.valid)
         denoised = chart_flux(lm.direct + lm.indirect, raw.open_area_m2, raw.chart, raw.valid)

@@ -100,7 +100,7 @@ def test_an_exact_smooth_sphere_map_is_stitched_below_one_percent(sphere_map):
     out = stitch(pixels, seams, grid.covered, grid.area_m2, chart_labels(grid.covered))
     after = seam_mismatch(out, seams)
     # unstitched the sides differ as their texel grids do not line up: 3.0 % measured, 2.5 % in the notes for
-    # another such map; stitched 0.06 % measured, and the goal is 1 %
+    # another such map; stitched 0.20 % measured at the defaults, and the goal is 1 %
     assert before > 0.01
     assert after <= 0.01 and after < 0.5 * before
     assert out.dtype == np.float32 and out.shape == pixels.shape

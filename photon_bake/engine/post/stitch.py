@@ -38,18 +38,25 @@ SMOOTH_DOT = 0.999
 """Normals whose dot product is above this (within 2.6°) count as the same: both sides of the edge are lit alike.
 Compared at both ends of the edge for corner normals, once per triangle for flat shading."""
 
-CG_TOLERANCE = 1e-3
+CG_TOLERANCE = 1e-2
 """Conjugate gradients stop when the normal equations' residual is below this share of their right-hand side in
-every channel. The mismatch left on the test sphere: 0.11 % at 1e-2, 0.058 % at 1e-3, 0.056 % at 1e-4 (which
-takes 2.3 times as long)."""
+every channel. The mismatch left on the test sphere (4 rounds, 8 rows per texel): 0.11 % at 1e-2, 0.058 % at
+1e-3, 0.056 % at 1e-4; the classroom's chair frames (1555 charts, 54 k unknowns) took 42 s at 1e-3 and 17 s at
+1e-2, for 0.49 and 0.48 of their mismatch (1.62 unstitched: their tubes are thinner than a few texels)."""
 
 CG_MAX_ITERATIONS = 1000
 """Conjugate gradients stop after this many iterations at most (see ``stitch`` for how many they take)."""
 
-NONNEGATIVE_ROUNDS = 4
+NONNEGATIVE_ROUNDS = 2
 """How many times the least squares are solved, each time with the texels that went below 0 so far held at 0
-(see ``stitch``). The mismatch left on the test sphere after 1, 2, 3, 4 rounds: 0.50, 0.17, 0.092, 0.058 %; more
-rounds change it by less than 0.001 %."""
+(see ``stitch``). The mismatch left on the test sphere after 1, 2, 3, 4 rounds (at 1e-3): 0.50, 0.17, 0.092,
+0.058 %; each round costs about as much as the first."""
+
+SOLVE_SAMPLES_PER_TEXEL = 4
+"""Rows per texel of seam length in the solve (the metric, ``seam_mismatch``, samples 8): the bilinear lookups
+change linearly between texel centres, so 4 points a texel already tie both sides together. At the defaults
+(1e-2, 2 rounds) the test sphere keeps 0.20 % with 4 and 0.24 % with 8, in 0.09 s against 0.14 s; the classroom's
+chair frames 0.69 of their mismatch in 4.4 s (42 s with 8 rows, 1e-3 and 4 rounds, for 0.49)."""
 
 _EDGE_ENDS = ((0, 1), (1, 2), (2, 0))
 """Each triangle's edges as pairs of its corners."""
@@ -234,7 +241,7 @@ def seam_mismatch(pixels: np.ndarray, seams: Seams, samples_per_texel: int = 8) 
 
 
 def stitch(pixels: np.ndarray, seams: Seams, valid: np.ndarray, open_area_m2: np.ndarray, chart: np.ndarray,
-           samples_per_texel: int = 8, pull: float = 0.1) -> np.ndarray:
+           samples_per_texel: int = SOLVE_SAMPLES_PER_TEXEL, pull: float = 0.1) -> np.ndarray:
     """``pixels`` (H, W, 3) (already dilated) with the seams' two sides made to agree, in least squares.
 
     The unknowns are the texels in the bilinear footprints of the seam sample points (``samples_per_texel`` per
@@ -256,10 +263,12 @@ def stitch(pixels: np.ndarray, seams: Seams, valid: np.ndarray, open_area_m2: np
 
     Texels outside the footprints are returned bit-identical; no seams: a copy of ``pixels``. Returns float32.
 
-    Measured on one core of a busy 2-core machine: the 2208-triangle sphere of ``tests/test_stitch.py`` on a
-    217 × 254 map (293 seam edges, 13 k sample points, 6.5 k unknowns): 91 + 19 + 14 + 11 iterations in four
-    rounds, 0.36 s, mismatch 3.0 % → 0.058 %; a 65 k-triangle sphere on a 995 × 971 map (3007 seam edges, 122 k
-    sample points, 62 k unknowns): 132 + 23 + 3 + 1 iterations, 4.6 s (26 ms an iteration), 0.46 % → 0.008 %.
+    Measured on one core of a busy 2-core machine, at 8 rows per texel, 1e-3 and four rounds: the 2208-triangle
+    sphere of ``tests/test_stitch.py`` on a 217 × 254 map (293 seam edges, 13 k sample points, 6.5 k unknowns):
+    91 + 19 + 14 + 11 iterations, 0.36 s, mismatch 3.0 % → 0.058 %; a 65 k-triangle sphere on a 995 × 971 map
+    (3007 seam edges, 122 k sample points, 62 k unknowns): 132 + 23 + 3 + 1 iterations, 4.6 s (26 ms an
+    iteration), 0.46 % → 0.008 %. The defaults (``SOLVE_SAMPLES_PER_TEXEL``, ``CG_TOLERANCE``,
+    ``NONNEGATIVE_ROUNDS``) trade some of that for time: 0.09 s and 0.20 % on the test sphere.
     """
     _check_size(pixels, seams)
     out = np.array(pixels, np.float32)

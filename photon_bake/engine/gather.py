@@ -59,17 +59,18 @@ PASSES = ("direct", "final")
 _STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40}  # random streams apart from the photon batches'
 _FAR_M = 1e30  # "unblocked to infinity" for the occlusion query
 RGB, WEIGHT, OPEN, PROBED, WORLD_RGB = slice(0, 3), 3, 4, 5, slice(6, 9)
-SQUARE, SQUARE_ALL, WEIGHT2, POSITION, SHADING = 9, 10, 11, slice(12, 15), slice(15, 18)
+SPREAD, SPREAD_ALL, POSITION, SHADING = 9, 10, slice(11, 14), slice(14, 17)
 """Tally channels: the weighted RGB value (the direct pass: from the lights but the world), the weight of the
 points that count, the weights of the open points (direct pass) and of all probed points (the final gather: of
-all its points), and the direct pass's weighted RGB from the world. For the texel's variance (``texel_variance``):
-the weighted squares of the points' luminance, Y = mean of the RGB value (``SQUARE``; the direct pass's
-``SQUARE_ALL`` of the value with the world's light added, which the ``DIRECT`` mode shows), and the sum of the
-squared weights. The direct pass's guides for the denoiser: the weighted sums of the points' positions (m) and
-of their shading normals. The final gather has no world part, guides or ``SQUARE_ALL`` to keep, but the channels
-before them."""
-CHANNELS = {"direct": 18, "final": 12}
-"""Tally channels of each pass (the final gather's stop before the guides: 48 bytes a texel less per process)."""
+all its points), and the direct pass's weighted RGB from the world. For the texel's variance: Σ w² · v over its
+points, v the variance of a point's mean luminance (Y = mean of the RGB value) from the spread of its own
+samples (``SPREAD``; the direct pass's ``SPREAD_ALL`` of the value with the world's light added, which the
+``DIRECT`` mode shows): the variance of the texel's weighted mean is that over (Σ w)² (``point_variance``). The
+direct pass's guides for the denoiser: the weighted sums of the points' positions (m) and of their shading
+normals. The final gather has no world part, ``SPREAD_ALL`` or guides to keep."""
+CHANNELS = {"direct": 17, "final": 10}
+"""Tally channels of each pass (the final gather's stop before ``SPREAD_ALL``: 56 bytes a texel less per
+process)."""
 PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 MIN_OPEN_FRACTION = 0.1
@@ -132,6 +133,19 @@ def points_per_texel(kind: str, samples: int, lights: SceneLights) -> int:
     return max(1, -(-samples // samples_per_point(kind, samples, lights)))
 
 
+def point_variance(squares: np.ndarray, mean: np.ndarray, samples: int) -> np.ndarray:
+    """(n,) the variance of each point's mean of ``samples`` values from their sum of squares ``squares`` (n,)
+    and their ``mean`` (n,): s²/m with s² = (Σ y² − m·ȳ²)/(m − 1). It holds the noise of the point's samples only,
+    not how the light varies over the texel, which its stratified points average out, so a texel's variance
+    does not grow with its size. The samples of a point are stratified too (consecutive terms of an R2 sequence),
+    so it overstates their mean's variance a little. With one sample per point (every light sharp: a sun, or a
+    point or spot light of no radius, whose direction is fixed) there is no spread to measure and the variance is
+    0: the denoiser leaves such light as it is (it could only be noise where several lights share the samples)."""
+    if samples < 2:
+        return np.zeros(len(squares))
+    return np.maximum(squares / samples - mean * mean, 0.0) / (samples - 1)
+
+
 class TexelGatherer:
     """Runs one gathering pass (``kind``: one of ``PASSES``) on chunks of a plan's texel sample points.
 
@@ -182,22 +196,21 @@ class TexelGatherer:
         weighted = np.zeros((self.channels, n))
         if self.kind == "direct":
             counted = points.weight * ~self._buried(points, np.arange(n), rng)
-            value, world = self._direct(points)
+            value, world, spread, spread_all = self._direct(points)
             weighted[OPEN], weighted[PROBED] = counted, points.weight
             weighted[WORLD_RGB] = world * counted
-            weighted[SQUARE_ALL] = (value + world).mean(axis=0) ** 2 * counted
+            weighted[SPREAD_ALL] = spread_all * counted ** 2
             weighted[POSITION] = points.position * counted
             weighted[SHADING] = points.shading * counted
         else:  # probe only the points of texels the direct pass found partly buried
             probe = np.flatnonzero(self.open_fraction[points.texel] < 1.0)
             counted = points.weight.copy()
             counted[probe[self._buried(points, probe, rng)]] = 0.0
-            value = self._final(points, rng)
+            value, spread = self._final(points, rng)
             weighted[PROBED] = points.weight
         weighted[RGB] = value * counted
         weighted[WEIGHT] = counted
-        weighted[SQUARE] = value.mean(axis=0) ** 2 * counted
-        weighted[WEIGHT2] = counted * counted
+        weighted[SPREAD] = spread * counted ** 2
         tally.add_clustered(points.texel, weighted)
         rays, self.rays = self.rays, 0
         return rays
@@ -234,18 +247,29 @@ class TexelGatherer:
             buried |= self._intersect(position, along, length)["back"]
         return buried
 
-    def _direct(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """E_d per point (3, n) W/m², apart: from the world and from the other lights. Each is the mean over the
-        point's samples of ``_light_sums``. The samples are taken one per point for ``LIGHT_SAMPLE_BATCH`` points
-        at a time."""
+    def _direct(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """E_d per point (3, n) W/m², apart: from the world and from the other lights, each the mean over the
+        point's samples of ``_light_sums``, and (n,) the variance of each point's mean luminance of the lights,
+        and of the lights with the world (``point_variance``). The samples are taken one per point for
+        ``LIGHT_SAMPLE_BATCH`` points at a time."""
         m, n = self.sampler.samples_per_point, points.position.shape[1]
         lights, world = np.zeros((3, n)), np.zeros((3, n))
-        for j, first in ((j, first) for j in range(m) for first in range(0, n, LIGHT_SAMPLE_BATCH)):
-            part = slice(first, min(n, first + LIGHT_SAMPLE_BATCH))
-            u = points.u[:, j * n:(j + 1) * n][:, part]
-            self._light_sums(self.lights, points.position[:, part], points.shading[:, part],
-                             points.normal[:, part], u, lights[:, part], world[:, part])
-        return lights / m, world / m
+        squares, squares_all = np.zeros(n), np.zeros(n)
+        for j in range(m):
+            sample, sample_world = np.zeros((3, n)), np.zeros((3, n))
+            for first in range(0, n, LIGHT_SAMPLE_BATCH):
+                part = slice(first, min(n, first + LIGHT_SAMPLE_BATCH))
+                u = points.u[:, j * n:(j + 1) * n][:, part]
+                self._light_sums(self.lights, points.position[:, part], points.shading[:, part],
+                                 points.normal[:, part], u, sample[:, part], sample_world[:, part])
+            lights += sample
+            world += sample_world
+            y = sample.mean(axis=0)
+            squares += y * y
+            squares_all += (y + sample_world.mean(axis=0)) ** 2
+        lights, world = lights / m, world / m
+        y = lights.mean(axis=0)
+        return lights, world, point_variance(squares, y, m), point_variance(squares_all, y + world.mean(axis=0), m)
 
     def _light_sums(self, light_set, position, shading, normal, u, lights: np.ndarray,
                     world: np.ndarray | None = None) -> None:
@@ -271,20 +295,24 @@ class TexelGatherer:
 
     def _final(self, points, rng) -> np.ndarray:
         """The mean over each point's cosine rays (``FINAL_RAYS_PER_POINT``) of what ``_bounce`` finds along them,
-        plus π·L for each ray that leaves the scene (the world's radiance L). The rays are cast one round of n (one
-        per point) at a time, so a chunk's memory is that of n rays."""
+        plus π·L for each ray that leaves the scene (the world's radiance L), (3, n) W/m², and (n,) the variance of
+        its luminance (``point_variance``). The rays are cast one round of n (one per point) at a time, so a
+        chunk's memory is that of n rays."""
         m, n = self.sampler.samples_per_point, points.position.shape[1]
         total = np.zeros((3, n), np.float32)  # ≤ m terms per point: float32 sums lose < 1e-6
         escaped = np.zeros(n, np.intp)
+        squares = np.zeros(n)
+        world_y = 0.0 if self.world_irradiance is None else float(self.world_irradiance.mean())
         for j in range(m):
             u = points.u[:, j * n:(j + 1) * n]
             value, left = self._bounce(points.position, points.shading, points.normal, u, rng, regather=True)
             total += value
             escaped += left
+            squares += (value.mean(axis=0, dtype=np.float64) + world_y * left) ** 2
         mean = total / np.float64(m)
         if self.world_irradiance is not None:
             mean += self.world_irradiance[:, None] * (escaped / m)
-        return mean
+        return mean, point_variance(squares, mean.mean(axis=0), m)
 
     def _bounce(self, position, shading, normal, u, rng, regather: bool) -> tuple[np.ndarray, np.ndarray]:
         """One cosine ray per point about its ``shading`` normal from ``u`` (2, n); returns ρ(y)·E(y) (3, n) W/m²

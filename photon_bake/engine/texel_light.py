@@ -72,7 +72,7 @@ def measure_light(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMa
     tally, rays["direct"] = _timed(seconds, "direct", gather_in_workers, plan, "direct", settings.direct_samples,
                                    None, None, workers, job_dir, stage("direct", "Direct light: points"), cancel)
     direct, weight, open_fraction, direct_variance = weighted_mean(tally.flux)
-    world, _, _, all_variance = weighted_mean(tally.flux, gather.WORLD_RGB, gather.SQUARE_ALL, direct)
+    world, _, _, all_variance = weighted_mean(tally.flux, gather.WORLD_RGB, gather.SPREAD_ALL)
     position = _guide(tally.flux, gather.POSITION)
     shading = _guide(tally.flux, gather.SHADING)
     del tally
@@ -124,27 +124,18 @@ def _timed(seconds: dict, name: str, run, *args):
         seconds[name] = time.perf_counter() - start
 
 
-def weighted_mean(sums: np.ndarray, rgb: slice = gather.RGB, square: int = gather.SQUARE,
-                  offset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def weighted_mean(sums: np.ndarray, rgb: slice = gather.RGB,
+                  spread: int = gather.SPREAD) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(value (N, 3), weight (N,) m², open fraction (N,), variance (N,)) of a gathering tally's ``sums`` (N,
-    ``gather.CHANNELS``): the weighted mean of the channels ``rgb`` over each texel's points that count (0 where
-    it has none), their total weight, the share of its probed points' weight that is open (1 where none was
-    probed), and the variance of the mean's luminance from the points' weighted squares (``square``; of the
-    value plus ``offset`` (N, 3) where the squares are of that sum, as ``gather.SQUARE_ALL``'s are).
-
-    The variance of a weighted mean of n_eff = (Σw)²/Σw² points is s²/(n_eff − 1), with s² the weighted
-    spread of the points' values; a texel of one point (n_eff ≤ 1.01) has no spread to measure, and its
-    variance is taken as its value's square (100 % relative error). The points of a texel are stratified (R2
-    sequences), so this overstates their mean's variance: the denoiser then filters a little more than
-    needed, never less."""
+    ``gather.CHANNELS[kind]``): the weighted mean of the channels ``rgb`` over each texel's points that count (0
+    where it has none), their total weight, the share of its probed points' weight that is open (1 where none was
+    probed), and the variance of the mean's luminance, Σ w² v / (Σ w)² from the channel ``spread`` (Σ w² v over
+    the points, v each point's own variance: ``gather.point_variance``; ``SPREAD_ALL`` for the value with the
+    world's light added, as the ``DIRECT`` mode shows it)."""
     weight, probed = sums[:, gather.WEIGHT], sums[:, gather.PROBED]
     positive = weight > 0
     mean = np.divide(sums[:, rgb], weight[:, None], out=np.zeros((len(sums), 3)), where=positive[:, None])
-    luminance = (mean if offset is None else mean + offset).mean(axis=1)
-    spread = np.divide(sums[:, square], weight, out=np.zeros(len(sums)), where=positive) - luminance ** 2
-    n_eff = np.divide(weight ** 2, sums[:, gather.WEIGHT2], out=np.zeros(len(sums)), where=sums[:, gather.WEIGHT2] > 0)
-    many = n_eff > 1.01
-    variance = np.where(many, np.maximum(spread, 0.0) / np.where(many, n_eff - 1.0, 1.0), luminance ** 2)
+    variance = np.divide(sums[:, spread], weight ** 2, out=np.zeros(len(sums)), where=positive)
     opened = np.divide(sums[:, gather.OPEN], probed, out=np.ones(len(sums)), where=probed > 0)
     return mean, weight, opened, variance
 

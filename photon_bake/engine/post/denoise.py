@@ -44,14 +44,15 @@ tests' noise a little more (RMSE 0.25 of the raw against 0.27) but took 20 % mor
 step more (3.0 texels against 2.8 for the fold of the tests without its normal guide) and filled a one-texel
 dark line twice as much (2.2 % against 1.1 % of its depth)."""
 
-BANDWIDTH_K = 1.5
+BANDWIDTH_K = 0.9
 """k of the patch distance at strength 1 (a difference of k standard deviations at every patch place costs one
 unit of d²). A 3×3 patch whose channels share one noise (a texel's channels share its photons and light
 samples) holds only nine independent differences, so d² of two equal patches scatters by about √(2/9)/k²:
-NFOR's 0.45 (with its 7×7 patches) would reject most equal neighbours here. On a real bake (a sphere light over
-a plane, 4 direct samples per texel: tests/test_post.py) k = 0.6 left 0.38 of the raw's error against the
-exact map, 1.0 0.34, 1.2 0.31 and 1.5 0.28, while the synthetic maps of tests/test_denoise.py keep their hard
-shadow edge within a texel and their 85 % fold at 0.83 texels at 1.5 as at 0.6."""
+NFOR's 0.45 (with its 7×7 patches) would reject many equal neighbours here. Measured on bakes against references
+(relative RMSE after / before; tests/test_post.py's scenes): k = 0.6 gave 0.45 on a sphere light over a plane
+(16 direct samples), 0.86 on the Cornell box at the default density (13 texels a wall) and 0.50 at 40 texels/m
+(16/32 samples); 0.9 gave 0.43, 0.87 and 0.47; 1.2 gave 0.43, 0.94 and 0.47, blurring the small maps' real
+gradients. A 5×5 patch reached 0.32 on the plane but no better on the Cornell box, for 20 % more time."""
 
 POSITION_SIGMA_TEXELS = 3.0
 """σ of the position guide in texel sizes: a neighbour at the window's edge along an axis keeps exp(−½) of its

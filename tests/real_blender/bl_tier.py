@@ -5,7 +5,9 @@
       writes OUT_DIR/cornell.blend (the demo's Cornell box, tools/demo.py) and OUT_DIR/nolight.blend
   blender -b FILE --python tests/real_blender/bl_tier.py -- inspect JSON
       writes what a bake left in FILE (images and their pixels, UV maps, materials, statistics) as JSON, and each
-      map's RGB pixels (raw float32, little-endian, bottom row first) as JSON_STEM_maps/OBJECT.f32
+      map's RGB pixels (raw float32, little-endian, bottom row first) as JSON_STEM_maps/OBJECT.f32, and those of
+      its raw bake before the post-passes (the direct and indirect light on its valid texels, 0 elsewhere) as
+      JSON_STEM_maps/OBJECT.raw.f32
   python tests/real_blender/bl_tier.py reference FILE JSON        (the bpy module, .venv)
       bakes FILE with the repository's add-on (imported directly) and writes the same JSON and pixels
 
@@ -130,7 +132,8 @@ def maps_dir(json_path: str) -> str:
 
 def inspect(pixels_dir: str | None = None):
     """What the bake left in the open file, as plain data; with ``pixels_dir``, each map's RGB pixels also go to
-    ``pixels_dir/<object>.f32`` (float32, little-endian), for comparing two bakes texel by texel."""
+    ``pixels_dir/<object>.f32`` and its raw bake's (``Object.photon_bake.raw_file``, before the post-passes) to
+    ``pixels_dir/<object>.raw.f32`` (float32, little-endian), for comparing two bakes texel by texel."""
     import bpy
     import numpy as np
 
@@ -164,6 +167,12 @@ def inspect(pixels_dir: str | None = None):
             if pixels_dir:
                 os.makedirs(pixels_dir, exist_ok=True)
                 np.ascontiguousarray(rgb, "<f4").tofile(os.path.join(pixels_dir, f"{name}.f32"))
+                raw_path = bpy.path.abspath(ob.photon_bake.raw_file) if ob.photon_bake.raw_file else ""
+                if os.path.isfile(raw_path):
+                    with np.load(raw_path, allow_pickle=False) as raw:
+                        light = raw["indirect"] + (raw["direct"] if "direct" in raw else 0.0)
+                        light = np.where(raw["valid"][..., None], light, 0.0)
+                    np.ascontiguousarray(light, "<f4").tofile(os.path.join(pixels_dir, f"{name}.raw.f32"))
             if uv_name in ob.data.uv_layers:
                 entry["surface_mean_rgb"] = [float(v) for v in surface_mean(ob, img, uv_name)]
         slots = []

@@ -42,8 +42,15 @@ TEXELS = 128.0  # texels per metre: about 72 x 72 texels per wall
 # float32 map (the float64 arithmetic between them adds about 1e-16). So two bakes agree within 2 x 6 U per texel,
 # relative; a real difference is far larger (one photon landing in another texel moves it by 1e-3 or more) and
 # means the Blenders read the scene differently or a result depends on the interpreter.
+# That holds for the raw bake, the light the passes traced and gathered (its file beside each map). The post-passes
+# then amplify those roundings and add their own, which numpy's versions round differently (float32 exp, sums in
+# SIMD order): the denoiser's weight of a pair of texels whose light is (nearly) noise-free turns on a difference
+# of a few U, and the seam solve stops after the iteration whose residual first falls below its tolerance. Between
+# the two Blenders their maps were seen 1.6e-4 apart, relative; a bound of 1e-3 keeps a margin and stays under
+# what one photon landing in another texel changes.
 UNIT_ROUNDOFF = 2.0 ** -24
 MAP_ROUNDING = 2 * 6 * UNIT_ROUNDOFF
+POST_ROUNDING = 1e-3
 
 RESULTS: list[dict] = []
 WORK = "/tmp/photon_bake_tier"
@@ -700,9 +707,10 @@ def load_bake(json_path):
     return data
 
 
-def map_pixels(data, ob):
-    """The RGB pixels of ``ob``'s map, as ``bl_tier.inspect`` wrote them (float32, little-endian); None if absent."""
-    path = os.path.join(data["maps_dir"], f"{ob}.f32")
+def map_pixels(data, ob, kind: str = ""):
+    """The RGB pixels of ``ob``'s map (``kind`` ".raw": of its raw bake), as ``bl_tier.inspect`` wrote them
+    (float32, little-endian); None if absent."""
+    path = os.path.join(data["maps_dir"], f"{ob}{kind}.f32")
     if not os.path.isfile(path):
         return None
     values = array.array("f")
@@ -714,30 +722,35 @@ def map_pixels(data, ob):
 
 
 def same_maps(name: str, a: dict, b: dict, what: str) -> bool:
-    """Check that two inspected bakes hold the same 7 maps: texel by texel within MAP_ROUNDING (see the comment at
-    the top), and say how many texel values are bit-identical and how far apart the others are, in units of U."""
-    problems, texels, identical, worst = [], 0, 0, 0.0
-    for ob in BAKED:
-        pa, pb = map_pixels(a, ob), map_pixels(b, ob)
-        if pa is None or pb is None or len(pa) != len(pb):
-            problems.append(f"{ob}: pixels missing or of another size")
-            continue
-        texels += len(pa)
-        identical += sum(u == v for u, v in zip(pa, pb))
-        apart = max((abs(u - v) / max(abs(u), abs(v)) for u, v in zip(pa, pb) if u != v), default=0.0)
-        worst = max(worst, apart)
-        if apart > MAP_ROUNDING:
-            sa, sb = (d["objects"][ob].get("surface_mean_rgb") or [0.0] * 3 for d in (a, b))
-            mean_apart = max(abs(u / v - 1) if v > 0 else float("inf") for u, v in zip(sa, sb))
-            problems.append(f"{ob}: texels up to {apart:.2e} apart, relative (surface mean {mean_apart:.2e})")
+    """Check that two inspected bakes hold the same 7 maps: their raw bakes texel by texel within MAP_ROUNDING and
+    the maps shown within POST_ROUNDING (see the comments at the top), and say how many texel values are
+    bit-identical and how far apart the others are, in units of U."""
+    problems, figures = [], []
+    for kind, bound, label in ((".raw", MAP_ROUNDING, "raw bakes"), ("", POST_ROUNDING, "maps")):
+        texels, identical, worst = 0, 0, 0.0
+        for ob in BAKED:
+            pa, pb = map_pixels(a, ob, kind), map_pixels(b, ob, kind)
+            if pa is None or pb is None or len(pa) != len(pb):
+                problems.append(f"{ob}: {label[:-1]} pixels missing or of another size")
+                continue
+            texels += len(pa)
+            identical += sum(u == v for u, v in zip(pa, pb))
+            apart = max((abs(u - v) / max(abs(u), abs(v)) for u, v in zip(pa, pb) if u != v), default=0.0)
+            worst = max(worst, apart)
+            if apart > bound:
+                sa, sb = (d["objects"][ob].get("surface_mean_rgb") or [0.0] * 3 for d in (a, b))
+                mean_apart = max(abs(u / v - 1) if v > 0 else float("inf") for u, v in zip(sa, sb))
+                problems.append(f"{ob}: {label} texels up to {apart:.2e} apart, relative (bound {bound:.2e}; "
+                                f"surface mean {mean_apart:.2e})")
+        figures.append(f"{label}: {identical:,} of {texels:,} texel values bit-identical, the rest at most "
+                       f"{worst / UNIT_ROUNDOFF:.1f} U apart, relative (bound {bound / UNIT_ROUNDOFF:.0f} U)")
     workers = f"{a.get('stat_workers', 0):.0f} and {b.get('stat_workers', 0):.0f} workers"
     if problems:
-        return check(name, False, f"{what}: {'; '.join(problems)}; bound {MAP_ROUNDING:.2e}; {workers}")
+        return check(name, False, f"{what}: {'; '.join(problems)}; {workers}")
     fl = a["objects"]["floor"]["surface_mean_rgb"]
-    return check(name, True, f"{what}: all 7 maps the same, {identical:,} of {texels:,} texel values bit-identical, "
-                 f"the rest at most {worst / UNIT_ROUNDOFF:.1f} U apart, relative (bound "
-                 f"{MAP_ROUNDING / UNIT_ROUNDOFF:.0f} U, U = 2^-24); {a.get('stat_photons', 0):,.0f} photons, "
-                 f"{workers}; floor surface mean E/pi = ({fl[0]:.4f}, {fl[1]:.4f}, {fl[2]:.4f})")
+    return check(name, True, f"{what}: all 7 maps the same; {'; '.join(figures)}; U = 2^-24; "
+                 f"{a.get('stat_photons', 0):,.0f} photons, {workers}; floor surface mean E/pi = "
+                 f"({fl[0]:.4f}, {fl[1]:.4f}, {fl[2]:.4f})")
 
 
 def step_operator_vs_cli(out_dir):

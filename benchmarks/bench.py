@@ -51,7 +51,7 @@ from photon_bake.engine.object_map import ObjectMap, per_triangle_map  # noqa: E
 from photon_bake.engine.plan import TracePlan, TraceRules  # noqa: E402
 from photon_bake.engine.rasterize import rasterize  # noqa: E402
 from photon_bake.engine.scene import MeshObject  # noqa: E402
-from photon_bake.engine.settings import BakeSettings, UnwrapSettings  # noqa: E402
+from photon_bake.engine.settings import BakeSettings, PostSettings, UnwrapSettings  # noqa: E402
 from photon_bake.engine.tally import FluxTally  # noqa: E402
 from photon_bake.engine.transport import PhotonTracer  # noqa: E402
 from photon_bake.engine import unwrap as unwrap_module  # noqa: E402
@@ -370,11 +370,12 @@ def seed_noise(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def cornell_reference(scene, base: BakeSettings) -> tuple[np.ndarray, float, str]:
-    """The covered texels' values of a FULL bake with ``REFERENCE_WORK`` × the photons and both sample counts,
-    cached under ``out/bench_cache`` by its settings and the engine's source; its bake seconds; the cache file."""
+    """The covered texels' values of a FULL bake with ``REFERENCE_WORK`` × the photons and both sample counts, not
+    denoised (a reference holds no filter's bias), cached under ``out/bench_cache`` by its settings and the
+    engine's source; its bake seconds; the cache file."""
     ref = replace(base, gather="FULL", photons=base.photons * REFERENCE_WORK, seed=base.seed + 1000,
                   direct_samples=base.direct_samples * REFERENCE_WORK,
-                  gather_samples=base.gather_samples * REFERENCE_WORK)
+                  gather_samples=base.gather_samples * REFERENCE_WORK, denoiser="NONE")
     key = hashlib.sha256(f"{ref!r} {engine_fingerprint()}".encode()).hexdigest()[:16]
     path = CACHE / f"cornell_reference_{key}.npz"
     if path.exists():
@@ -430,6 +431,8 @@ def cornell_quality(settings: BakeSettings) -> dict:
     full, full_s, full_cpu = timed_bake(scene, replace(settings, gather="FULL"))
     values, area = covered_texels(full)
     full_rmse = relative_rmse(values, reference, area)
+    undenoised = refine(list(full.raw), PostSettings(denoiser="NONE", stitch_seams=False), settings.workers)
+    raw_rmse = relative_rmse(covered_texels(undenoised)[0], reference, area)
     # FULL in the budget: the passes' noise from a second seed, then samples for the target's wall time
     split = pass_noise(full, timed_bake(scene, replace(settings, gather="FULL", seed=settings.seed + 1))[0])
     aim = BUDGET_FILL * TARGET_CORNELL_S
@@ -463,14 +466,15 @@ def cornell_quality(settings: BakeSettings) -> dict:
           f"{settings.direct_samples} direct / {settings.gather_samples} gather samples per texel; "
           f"{full.stats.texels:,} texels; passes' noise from two seeds: direct {split['direct'] * 100:.2f} %, "
           f"final gather {split['indirect'] * 100:.2f} %)")
+    print(f"  FULL raw   {raw_rmse * 100:6.2f} % (the same bake without its post-passes)")
     print(f"  budget     {filled_rmse * 100:6.2f} % in {filled_s:5.1f} s, {filled_cpu:.1f} CPU s (FULL, "
           f"{budget.direct_samples} direct / {budget.gather_samples} gather samples per texel, chosen to fill "
           f"{aim:.0f} s{first_try}; the passes' noise predicted from the defaults' {predicted * 100:.2f} %)")
     print(f"  NONE       {none_rmse * 100:6.2f} % in {none_s:5.1f} s, {none_cpu:.1f} CPU s ({photons:,} photons, the "
           "defaults' wall time)")
     print(f"  target     ≤ {TARGET_CORNELL_RMSE * 100:.1f} % in ≤ {TARGET_CORNELL_S:.0f} s: {met(full_rmse, full_s)} "
-          f"at the defaults, {met(filled_rmse, filled_s)} in the budget (FULL, no denoiser)")
-    return {"full_rmse": full_rmse, "full_seconds": full_s, "full_cpu_seconds": full_cpu,
+          f"at the defaults, {met(filled_rmse, filled_s)} in the budget (FULL, denoised)")
+    return {"full_rmse": full_rmse, "full_raw_rmse": raw_rmse, "full_seconds": full_s, "full_cpu_seconds": full_cpu,
             "full_pass_seconds": full.stats.seconds, "pass_noise": split,
             "budget_rmse": filled_rmse, "budget_seconds": filled_s, "budget_cpu_seconds": filled_cpu,
             "budget_pass_seconds": filled.stats.seconds, "budget_direct_samples": budget.direct_samples,

@@ -364,3 +364,10 @@ def test_refine_reruns_the_post_passes_on_the_kept_raw_bake(empty, tmp_path):
     assert not [p for p in (tmp_path / "maps").iterdir() if p.name.endswith(".photon_bake_raw.npz")]
     with pytest.raises(RuntimeError, match="There is no bake to refine"):
         bpy.ops.photon_bake.refine()
+    # a re-bake into packed images (a '//' folder of an unsaved file) replaces the raw bake of the one before
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    s.output_dir = "//lightmaps/"
+    assert bpy.ops.photon_bake.bake() == {'FINISHED'}
+    assert not [p for p in (tmp_path / "maps").iterdir() if p.name.endswith(".photon_bake_raw.npz")]
+    with pytest.raises(RuntimeError, match="Object '.*' has no raw bake to refine"):
+        bpy.ops.photon_bake.refine()

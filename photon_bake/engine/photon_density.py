@@ -27,6 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .components import component_labels
+
 DEPOSITS_PER_WINDOW = 8
 """Deposits of the other half a window holds at least (where ``MAX_RADIUS`` allows): the window then holds about
 16 deposits of both halves, and the lookups' relative noise is at most about 1/4."""
@@ -170,27 +172,11 @@ def chart_labels(covered: np.ndarray) -> np.ndarray:
     links = np.maximum(hi - lo, 0)
     a = np.repeat(np.arange(len(row)), links)
     b = np.arange(links.sum()) - np.repeat(np.cumsum(links) - links, links) + np.repeat(lo, links)
-    parent = np.arange(len(row))
-    while len(a):
-        parent = _roots(parent)
-        ra, rb = parent[a], parent[b]
-        apart = ra != rb
-        a, b, ra, rb = a[apart], b[apart], ra[apart], rb[apart]
-        np.minimum.at(parent, np.maximum(ra, rb), np.minimum(ra, rb))  # hook the larger root under the smaller
-    _, run_chart = np.unique(_roots(parent), return_inverse=True)
+    run_chart = component_labels(len(row), a, b)
     lengths = end - start
     flat = np.repeat(row * w + start - np.cumsum(lengths) + lengths, lengths) + np.arange(lengths.sum())
     labels.ravel()[flat] = np.repeat(run_chart, lengths)
     return labels
-
-
-def _roots(parent: np.ndarray) -> np.ndarray:
-    """Every node's root in the forest ``parent`` (each node's parent, roots their own), by pointer jumping."""
-    while True:
-        up = parent[parent]
-        if np.array_equal(up, parent):
-            return parent
-        parent = up
 
 
 def window_radii(tables: "SummedArea", y: np.ndarray, x: np.ndarray, channel: int) -> np.ndarray:

@@ -118,6 +118,12 @@ class PHOTONBAKE_PT_stats(bpy.types.Panel):
             _stat(col, f"{label} s", value)
         _stat(col, "Assign s", f"{s.stat_seconds_assign:.2f}")
         _stat(col, "Total s", f"{s.stat_seconds_total:.2f}")
+        if s.stat_capped:
+            col.separator()
+            col.label(text="Capped by Max Resolution:", icon='ERROR')
+            for line in s.stat_capped.splitlines():
+                name, density = line.split("\t")
+                _stat(col, f"  {name}", f"{density} texels/m")
 
 
 class PHOTONBAKE_PT_object(bpy.types.Panel):

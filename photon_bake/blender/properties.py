@@ -191,6 +191,9 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     stat_noise: FloatProperty(name="Noise", subtype='FACTOR',
                               description="The median relative standard error of the baked texels before "
                                           "denoising")
+    stat_capped: StringProperty(name="Capped by Max Resolution",
+                                description="The objects whose texel density Max Resolution capped, one per line: "
+                                            "name, then texels per metre")
     stat_seconds_assign: FloatProperty(name="Assign s")
     stat_rays_direct: FloatProperty(name="Shadow Rays", precision=0)
     stat_rays_final: FloatProperty(name="Gather Rays", precision=0)

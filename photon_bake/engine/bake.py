@@ -22,6 +22,7 @@ from .normalize import normalize
 from .object_map import ObjectMap, per_triangle_map
 from .plan import TracePlan, TraceRules
 from .raw_map import RawMap
+from .report import Capped, capped_objects, capped_warning, dark_objects
 from .scene import Scene
 from .settings import BakeSettings, PostSettings
 from .texel_light import measure_light
@@ -61,7 +62,7 @@ class BakeStats:
     "post": the post-passes of every object), the post-passes' CPU seconds summed over the workers
     (``post_seconds``: "denoise", "dilate", "stitch"), rays per gathering pass (``rays``: "direct" shadow rays,
     "final" gather rays), photon throughput, texels, workers, and ``noise``: the median relative standard error
-    of all baked texels before denoising."""
+    of all baked texels before denoising; ``capped``: the objects whose texel density Max Resolution capped."""
 
     photons: int = 0
     ray_segments: int = 0
@@ -72,6 +73,7 @@ class BakeStats:
     texels: int = 0
     workers: int = 0
     noise: float = 0.0
+    capped: tuple[Capped, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -166,8 +168,12 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     bar.report(1.0, "Done")
     stats = BakeStats(photons=photons, ray_segments=segments, seconds=seconds, post_seconds=post_seconds, rays=rays,
                       photons_per_second=photons / max(seconds["photons"], 1e-9), texels=texels, workers=workers,
-                      noise=_pooled_noise(raw))
-    return BakeResult(lightmaps, stats, _dark_objects(lightmaps), tuple(raw))
+                      noise=_pooled_noise(raw),
+                      capped=capped_objects([scene.objects[i] for i in baked], [maps[i].atlas for i in baked],
+                                            settings.texels_per_unit, settings.max_resolution))
+    warnings = (*capped_warning(stats.capped, settings.texels_per_unit, settings.max_resolution),
+                *dark_objects(lightmaps))
+    return BakeResult(lightmaps, stats, warnings, tuple(raw))
 
 
 def _unwrap(scene: Scene, settings: BakeSettings, baked: list[int], workers: int, job_dir: str, bar: _Progress,
@@ -239,31 +245,7 @@ def refine(raw: list[RawMap | str], settings: PostSettings, workers: int = 0,
     bar.report(1.0, "Done")
     texels = sum(lm.width * lm.height for lm in lightmaps)
     stats = BakeStats(seconds=seconds, post_seconds=post_seconds, texels=texels, workers=workers)
-    return BakeResult(lightmaps, stats, _dark_objects(lightmaps))
-
-
-DARK_SHARE = 0.01
-"""An object whose mean map value is below this share of the median object's is reported as dark."""
-
-
-def _dark_objects(lightmaps: list[Lightmap]) -> tuple[str, ...]:
-    """One warning naming the objects whose front faces get almost no light (most often faces whose normals
-    point away from the light, which the bake does not light, or surfaces enclosed by other geometry)."""
-    means = {}
-    for lm in lightmaps:
-        area = lm.texel_area_m2 * lm.valid
-        means[lm.name] = float((lm.pixels.mean(axis=-1) * area).sum() / area.sum()) if area.sum() > 0 else 0.0
-    lit = [m for m in means.values() if m > 0]
-    if not lit:
-        return ()
-    floor = DARK_SHARE * float(np.median(lit))
-    dark = sorted((m, name) for name, m in means.items() if m < floor)
-    if not dark:
-        return ()
-    names = ", ".join(f"'{name}'" for _, name in dark[:50]) + (f" and {len(dark) - 50} more" if len(dark) > 50 else "")
-    return (f"{len(dark)} object(s) get almost no light on the front of their faces ({names}): only the side a "
-            "face's normal points to is baked, so if one renders black, its normals probably point away from the "
-            "light (Mesh ▸ Normals ▸ Recalculate Outside, or Flip) or it is enclosed by other geometry.",)
+    return BakeResult(lightmaps, stats, dark_objects(lightmaps))
 
 
 class BakeJob:

@@ -340,6 +340,7 @@ def main(argv=None) -> int:
     s = scene.photon_bake
     defaults = BakeSettings()
     s.texels_per_unit, s.apply_materials, s.workers = args.texels_per_unit, False, 0
+    s.lit_side = 'FRONT'  # Cycles' bake lights the side each normal points to: compare like with like
     # the layout: a quick pure-histogram bake writes the lightmap UV layer that every later bake uses
     s.gather, s.photons = 'NONE', 100_000
     start = time.perf_counter()

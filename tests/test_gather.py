@@ -333,12 +333,12 @@ def test_a_back_face_reflects_into_the_final_gather(seed):
 
 
 def test_an_object_lit_only_from_behind_is_named_in_one_warning(seed):
-    """Two planes under a sun, one with its normals flipped (its front faces the floor): the bake lights only the
-    front, so the flipped one is black, and the result says so once, naming it."""
+    """Two planes under a sun, one with its normals flipped (its front faces the floor): with Lit Side 'Front' the
+    bake lights only the front, so the flipped one is black, and the result says so once, naming it."""
     lit = quad_mesh("Lit", (0, 0, 0), 1.0, 1.0, albedo=0.5, emission=0.0, resolution=8)
     flipped = quad_mesh("Flipped", (3, 0, 0), 1.0, 1.0, facing_up=False, albedo=0.5, emission=0.0, resolution=8)
     result = bake(Scene([lit, flipped], [SunLight((0, 0, -1), 3.0)]),
-                  BakeSettings(photons=1000, seed=seed, workers=1))
+                  BakeSettings(photons=1000, seed=seed, workers=1, lit_side="FRONT"))
     assert len(result.warnings) == 1 and "'Flipped'" in result.warnings[0] and "'Lit'" not in result.warnings[0]
     assert result.lightmaps[1].pixels.max() == 0.0
 

@@ -45,6 +45,8 @@ def parser() -> argparse.ArgumentParser:
                         "module) or not at all")
     p.add_argument("--denoise-strength", type=float, metavar="S", help="scales the denoiser's filter (0: off)")
     p.add_argument("--no-stitch", action="store_true", help="do not stitch the lightmaps' UV seams")
+    p.add_argument("--lit-side", choices=("AUTO", "FRONT"), type=str.upper,
+                   help="AUTO: bake the side of each face the light reaches; FRONT: the side its normal points to")
     p.add_argument("--refine", action="store_true",
                    help="re-run only the post-passes (denoise, dilate, stitch) on the file's last bake, with the "
                         "settings given here, tracing nothing")
@@ -83,7 +85,7 @@ def main(argv) -> int:
         return _fail(f"cannot open {args.blend}: {exc}")
     s = bpy.context.scene.photon_bake
     for name in ("photons", "seed", "method", "gather", "direct_samples", "gather_samples", "denoiser",
-                 "denoise_strength", "workers", "texels_per_unit", "max_resolution", "unwrap"):
+                 "denoise_strength", "lit_side", "workers", "texels_per_unit", "max_resolution", "unwrap"):
         value = getattr(args, name)
         if value is not None:
             try:

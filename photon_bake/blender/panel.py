@@ -64,7 +64,8 @@ class PHOTONBAKE_PT_panel(bpy.types.Panel):
         draw_controls(self.layout, context)
         _draw_settings(self.layout, context, context.scene.photon_bake,
                        ("photons", "method", "gather", "direct_samples", "gather_samples", "denoiser",
-                        "denoise_strength", "stitch_seams", "max_bounces", "survival", "seed", "workers"))
+                        "denoise_strength", "stitch_seams", "lit_side", "max_bounces", "survival", "seed",
+                        "workers"))
         s = context.scene.photon_bake
         if s.denoiser == 'OIDN':
             from ..engine.post.oidn import oidn_available
@@ -111,6 +112,7 @@ class PHOTONBAKE_PT_stats(bpy.types.Panel):
         _stat(col, "Texels", f"{s.stat_texels:,.0f}")
         _stat(col, "Workers", f"{s.stat_workers}")
         _stat(col, "Noise (before denoising)", f"{s.stat_noise * 100:.1f} %")
+        _stat(col, "Baked from behind", f"{s.stat_flipped_m2:,.2f} m²")
         for name, label in PASSES.items():
             value = f"{getattr(s, f'stat_seconds_{name}'):.2f}"
             if name in RAY_PASSES:

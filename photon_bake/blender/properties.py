@@ -53,6 +53,14 @@ DENOISERS = [
     ("NONE", "None", "Keep the raw, noisy maps"),
 ]
 """Values of ``denoiser``, the engine's ``DENOISERS``."""
+
+LIT_SIDES = [
+    ("AUTO", "Auto",
+     "Bake the side of each face the light reaches: a region whose front gets almost no light while its back is "
+     "lit is baked from its back, as a render that shades both sides shows it"),
+    ("FRONT", "Front", "Bake the side each face's normal points to, as Cycles' bake does"),
+]
+"""Values of ``lit_side``, the engine's ``LIT_SIDES``."""
 SURVIVALS = [
     ("AUTO", "Method Default", "Max for Physical; the mean of RGB for Paper, as the paper does"),
     ("MAX", "Max Albedo", "Russian roulette with the largest RGB albedo component"),
@@ -149,6 +157,8 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
                                          "surface (least squares; keeps each chart's light)",
         default=True,
     )
+    lit_side: EnumProperty(name="Lit Side", items=LIT_SIDES, default="AUTO",
+                           description="Which side of each face is baked")
     max_bounces: IntProperty(name="Max Bounces", description="Longest photon path (diffuse bounces)",
                              default=64, min=0, soft_max=256)
     survival: EnumProperty(name="Survival", items=SURVIVALS, default="AUTO")
@@ -178,6 +188,8 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     stat_objects: IntProperty(name="Objects")
     stat_seconds_total: FloatProperty(name="Total s")
     stat_seconds_unwrap: FloatProperty(name="Unwrap s", description="xatlas charts and exact texel areas")
+    stat_seconds_sides: FloatProperty(name="Lit Sides s",
+                                      description="The photons that decide which faces are baked from behind")
     stat_seconds_trace: FloatProperty(name="Trace s", description="The direct light, photon and final gather passes")
     stat_seconds_direct: FloatProperty(name="Direct Light s")
     stat_seconds_photons: FloatProperty(name="Photons s")
@@ -191,6 +203,9 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
     stat_noise: FloatProperty(name="Noise", subtype='FACTOR',
                               description="The median relative standard error of the baked texels before "
                                           "denoising")
+    stat_flipped_m2: FloatProperty(name="Baked from Behind", unit='AREA',
+                                   description="The surface baked on its back, the side the light reaches (Lit "
+                                               "Side: Auto)")
     stat_capped: StringProperty(name="Capped by Max Resolution",
                                 description="The objects whose texel density Max Resolution capped, one per line: "
                                             "name, then texels per metre")
@@ -202,6 +217,7 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
 
 PASSES = {
     "unwrap": "Unwrap",
+    "sides": "Lit sides",
     "direct": "Direct light",
     "photons": "Photons",
     "final": "Final gather",
@@ -213,7 +229,7 @@ PASSES = {
 POST_PASSES = ("denoise", "dilate", "stitch")
 """The post-passes whose CPU seconds the workers report (``BakeStats.post_seconds``): ``stat_seconds_<pass>``."""
 
-TRACE_PASSES = ("direct", "photons", "final")
+TRACE_PASSES = ("sides", "direct", "photons", "final")
 """The passes ``stat_seconds_trace`` adds up: the light transport."""
 
 RAY_PASSES = ("direct", "final")
@@ -229,7 +245,8 @@ def bake_settings(props: PhotonBakeSceneSettings):
                         method=props.method, max_bounces=int(props.max_bounces), survival=props.survival,
                         padding=int(props.padding), gather=props.gather, direct_samples=int(props.direct_samples),
                         gather_samples=int(props.gather_samples), denoiser=props.denoiser,
-                        denoise_strength=float(props.denoise_strength), stitch_seams=bool(props.stitch_seams))
+                        denoise_strength=float(props.denoise_strength), stitch_seams=bool(props.stitch_seams),
+                        lit_side=props.lit_side)
 
 classes = (PhotonBakeSlotRecord, PhotonBakeObjectSettings, PhotonBakeSceneSettings)
 

@@ -1,5 +1,5 @@
-"""The bake as a row of named passes: validate → unwrap (with exact texel areas) → direct → photons → final gather
-(``texel_light``) → normalize → denoise → dilate → stitch (``post``).
+"""The bake as a row of named passes: validate → unwrap (with exact texel areas) → lit sides → direct → photons →
+final gather (``texel_light``) → normalize → denoise → dilate → stitch (``post``).
 
 ``bake(scene, settings)`` runs them synchronously (scripts, the CLI, tests); ``BakeJob`` runs the same function on
 a background thread for Blender's modal operator. Tracing and the post-passes happen in worker processes either
@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from .errors import BakeCancelled
+from .lit_side import LitSides, measure_sides
 from .memory import check_memory
 from .normalize import normalize
 from .object_map import ObjectMap, per_triangle_map
@@ -62,7 +63,8 @@ class BakeStats:
     "post": the post-passes of every object), the post-passes' CPU seconds summed over the workers
     (``post_seconds``: "denoise", "dilate", "stitch"), rays per gathering pass (``rays``: "direct" shadow rays,
     "final" gather rays), photon throughput, texels, workers, and ``noise``: the median relative standard error
-    of all baked texels before denoising; ``capped``: the objects whose texel density Max Resolution capped."""
+    of all baked texels before denoising; ``flipped_m2``: the area baked from behind (``lit_side``), m², and
+    ``capped``: the objects whose texel density Max Resolution capped."""
 
     photons: int = 0
     ray_segments: int = 0
@@ -73,6 +75,7 @@ class BakeStats:
     texels: int = 0
     workers: int = 0
     noise: float = 0.0
+    flipped_m2: float = 0.0
     capped: tuple[Capped, ...] = ()
 
 
@@ -134,10 +137,14 @@ class _Progress:
 def _spans(settings: BakeSettings) -> dict[str, float]:
     """Each pass's share of the progress bar, from what it costs at the defaults."""
     if settings.gathers_final:
-        return {"unwrap": 0.1, "direct": 0.15, "photons": 0.2, "final": 0.45, "post": 0.1}
-    if settings.gathers_direct:
-        return {"unwrap": 0.1, "direct": 0.2, "photons": 0.6, "post": 0.1}
-    return {"unwrap": 0.1, "photons": 0.8, "post": 0.1}
+        spans = {"unwrap": 0.1, "sides": 0.05, "direct": 0.15, "photons": 0.15, "final": 0.45, "post": 0.1}
+    elif settings.gathers_direct:
+        spans = {"unwrap": 0.1, "sides": 0.15, "direct": 0.2, "photons": 0.45, "post": 0.1}
+    else:
+        spans = {"unwrap": 0.1, "sides": 0.4, "photons": 0.4, "post": 0.1}
+    if settings.lit_side != "AUTO":
+        del spans["sides"]
+    return spans
 
 
 def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], None] | None = None,
@@ -155,8 +162,9 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
         bar.report(0.0, "Unwrapping")
         maps = _unwrap(scene, settings, baked, workers, job_dir, bar, seconds)
         texels = sum(maps[i].grid.width * maps[i].grid.height for i in baked)
-        plan = TracePlan.build(scene, [maps.get(i) for i in range(len(scene.objects))],
-                               TraceRules.from_settings(settings))
+        rules = TraceRules.from_settings(settings)
+        sides = _lit_sides(scene, settings, rules, baked, workers, job_dir, bar, seconds)
+        plan = TracePlan.build(scene, [maps.get(i) for i in range(len(scene.objects))], rules, sides.flipped)
         light = measure_light(scene, settings, maps, plan, workers, job_dir, bar.stage, bar.cancel, seconds, rays)
         start = time.perf_counter()
         bar.report(bar.at, "Normalizing")
@@ -168,11 +176,12 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     bar.report(1.0, "Done")
     stats = BakeStats(photons=photons, ray_segments=segments, seconds=seconds, post_seconds=post_seconds, rays=rays,
                       photons_per_second=photons / max(seconds["photons"], 1e-9), texels=texels, workers=workers,
-                      noise=_pooled_noise(raw),
+                      noise=_pooled_noise(raw), flipped_m2=float(sides.flipped_m2.sum()),
                       capped=capped_objects([scene.objects[i] for i in baked], [maps[i].atlas for i in baked],
                                             settings.texels_per_unit, settings.max_resolution))
-    warnings = (*capped_warning(stats.capped, settings.texels_per_unit, settings.max_resolution),
-                *dark_objects(lightmaps))
+    warnings = (*sides.warning(scene), *capped_warning(stats.capped, settings.texels_per_unit,
+                                                       settings.max_resolution),
+                *dark_objects(lightmaps, settings.lit_side, sides.undecided(scene)))
     return BakeResult(lightmaps, stats, warnings, tuple(raw))
 
 
@@ -191,6 +200,19 @@ def _unwrap(scene: Scene, settings: BakeSettings, baked: list[int], workers: int
     check_memory(sum(m.grid.width * m.grid.height for m in maps.values()), workers, _largest(scene, maps),
                  gathered=settings.gathers_direct)
     return maps
+
+
+def _lit_sides(scene: Scene, settings: BakeSettings, rules: TraceRules, baked: list[int], workers: int,
+               job_dir: str, bar: _Progress, seconds: dict) -> LitSides:
+    """The lit sides pass (``lit_side``): with ``AUTO`` which faces are baked from behind, from the photons of
+    the photon pass; with ``FRONT`` none."""
+    if settings.lit_side != "AUTO":
+        return LitSides.front(scene)
+    start = time.perf_counter()
+    sides = measure_sides(scene, rules, settings.photons, baked, workers, job_dir,
+                          bar.stage("sides", "Lit sides: photons"), bar.cancel)
+    seconds["sides"] = time.perf_counter() - start
+    return sides
 
 
 def _post_process(raw: list[RawMap | str], settings: PostSettings, workers: int, job_dir: str, bar: _Progress,
@@ -234,8 +256,8 @@ def refine(raw: list[RawMap | str], settings: PostSettings, workers: int = 0,
            cancel: Callable[[], bool] | None = None) -> BakeResult:
     """Run the post-passes (denoise → dilate → stitch) of ``settings`` again on a bake's raw maps (``RawMap``
     records, or the paths of their files, which the workers read), tracing nothing: the same maps as a bake with
-    those settings and the bake's seed. The raw maps and their noise are the bake's: the result holds neither
-    (``raw`` empty, ``stats.noise`` 0)."""
+    those settings and the bake's seed. The raw maps, their noise and the warnings are the bake's: the result
+    holds none of them (``raw`` and ``warnings`` empty, ``stats.noise`` 0)."""
     validate_post(settings)
     bar = _Progress(progress, cancel, {"post": 1.0})
     workers = workers or default_worker_count()
@@ -245,7 +267,7 @@ def refine(raw: list[RawMap | str], settings: PostSettings, workers: int = 0,
     bar.report(1.0, "Done")
     texels = sum(lm.width * lm.height for lm in lightmaps)
     stats = BakeStats(seconds=seconds, post_seconds=post_seconds, texels=texels, workers=workers)
-    return BakeResult(lightmaps, stats, dark_objects(lightmaps))
+    return BakeResult(lightmaps, stats)
 
 
 class BakeJob:

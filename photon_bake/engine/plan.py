@@ -107,8 +107,11 @@ class TracePlan:
     shading_normals: np.ndarray
 
     @classmethod
-    def build(cls, scene: scene_types.Scene, maps: list[ObjectMap | None], rules: TraceRules) -> "TracePlan":
-        """Assemble the plan from the scene and each object's ``ObjectMap`` (None: no lightmap)."""
+    def build(cls, scene: scene_types.Scene, maps: list[ObjectMap | None], rules: TraceRules,
+              flipped: np.ndarray | None = None) -> "TracePlan":
+        """Assemble the plan from the scene and each object's ``ObjectMap`` (None: no lightmap). ``flipped``:
+        (T,) bool, the triangles (every object's, in order) whose back is baked (``lit_side``): they are
+        reversed, so that every pass takes their back for the front (``_reverse``)."""
         texel_count = sum(m.grid.width * m.grid.height for m in maps if m is not None)
         dummy = np.zeros((1, COLUMNS), np.float32)
         dummy[:, MAP].view(np.int32)[:] = (texel_count, 1, 0, 0)
@@ -144,9 +147,11 @@ class TracePlan:
                                            table[:, NORMAL].astype(np.float64)))
         covered.append(np.ones(1, bool))
         lights = SceneLights.from_scene(scene)
-        return cls(np.concatenate(corners), np.concatenate(tables), np.concatenate(fallbacks).astype(np.intp),
-                   np.concatenate(covered), lights, rules, SURFACE_OFFSET * lights.radius_m,
-                   np.concatenate(densities), np.concatenate(shading))
+        corners, table, shading = np.concatenate(corners), np.concatenate(tables), np.concatenate(shading)
+        if flipped is not None and flipped.any():
+            _reverse(np.flatnonzero(flipped), corners, table, shading)
+        return cls(corners, table, np.concatenate(fallbacks).astype(np.intp), np.concatenate(covered), lights,
+                   rules, SURFACE_OFFSET * lights.radius_m, np.concatenate(densities), shading)
 
     @property
     def texel_count(self) -> int:
@@ -201,6 +206,20 @@ class TracePlan:
             return cls(data["corners"], data["table"], data["fallback_texel"], data["covered"], lights,
                        TraceRules(**meta["rules"]), meta["surface_offset_m"], data["sample_density"],
                        data["shading_normals"])
+
+
+def _reverse(triangles: np.ndarray, corners: np.ndarray, table: np.ndarray, shading: np.ndarray) -> None:
+    """Turn the plan's ``triangles`` (plan numbering, from 0) over, in place: their second and third corners
+    change places in the corners (so Embree's geometric normal, and with it what every pass calls the front,
+    turns round), the texel edges and the shading normals (Embree's barycentrics u and v change places with
+    them, so a hit still finds its texel), and the normals are negated."""
+    swap = [0, 2, 1]
+    corners[triangles] = corners[triangles][:, swap]
+    rows = table[triangles + 1]
+    rows[:, NORMAL] *= -1.0
+    rows[:, TEXEL_EDGE1], rows[:, TEXEL_EDGE2] = rows[:, TEXEL_EDGE2].copy(), rows[:, TEXEL_EDGE1].copy()
+    table[triangles + 1] = rows
+    shading[triangles] = -shading[triangles][:, swap]
 
 
 def shading_normals(corner_normals: np.ndarray | None, normal: np.ndarray) -> np.ndarray:

@@ -66,10 +66,12 @@ def capped_warning(capped: tuple[Capped, ...], texels_per_m: float, max_resoluti
             "Photon Bake), or split it into smaller objects.",)
 
 
-def dark_objects(lightmaps: list) -> tuple[str, ...]:
-    """One warning naming the objects whose ``lightmaps`` (``bake.Lightmap``) are dark: an area-weighted mean
-    below ``DARK_SHARE`` of the median lit object's (most often faces whose normals point away from the light,
-    which the bake does not light, or surfaces enclosed by other geometry)."""
+def dark_objects(lightmaps: list, lit_side: str, undecided: set[str] = frozenset()) -> tuple[str, ...]:
+    """The warnings naming the objects whose ``lightmaps`` (``bake.Lightmap``) are dark: an area-weighted mean
+    below ``DARK_SHARE`` of the median lit object's. With ``lit_side`` ``'FRONT'`` such an object's front may
+    face away from the light. With ``'AUTO'`` the lit side of every face was baked where the photons could tell:
+    the dark objects among ``undecided`` (objects with regions that caught too few photons to tell,
+    ``LitSides.undecided_m2``) get a line of their own, the rest are unlit on both sides."""
     names, means = [], []
     for lm in lightmaps:
         area = lm.texel_area_m2 * lm.valid
@@ -80,9 +82,22 @@ def dark_objects(lightmaps: list) -> tuple[str, ...]:
         return ()
     floor = DARK_SHARE * float(np.median(lit))
     dark = [name for m, name in sorted(zip(means, names)) if m < floor]
+    if lit_side != "AUTO":
+        return _dark_line(dark, "on the front of their faces: with Lit Side 'Front' only the side a face's "
+                                "normal points to is baked, so if one renders black its normals probably point "
+                                "away from the light (set Lit Side to 'Auto', or Mesh ▸ Normals ▸ Recalculate "
+                                "Outside), or it is enclosed by other geometry")
+    thin = [name for name in dark if name in undecided]
+    return (*_dark_line([name for name in dark if name not in undecided],
+                        "on either side of their faces: they are enclosed by other geometry, or no light reaches "
+                        "them"),
+            *_dark_line(thin, "on the front of their faces, and too few photons reached their back to tell "
+                              "whether it is lit (they are small): raise Photons, or flip their normals if they "
+                              "face away from the light"))
+
+
+def _dark_line(dark: list[str], why: str) -> tuple[str, ...]:
     if not dark:
         return ()
     names = _listed([f"'{name}'" for name in dark])
-    return (f"{len(dark)} object(s) get almost no light on the front of their faces ({names}): only the side a "
-            "face's normal points to is baked, so if one renders black, its normals probably point away from the "
-            "light (Mesh ▸ Normals ▸ Recalculate Outside, or Flip) or it is enclosed by other geometry.",)
+    return (f"{len(dark)} object(s) get almost no light {why} ({names}).",)

@@ -19,6 +19,10 @@ DENOISERS = ("NLM", "OIDN", "NONE")
 """How the gathered maps are denoised: NLM, the built-in variance-aware non-local-means filter; OIDN, Open Image
 Denoise's lightmap filter (needs the ``pyoidn`` module); NONE, not at all."""
 
+LIT_SIDES = ("AUTO", "FRONT")
+"""Which side of a face is baked: AUTO, the side the light reaches (the back, where the front gets almost none and
+the back is clearly lit, decided per region: ``lit_side``); FRONT, the side its normal points to (Cycles' bake)."""
+
 SURVIVAL_RULES = ("AUTO", "MAX", "MEAN")
 """Russian-roulette rules: survival from the MAX or the MEAN of the photon's colour; AUTO lets the method choose."""
 
@@ -56,7 +60,7 @@ class BakeSettings:
     and of one local light and their shadow rays, taken ``gather.light_samples_per_point`` at a time from each of
     its surface points; ``gather_samples``: final-gather rays per texel, cast
     ``gather.FINAL_RAYS_PER_POINT`` from each of its surface points. ``denoiser``, ``denoise_strength`` and
-    ``stitch_seams``: the post-passes, see ``PostSettings``.
+    ``stitch_seams``: the post-passes, see ``PostSettings``. ``lit_side``: one of ``LIT_SIDES``.
     """
 
     photons: int = 8_000_000
@@ -75,6 +79,7 @@ class BakeSettings:
     denoiser: str = "NLM"
     denoise_strength: float = 1.0
     stitch_seams: bool = True
+    lit_side: str = "AUTO"
 
     @property
     def gathers_direct(self) -> bool:

@@ -12,7 +12,7 @@ import numpy as np
 from .errors import BakeError
 from .estimators import ESTIMATORS
 from .scene import MeshObject, Scene
-from .settings import DENOISERS, GATHER_MODES, SURVIVAL_RULES, BakeSettings, PostSettings
+from .settings import DENOISERS, GATHER_MODES, LIT_SIDES, SURVIVAL_RULES, BakeSettings, PostSettings
 
 MIN_RESOLUTION = 4
 """Smallest lightmap width or height in texels."""
@@ -46,6 +46,8 @@ def validate_settings(settings: BakeSettings) -> None:
         raise BakeError(f"Unknown survival rule {settings.survival!r}: use one of {', '.join(SURVIVAL_RULES)}.")
     if settings.gather not in GATHER_MODES:
         raise BakeError(f"Unknown gather mode {settings.gather!r}: use one of {', '.join(GATHER_MODES)}.")
+    if settings.lit_side not in LIT_SIDES:
+        raise BakeError(f"Unknown lit side {settings.lit_side!r}: use one of {', '.join(LIT_SIDES)}.")
     if settings.direct_samples < 1 or settings.gather_samples < 1:
         raise BakeError("The direct and gather samples per texel must be at least 1.")
     if settings.photons < 1:

@@ -124,13 +124,13 @@ def test_headless_script_and_cli(empty, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     capsys.readouterr()
     rc = cli.main([str(blend), "--photons", "40000", "--seed", "3", "--method", "physical", "--output", "maps",
-                   "--save"])
+                   "--lit-side", "front", "--save"])
     out = capsys.readouterr()
     assert rc == 0, out.err
     assert "Photon Bake:" in out.out and "%" in out.out
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     s = bpy.context.scene.photon_bake
-    assert s.stat_photons >= 40000 and s.seed == 3
+    assert s.stat_photons >= 40000 and s.seed == 3 and s.lit_side == 'FRONT' and s.stat_seconds_sides == 0
     img = bpy.data.objects["Floor"].photon_bake.image
     assert os.path.dirname(bpy.path.abspath(img.filepath)) == str(tmp_path / "maps")
 
@@ -313,9 +313,10 @@ def test_degenerate_faces_modifiers_and_empty_meshes_bake(empty):
     assert snapshot() == before
 
 
-def test_an_object_lit_from_behind_is_reported(empty):
-    """A plane whose normals point away from the sun bakes black (only the front is baked): the operator's
-    warnings name it."""
+def test_an_object_lit_from_behind_is_baked_from_behind_and_reported(empty):
+    """A plane whose normals point away from the sun: with Lit Side Auto (the default) it is baked on its back,
+    as brightly as the plane facing the sun, and the warnings and Last Bake say so; with Front it bakes black and
+    the warnings name it as dark."""
     import photon_bake.blender.operators as operators
 
     S.plane("Lit")
@@ -324,9 +325,21 @@ def test_an_object_lit_from_behind_is_reported(empty):
     bpy.context.collection.objects.link(sun)
     s = bpy.context.scene.photon_bake
     s.photons, s.texels_per_unit, s.output_dir = 20_000, 4.0, "//maps/"
+    assert s.lit_side == 'AUTO'
+    _, warnings = operators.run_bake(bpy.context)
+    behind = [w for w in warnings if "back of some faces" in w]
+    assert len(behind) == 1 and "'Flipped' (100% of its area)" in behind[0] and "'Lit'" not in behind[0], warnings
+    assert not any("almost no light" in w for w in warnings), warnings
+    assert s.stat_flipped_m2 == pytest.approx(4.0) and s.stat_seconds_sides > 0
+    lit, flipped = (np.array(bpy.data.objects[n].photon_bake.image.pixels[:]).reshape(-1, 4)[:, 0]
+                    for n in ("Lit", "Flipped"))
+    assert flipped.mean() == pytest.approx(lit.mean(), rel=1e-3)  # a sun of no angle: exact direct light
+
+    s.lit_side = 'FRONT'
     _, warnings = operators.run_bake(bpy.context)
     named = [w for w in warnings if "almost no light" in w]
     assert len(named) == 1 and "'Flipped'" in named[0] and "'Lit'" not in named[0], warnings
+    assert s.stat_flipped_m2 == 0.0
 
 
 def test_refine_reruns_the_post_passes_on_the_kept_raw_bake(empty, tmp_path):

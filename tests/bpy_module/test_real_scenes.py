@@ -3,7 +3,9 @@ a fresh empty scene, Blender's glTF importer, an output folder, ``bpy.ops.photon
 
 Checked per scene: the bake finishes; every mesh object that renders has a lightmap wired into its materials (an
 EXR on disk, the lightmap UV map, object-linked material copies that show the image) or is named in a warning;
-every map is finite and non-negative; and no object's map is all black unless a warning names it.
+every map is finite and non-negative; no object's map is all black unless a warning names it as unlit on both
+sides, or as too thinly hit by the photons to tell which side is lit; and what each scene is known to hold
+(``EXPECTED``): faces seen from behind that Lit Side Auto must bake from behind, and maps Max Resolution caps.
 
 The scenes are read where they lie, from ``$PHOTON_BAKE_SCENES`` or else ``<repo>/../shared/scenes``; they are
 never copied into the repository. A missing folder or file is a skip that names the path.
@@ -40,11 +42,17 @@ SCENES = {
     "sponza": ("sponza-dabrovic/sponza_dabrovic.glb", {"texels_per_unit": 6.0}),
 }
 
-BLACK_OBJECTS_TOLERATED = 0.10
-"""A face whose rendered side is its back face (flipped normals, which Cycles and the scenes' two-sided Mitsuba
-materials hide) gets no light, since the bake lights the side the normal points to; the bake names such objects
-in one warning. An object black without a warning is a bug: up to this fraction of the baked objects is an
-expected failure (xfail, named in the reason); more fails."""
+EXPECTED = {
+    # name: (objects that must be lit and named as baked from behind, objects that must be named as capped)
+    "classroom": (("Whiteboard_017",), ("Floor_035",)),  # the whiteboard faces the wall 1.9 cm behind it
+    "staircase": (("Wallpaper_211",), ()),  # one face of it, the far stairwell wall, faces out of the house
+    "sponza": ((), ()),
+}
+"""What a user of each scene would check first; see ``../shared/notes/lightmap-quality-facts.md``."""
+
+DARK_REASONS = ("on either side of their faces", "too few photons reached their back")
+"""The warnings that may name a black map: the object is unlit on both sides, or too small for the photons to
+tell which side is lit."""
 
 
 def scenes_dir() -> Path:
@@ -155,11 +163,18 @@ def test_real_scene_bakes_with_the_defaults(addon, tmp_path, capsys, name):
               f"without a map; {len(warnings)} warnings; {int(s.stat_texels):,} texels; "
               f"settings {overrides or 'defaults'}")
         assert len(lit) > len(baked) / 2, f"most maps are black: only {len(lit)} of {len(baked)} have light"
-        if black:
-            message = (f"{len(black)} of {len(baked)} objects baked black without a warning (faces whose rendered "
-                       f"side is the back face, issue 10): {black[:12]}")
-            if len(black) > BLACK_OBJECTS_TOLERATED * len(baked):
-                pytest.fail(message)
-            pytest.xfail(message)
+        assert not black, f"{len(black)} of {len(baked)} objects baked black without a warning: {black[:12]}"
+        dark_lines = [w for w in warnings if any(reason in w for reason in DARK_REASONS)]
+        unexplained = sorted(n for n, m in means.items() if m == 0 and not named_in(n, dark_lines))
+        assert not unexplained, f"black maps not named as unlit or undecided: {unexplained[:12]}"
+        behind, capped = EXPECTED[name]
+        behind_line = [w for w in warnings if "back of some faces" in w]
+        for n in behind:
+            assert means[n] > 0 and named_in(n, behind_line), (n, means[n], behind_line)
+        assert (s.stat_flipped_m2 > 0) == bool(behind_line)
+        capped_line = [w for w in warnings if "Max Resolution" in w]
+        for n in capped:
+            assert named_in(n, capped_line) and n in s.stat_capped, (n, capped_line, s.stat_capped)
+        assert bool(capped) == bool(capped_line), capped_line
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)

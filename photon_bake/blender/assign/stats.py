@@ -20,6 +20,7 @@ def store_stats(scene, stats, assign_seconds: float, n_objects: int):
         setattr(s, f"stat_seconds_{name}", float(seconds.get(name, 0.0)))
     store_post_stats(scene, stats)
     s.stat_noise = float(stats.noise)
+    s.stat_flipped_m2 = float(stats.flipped_m2)
     s.stat_capped = "\n".join(f"{c.name}\t{c.texels_per_m:.1f}" for c in stats.capped)
     for name in RAY_PASSES:
         setattr(s, f"stat_rays_{name}", float(rays.get(name, 0)))

@@ -59,3 +59,29 @@ def test_second_ring_reads_the_first():
     out = dilate(values, covered, 3)
     np.testing.assert_array_equal(out[0, :4], np.broadcast_to([4.0, 8.0], (4, 2)))
     np.testing.assert_array_equal(out[0, 4], [0.0, 0.0])
+
+
+def test_darkest_texels_take_their_darkest_filled_neighbour_diagonals_included():
+    """A row of buried texels between a bright and a dark side takes the dark side's value; a corner texel whose
+    only dark neighbour is diagonal takes that one; the gutter beside still takes the mean."""
+    values = np.zeros((5, 5, 3), np.float32)
+    known = np.zeros((5, 5), bool)
+    values[:, 0] = 9.0       # bright column
+    values[:, 2:] = 1.0      # dark columns
+    known[:, 0] = known[:, 2:] = True
+    known[0, 3] = known[0, 4] = False   # an empty gutter pair in the dark side's top row
+    values[1, 3] = 3.0
+    buried = np.zeros((5, 5), bool)
+    buried[:, 1] = True      # the wall between them
+    out = dilate(values, known, 1, darkest=buried)
+    np.testing.assert_array_equal(out[:, 1], 1.0)
+    assert np.allclose(out[0, 3], 2.0)  # the mean of its filled side neighbours (1 and 3)
+    corner = np.zeros((3, 3), bool)
+    corner[0, :] = corner[:, 0] = True   # bright on two sides, dark only on the diagonal
+    corner[2, 2] = True
+    corner_values = np.where(corner[..., None], 9.0, 0.0).astype(np.float32)
+    corner_values[2, 2] = 1.0
+    dark = np.zeros((3, 3), bool)
+    dark[1, 1] = True
+    assert dilate(corner_values, corner, 1, darkest=dark)[1, 1, 0] == 1.0
+    assert dilate(corner_values, corner, 1)[1, 1, 0] == 9.0  # without: the mean of its side neighbours

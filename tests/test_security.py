@@ -71,7 +71,7 @@ def test_job_files_holding_object_arrays_are_refused(tmp_path):
             load(str(npy if load.__name__ == "<lambda>" else npz))
     # a worker handed such a plan fails with that error, and runs nothing
     with pytest.raises(WorkerError, match="Object arrays cannot be loaded when allow_pickle=False"):
-        workers._run_pool([["trace", str(npz), "10", str(tmp_path / "out.npy")]], str(tmp_path),
+        workers._run_pool([["trace", str(npz), "10", "-", str(tmp_path / "out.npy")]], str(tmp_path),
                           lambda worker, event: None, None, lambda: None)
     assert not marker.exists()
 

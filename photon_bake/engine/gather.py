@@ -28,15 +28,20 @@ light are smooth too.
 
 The direct pass also finds the points buried in geometry (under a box standing on the floor, inside a wall that
 meets it): each point casts four rays along the surface, at a random angle, ``PROBE_TEXELS`` texels long, and is
-buried when one of them hits a back face (Godot's unocclude rays and Unity's backface test do the same). Buried
-points are left out of the direct light, and the share of a texel's weight that is open is its open fraction f.
+buried when one of them hits a back face (Godot's unocclude rays and Unity's backface test do the same). A point
+whose probes met a surface is also tested against its texel's centre: a texel wider than a wall is thick
+straddles it, so a point with a wall (geometry that blocks the way both just off the surface and a texel above it)
+between it and the centre belongs to another room (the sunlit ground outside
+a dark room) and is left out too (``_separated``). Excluded points are left out of the direct light, and the
+share of a texel's weight that is kept is its open fraction f.
 The final gather probes its points the same way where the direct pass found a texel partly buried (f < 1) and
 leaves the buried ones out too: a point outside a wall that meets the floor would otherwise see the sky or the
 sunlit outside. The photons' indirect light is divided by the open part of the texel's area. Both passes add, per
 texel, ``weight · value`` and the weight of the points that count, the direct pass also the weights of the open
 and of all probed points and the weighted world part, to a ``FluxTally`` of ``CHANNELS[kind]`` channels, with
 what the texel's variance and the denoiser's guides need (see ``CHANNELS``).
-``PHOTON_BAKE_KEEP_BURIED=1`` in the environment treats every point as open, and
+``PHOTON_BAKE_KEEP_BURIED=1`` in the environment treats every point as open,
+``PHOTON_BAKE_JOIN_ALL_POINTS=1`` keeps the points beyond a wall from their texel's centre, and
 ``PHOTON_BAKE_LOOK_UP_CLOSE_HITS=1`` looks up the light at every final-gather hit (switches for tests that show
 the rules' effect).
 """
@@ -53,6 +58,7 @@ from .plan import TracePlan, hit_texels
 from .sampling import dot, orthonormal_basis, random_generator, square_to_cosine_hemisphere, uniform
 from .scene import PointLight, SpotLight, SunLight
 from .tally import FluxTally
+from .texel_centres import separated
 from .texel_samples import TexelSampler
 
 PASSES = ("direct", "final")
@@ -177,6 +183,8 @@ class TexelGatherer:
         self.world_irradiance = world if kind == "final" and world.max() > 0 else None  # π·L, W/m²
         self.uncovered = ~plan.covered
         self.keep_buried = os.environ.get("PHOTON_BAKE_KEEP_BURIED") == "1"
+        self.join_all = os.environ.get("PHOTON_BAKE_JOIN_ALL_POINTS") == "1"
+        self.map_rows = self.sampler.table_rows[columns.MAP].view(np.int32)
         self.regathers = os.environ.get("PHOTON_BAKE_LOOK_UP_CLOSE_HITS") != "1"
         # per table row, the squared distance (m²) under which a final-gather hit is close: NEAR_TEXELS texels
         self.near2_m2 = np.divide(NEAR_TEXELS**2, plan.sample_density, out=np.zeros(len(plan.sample_density)),
@@ -195,7 +203,7 @@ class TexelGatherer:
             return 0
         weighted = np.zeros((self.channels, n))
         if self.kind == "direct":
-            counted = points.weight * ~self._buried(points, np.arange(n), rng)
+            counted = points.weight * ~self._excluded(points, np.arange(n), rng)
             value, world, spread, spread_all = self._direct(points)
             weighted[OPEN], weighted[PROBED] = counted, points.weight
             weighted[WORLD_RGB] = world * counted
@@ -205,7 +213,7 @@ class TexelGatherer:
         else:  # probe only the points of texels the direct pass found partly buried
             probe = np.flatnonzero(self.open_fraction[points.texel] < 1.0)
             counted = points.weight.copy()
-            counted[probe[self._buried(points, probe, rng)]] = 0.0
+            counted[probe[self._excluded(points, probe, rng)]] = 0.0
             value, spread = self._final(points, rng)
             weighted[PROBED] = points.weight
         weighted[RGB] = value * counted
@@ -230,9 +238,11 @@ class TexelGatherer:
         hit["back"] = (rows > 0) & (facing >= 0)
         return hit
 
-    def _buried(self, points, which: np.ndarray, rng) -> np.ndarray:
-        """(len(which),) whether each of the points ``which`` lies inside geometry: one of four rays along its
-        surface (at a random angle, ``PROBE_TEXELS`` texels of its map long) hits a back face."""
+    def _excluded(self, points, which: np.ndarray, rng) -> np.ndarray:
+        """(len(which),) whether each of the points ``which`` is left out of its texel: buried in geometry (one of
+        four rays along its surface, at a random angle and ``PROBE_TEXELS`` texels of its map long, hits a back
+        face), or, where one of those rays met any surface, on the other side of a wall from its texel's centre
+        (``_separated``)."""
         n = len(which)
         if self.keep_buried or n == 0:
             return np.zeros(n, bool)
@@ -240,12 +250,29 @@ class TexelGatherer:
         e1, e2 = orthonormal_basis(normal)
         angle = uniform(rng, n) * np.float32(np.pi / 2)
         length = PROBE_TEXELS / np.sqrt(np.maximum(points.density[which], 1e-30))
-        buried = np.zeros(n, bool)
+        buried, touched = np.zeros(n, bool), np.zeros(n, bool)
         for quarter in range(4):
             phi = angle + quarter * (np.pi / 2)
             along = e1 * np.cos(phi) + e2 * np.sin(phi)
-            buried |= self._intersect(position, along, length)["back"]
+            hit = self._intersect(position, along, length)
+            buried |= hit["back"]
+            touched |= hit["rows"] > 0
+        if not self.join_all:
+            near = np.flatnonzero(touched & ~buried)
+            buried[near] = self._separated(points, which[near])
         return buried
+
+    def _separated(self, points, which: np.ndarray) -> np.ndarray:
+        """(len(which),) whether geometry stands between each of the points ``which`` and its texel's centre
+        (``texel_centres.separated``): a texel wider than a wall is thick straddles it, and its points beyond the
+        wall belong to another room (the light-leak rule; Godot's unocclude pass and Bakery's sample adjustment
+        do the like). A texel whose centre is buried (inside the wall) keeps no point and is filled by dilation
+        from the darker of its neighbours (``dilate``)."""
+        out, rays = separated(self.embree, self.map_rows, self.plan.centre_m, self.plan.surface_offset_m,
+                              points.position[:, which], points.normal[:, which], points.texel[which],
+                              1.0 / np.sqrt(np.maximum(points.density[which], 1e-30)))
+        self.rays += rays
+        return out
 
     def _direct(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """E_d per point (3, n) W/m², apart: from the world and from the other lights, each the mean over the

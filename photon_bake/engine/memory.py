@@ -10,12 +10,14 @@ import os
 
 from .errors import BakeError
 
-BYTES_PER_TEXEL = 24 * 3 + 8 + 1 + 12 * 3 + 16
+BYTES_PER_TEXEL = 24 * 3 + 8 + 1 + 12 * 3 + 16 + 12
 """Bytes per texel whatever the worker count: the merged float64 RGB tally (24), the texel area (8), the coverage
-(1), three float32 RGB copies (normalized, dilated, written; 36) and the float32 RGBA image the caller keeps (16)."""
+(1), three float32 RGB copies (normalized, dilated, written; 36), the float32 RGBA image the caller keeps (16) and
+the trace plan's texel centres (float32 xyz: 12, ``TracePlan.centre_m``)."""
 
-BYTES_PER_TEXEL_PER_WORKER = 24
-"""Bytes per texel that every worker process adds: its own float64 RGB tally."""
+BYTES_PER_TEXEL_PER_WORKER = 24 + 12
+"""Bytes per texel that every worker process adds: its own float64 RGB tally and its copy of the plan's texel
+centres."""
 
 BYTES_PER_TEXEL_GATHERED = 8 * 17 + 8 * 5 + 24 * 4 + 8 * 2 + 12 * 3 + 88
 """Bytes per texel that gathering the light adds: a pass's merged 17-channel float64 tally

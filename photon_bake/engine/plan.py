@@ -16,6 +16,7 @@ from . import scene as scene_types
 from .lights import SceneLights
 from .object_map import ObjectMap
 from .settings import BakeSettings
+from .texel_centres import texel_centres
 
 # Columns of TracePlan.table (float32 unless noted)
 NORMAL = slice(0, 3)        # unit geometric normal of the front face
@@ -94,6 +95,8 @@ class TracePlan:
     ``shading_normals``: (T, 3, 3) float32 unit shading normal at each triangle corner, on the front side of its
     geometric normal (``shading_normals``); the geometric normal itself for flat triangles and objects without a
     map.
+    ``centre_m``: (texel_count + 1, 3) float32 the surface point at each texel's UV centre, m (``texel_centres``);
+    NaN where none is covered, in one-texel-per-triangle maps and for the dummy texel.
     """
 
     corners: np.ndarray
@@ -105,6 +108,7 @@ class TracePlan:
     surface_offset_m: float
     sample_density: np.ndarray
     shading_normals: np.ndarray
+    centre_m: np.ndarray
 
     @classmethod
     def build(cls, scene: scene_types.Scene, maps: list[ObjectMap | None], rules: TraceRules,
@@ -115,7 +119,7 @@ class TracePlan:
         texel_count = sum(m.grid.width * m.grid.height for m in maps if m is not None)
         dummy = np.zeros((1, COLUMNS), np.float32)
         dummy[:, MAP].view(np.int32)[:] = (texel_count, 1, 0, 0)
-        corners, tables, fallbacks, covered = [], [dummy], [np.array([texel_count])], []
+        corners, tables, fallbacks, covered, centres = [], [dummy], [np.array([texel_count])], [], []
         densities, shading = [np.zeros(1)], []
         first = 0
         for obj, entry in zip(scene.objects, maps):
@@ -139,6 +143,8 @@ class TracePlan:
                 ints[:] = (first, grid.width, grid.width - 1, grid.height - 1)
                 fallbacks.append(first + grid.fallback_texel.astype(np.intp))
                 covered.append(grid.covered.ravel())
+                centres.append(np.full((grid.width * grid.height, 3), np.nan, np.float32) if entry.per_triangle
+                               else texel_centres(tex, c, grid.width, grid.height))
                 first += grid.width * grid.height
                 densities.append(_sample_density(entry, obj.triangle_areas()))
             corners.append(c.astype(np.float32))
@@ -146,12 +152,13 @@ class TracePlan:
             shading.append(shading_normals(obj.corner_normals if entry is not None else None,
                                            table[:, NORMAL].astype(np.float64)))
         covered.append(np.ones(1, bool))
+        centres.append(np.full((1, 3), np.nan, np.float32))
         lights = SceneLights.from_scene(scene)
         corners, table, shading = np.concatenate(corners), np.concatenate(tables), np.concatenate(shading)
         if flipped is not None and flipped.any():
             _reverse(np.flatnonzero(flipped), corners, table, shading)
         return cls(corners, table, np.concatenate(fallbacks).astype(np.intp), np.concatenate(covered), lights,
-                   rules, SURFACE_OFFSET * lights.radius_m, np.concatenate(densities), shading)
+                   rules, SURFACE_OFFSET * lights.radius_m, np.concatenate(densities), shading, np.concatenate(centres))
 
     @property
     def texel_count(self) -> int:
@@ -188,7 +195,7 @@ class TracePlan:
         meta = {"rules": asdict(self.rules), "lights": lights, "surface_offset_m": self.surface_offset_m}
         np.savez(path, corners=self.corners, table=self.table, fallback_texel=self.fallback_texel,
                  sample_density=self.sample_density, shading_normals=self.shading_normals,
-                 covered=self.covered, emissive_corners=self.lights.emissive_corners,
+                 covered=self.covered, centre_m=self.centre_m, emissive_corners=self.lights.emissive_corners,
                  emissive_radiance=self.lights.emissive_radiance, world_radiance=self.lights.world_radiance,
                  centre=self.lights.centre, half_extent=self.lights.half_extent, meta=np.array(json.dumps(meta)))
 
@@ -205,7 +212,7 @@ class TracePlan:
                                  data["world_radiance"], data["centre"], data["half_extent"])
             return cls(data["corners"], data["table"], data["fallback_texel"], data["covered"], lights,
                        TraceRules(**meta["rules"]), meta["surface_offset_m"], data["sample_density"],
-                       data["shading_normals"])
+                       data["shading_normals"], data["centre_m"])
 
 
 def _reverse(triangles: np.ndarray, corners: np.ndarray, table: np.ndarray, shading: np.ndarray) -> None:

@@ -79,7 +79,7 @@ def measure_light(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMa
 
     # -- photons ---------------------------------------------------------------------------------------------
     photons = _timed(seconds, "photons", trace_in_workers, plan, settings.photons, workers, job_dir,
-                     stage("photons", "Tracing photons"), cancel)
+                     stage("photons", "Tracing photons"), cancel, open_fraction)
     area = np.concatenate([maps[i].grid.area_m2.ravel() for i in sorted(maps)] + [np.ones(1)])
     open_area = area * open_fraction  # photons land on the open part of a texel only
     flux = plan.rules.summed_rgb(photons.flux[:plan.texel_count + 1])

@@ -15,6 +15,7 @@ from .estimators import estimator
 from .plan import TracePlan, hit_texels
 from .sampling import dot, random_generator, square_to_uniform_sphere, uniform
 from .tally import FluxTally
+from .texel_centres import separated
 
 ROW_TABLE_LIMIT = 1 << 18
 """Triangles up to which the per-triangle table is gathered row by row (it stays in cache); above, one 64-byte
@@ -37,7 +38,7 @@ class PhotonTracer:
     Photon state is kept as (3, n) float32 arrays (one row per component), so every numpy operation runs over
     long contiguous rows; Embree reads them as (n, 3) transposed views, without copies."""
 
-    def __init__(self, plan: TracePlan):
+    def __init__(self, plan: TracePlan, open_fraction: np.ndarray | None = None):
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
@@ -52,6 +53,9 @@ class PhotonTracer:
         self.fallback = plan.fallback_texel
         self.uncovered = ~plan.covered
         self.back_row = plan.texel_count  # a back face of table row r deposits into row texel_count + r
+        # texels the direct pass found partly excluded keep only the deposits on their centre's side of a wall
+        self.partly_open = None if open_fraction is None else np.asarray(open_fraction) < 1.0
+        self.map_rows = np.ascontiguousarray(plan.table[:, columns.MAP].view(np.int32).T)
         self.offset = np.float32(plan.surface_offset_m)
         # PHYSICAL photons that hit smooth triangles deposit the irradiance about the shading normal
         # (``_shade``); the paper's rules know only face normals
@@ -89,6 +93,22 @@ class PhotonTracer:
         g = d_dot_n.take(k) * np.sqrt(dot(shading, shading))  # both cosines carry |d| alike
         ratio = np.divide(dot(d, shading), g, out=np.zeros_like(g), where=g != 0)
         power[:, k] *= np.maximum(ratio, np.float32(0))
+
+    def _on_centre_side(self, deposits: np.ndarray, texel: np.ndarray, tri: np.ndarray, position: np.ndarray,
+                        normal: np.ndarray) -> np.ndarray:
+        """``deposits`` (n,) bool without the front-face hits on a partly excluded texel that a wall separates
+        from the texel's centre (``texel_centres.separated``): the sunlit ground outside a room is no part of a
+        texel of the room's floor that straddles the wall, as the gathering passes leave its points out."""
+        near = np.flatnonzero(deposits & self.partly_open.take(texel, mode="clip"))
+        if len(near) == 0:
+            return deposits
+        lifted = position[:, near] + normal[:, near] * self.offset
+        texel_m = 1.0 / np.sqrt(np.maximum(self.plan.sample_density.take(tri.take(near)), 1e-30))
+        cut, _ = separated(self.embree, self.map_rows, self.plan.centre_m, self.plan.surface_offset_m, lifted,
+                           np.ascontiguousarray(normal[:, near]), texel[near], texel_m)
+        kept = deposits.copy()
+        kept[near[cut]] = False
+        return kept
 
     def _emit(self, into: "_Wavefront", start: int, n: int, rng: np.random.Generator) -> None:
         """Emit ``n`` photons into slots ``start`` … ``start + n − 1`` of ``into``."""
@@ -145,6 +165,8 @@ class PhotonTracer:
             deposits = front  # back faces add 0; with gathered direct light, the first hits add 0 too
             if self.rules.deposit_from_bounce:
                 deposits = front & (bounces >= self.rules.deposit_from_bounce)
+            if self.partly_open is not None:
+                deposits = self._on_centre_side(deposits, texel, tri, position, normal)
             if self.rules.back_faces:  # every back-face hit, into its triangle's row after the texels'
                 back = ~front & (tri > 0)
                 texel = np.where(back, self.back_row + tri, texel)

@@ -145,13 +145,17 @@ def unwrap_task(meshes_path: str, out_dir: str, objects: str) -> None:
                 print(json.dumps({"object": j}), flush=True)
 
 
-def trace_task(plan_path: str, photons: str, tally_path: str) -> None:
+def trace_task(plan_path: str, photons: str, open_path: str, tally_path: str) -> None:
     """Trace the batches named on stdin (the parent hands them out as workers finish their previous ones, so a
-    slower core gets fewer) and write the sum of their tallies."""
+    slower core gets fewer) and write the sum of their tallies; ``open_path``: the direct pass's open fractions
+    (.npy), or "-"."""
+    import numpy as np
+
     from .transport import PhotonTracer
 
     plan = TracePlan.load(plan_path)
-    tracer = PhotonTracer(plan)
+    open_fraction = None if open_path == "-" else np.load(open_path, mmap_mode="r", allow_pickle=False)
+    tracer = PhotonTracer(plan, open_fraction)
     halves = plan.rules.halves
     sizes = batch_sizes(int(photons), plan.rules.batch_photons, halves)
     tallies = [FluxTally(plan.photon_rows, plan.rules.half_channels) for _ in range(halves)]

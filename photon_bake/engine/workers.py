@@ -424,8 +424,10 @@ def _tally_pass(worker_args: list[list[str]], job_dir: str, items: int, texels: 
 
 def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
                      progress: Callable[[int, int], None] | None = None,
-                     cancel: Callable[[], bool] | None = None) -> FluxTally:
-    """Trace ``photons`` photons of ``plan`` in ``workers`` processes (working files in ``job_dir``).
+                     cancel: Callable[[], bool] | None = None, open_fraction: np.ndarray | None = None) -> FluxTally:
+    """Trace ``photons`` photons of ``plan`` in ``workers`` processes (working files in ``job_dir``);
+    ``open_fraction`` (texel_count + 1,): the direct pass's, whose partly excluded texels keep only the deposits
+    on their centre's side of a wall (``PhotonTracer``), or None.
 
     ``progress(photons_done, photons)`` is called as batches finish; when ``cancel()`` turns true the workers are
     terminated and ``BakeCancelled`` is raised. A worker that fails raises ``WorkerError``."""
@@ -440,7 +442,12 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
         if progress is not None:
             progress(done[0], photons)
 
-    args = [["trace", plan_path, photons, os.path.join(job_dir, f"tally_{k}.npy")] for k in range(workers)]
+    open_path = "-"
+    if open_fraction is not None:
+        open_path = os.path.join(job_dir, "open_fraction.npy")
+        np.save(open_path, np.asarray(open_fraction, np.float32))
+    args = [["trace", plan_path, photons, open_path, os.path.join(job_dir, f"tally_{k}.npy")]
+            for k in range(workers)]
     return _tally_pass(args, job_dir, len(sizes), plan.photon_rows, plan.rules.tally_channels, on_event, cancel)[0]
 
 

@@ -43,8 +43,10 @@ def finish(raw: RawMap, settings: PostSettings) -> FinishedMap:
     seconds["denoise"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    # an unusable texel's own value is not shown: dilation fills the ones near usable texels, the rest stay 0
-    pixels = dilate(np.where(raw.valid[..., None], value, 0.0), raw.valid, raw.padding)
+    # an unusable texel's own value is not shown: dilation fills the ones near usable texels, the rest stay 0; a
+    # covered one (buried, or straddling a wall) from its darkest neighbour
+    pixels = dilate(np.where(raw.valid[..., None], value, 0.0), raw.valid, raw.padding,
+                    darkest=raw.covered & ~raw.valid)
     seconds["dilate"] = time.perf_counter() - start
 
     start = time.perf_counter()

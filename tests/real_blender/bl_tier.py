@@ -10,6 +10,11 @@
       JSON_STEM_maps/OBJECT.raw.f32
   python tests/real_blender/bl_tier.py reference FILE JSON        (the bpy module, .venv)
       bakes FILE with the repository's add-on (imported directly) and writes the same JSON and pixels
+  blender -b --python tests/real_blender/bl_tier.py -- staircase GLB OUT_DIR [LIT_SIDE]
+      imports the wooden staircase with Blender's glTF importer, bakes it (Lit Side: Auto by default) and renders its camera
+      with the lightmaps (emission only) into OUT_DIR/staircase.png; OUT_DIR/staircase.json holds how many of the
+      points of the far stairwell wall that the camera sees from behind (faces whose normals point away from it)
+      show light in the render
 
 The scene builder needs the extension enabled (it sets ``Object.photon_bake``); it borrows ``build_cornell_box``
 from tools/demo.py, which reads the published geometry from tools/cornell_box.py and imports the repository's
@@ -219,6 +224,70 @@ def reference(blend: str, json_path: str):
     print(f"TIER reference: {data['last_message']}", flush=True)
 
 
+STAIRCASE_WALL = "Wallpaper_211"
+"""The staircase's wall object whose far face, behind the stairs, faces out of the house."""
+
+
+def staircase(glb: str, out_dir: str, lit_side: str = "AUTO"):
+    """Bake the imported staircase at a low density with ``lit_side`` and render what its camera sees of the
+    baked maps; measure the far wall's faces seen from behind: the share of their visible points whose rendered
+    pixel holds light (above 2 % of the render's median lit pixel)."""
+    import bpy
+    import numpy as np
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    os.makedirs(out_dir, exist_ok=True)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.import_scene.gltf(filepath=glb)
+    scene = bpy.context.scene
+    s = scene.photon_bake
+    s.texels_per_unit, s.photons, s.direct_samples, s.gather_samples = 4.0, 2_000_000, 8, 32
+    s.output_dir = os.path.join(out_dir, "lightmaps") + os.sep
+    s.lit_side = lit_side
+    bpy.ops.photon_bake.bake()
+    scene.camera = sorted((o for o in scene.objects if o.type == 'CAMERA'), key=lambda o: o.name)[0]
+    render = scene.render
+    render.engine = 'CYCLES'
+    render.resolution_x, render.resolution_y, render.resolution_percentage = 480, 300, 100
+    scene.cycles.samples, scene.cycles.max_bounces, scene.cycles.use_denoising = 16, 0, False
+    scene.view_settings.view_transform = 'Standard'
+    render.filepath = os.path.join(out_dir, "staircase.png")
+    bpy.ops.render.render(write_still=True)
+    image = bpy.data.images.load(render.filepath)
+    w, h = image.size
+    pixels = np.array(image.pixels[:], np.float32).reshape(h, w, 4)[..., :3].mean(axis=-1)
+    lit_level = 0.02 * float(np.median(pixels[pixels > 0]))
+
+    wall = bpy.data.objects[STAIRCASE_WALL]
+    camera = scene.camera.matrix_world.translation
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    seen, lit = 0, 0
+    for poly in wall.data.polygons:
+        normal = (wall.matrix_world.to_3x3() @ poly.normal).normalized()
+        corners = [wall.matrix_world @ wall.data.vertices[i].co for i in poly.vertices]
+        centre = sum(corners, Vector()) / len(corners)
+        if normal.dot(camera - centre) >= 0:
+            continue  # the camera sees this face's front
+        for a in np.linspace(0.05, 0.95, 12):
+            for b in np.linspace(0.05, 0.95, 12):
+                point = corners[0].lerp(corners[1], a).lerp(corners[-1].lerp(corners[2], a), b) \
+                    if len(corners) == 4 else corners[0].lerp(corners[1], a).lerp(corners[2], b * (1 - a))
+                direction = point - camera
+                hit, where, _, _, ob, _ = scene.ray_cast(depsgraph, camera, direction.normalized())
+                if not hit or ob.name != STAIRCASE_WALL or (where - point).length > 1e-3 * direction.length:
+                    continue
+                view = world_to_camera_view(scene, scene.camera, point)
+                if not (0 <= view.x < 1 and 0 <= view.y < 1 and view.z > 0):
+                    continue
+                seen += 1
+                lit += pixels[int(view.y * h), int(view.x * w)] > lit_level
+    result = {"seen": seen, "lit": int(lit), "flipped_m2": s.stat_flipped_m2, "message": s.last_message}
+    with open(os.path.join(out_dir, "staircase.json"), "w") as f:
+        json.dump(result, f)
+    print(f"TIER staircase: {result}", flush=True)
+
+
 def main(argv):
     cmd = argv[0] if argv else ""
     if cmd == "scenes":
@@ -227,6 +296,8 @@ def main(argv):
         write_inspection(argv[1])
     elif cmd == "reference":
         reference(os.path.abspath(argv[1]), argv[2])
+    elif cmd == "staircase":
+        staircase(*argv[1:4])
     else:
         raise SystemExit(f"usage: see {__file__}")
 

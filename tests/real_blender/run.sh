@@ -4,8 +4,10 @@
 #   tests/real_blender/run.sh                 build the zip, install it into a fresh Blender user folder, bake the
 #                                        Cornell box headless (operator and CLI), check the saved files, the
 #                                        failing cases, then click the panel's Bake button under Xvfb and cancel
-#                                        a second bake with Esc; compare with the bpy-module bake of the same file
-#   tests/real_blender/run.sh --update-docs   the same, then copy the two screenshots into docs/ for the README
+#                                        a second bake with Esc; bake and render the wooden staircase (glTF
+#                                        import) when ../shared/scenes is there; compare with the bpy-module
+#                                        bake of the same file
+#   tests/real_blender/run.sh --update-docs   the same, then copy the screenshots into docs/ for the README
 #
 # Prints one PASS/FAIL line per check with its figures; exits 1 when any check failed (2: setup error). Writes
 # out/blender_tier/ (gitignored): logs, JSON of each baked file, screenshots. Run as root (chroot, mounts).
@@ -22,7 +24,7 @@ UPDATE_DOCS=0
 case "${1:-}" in
     --update-docs) UPDATE_DOCS=1 ;;
     "") ;;
-    -h|--help) sed -n '2,13s/^# \{0,1\}//p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,15s/^# \{0,1\}//p' "$0"; exit 0 ;;
     *) echo "run.sh: unknown argument $1" >&2; exit 2 ;;
 esac
 [ "$(id -u)" = 0 ] || { echo "run.sh: must run as root (the chroot needs it)" >&2; exit 2; }
@@ -46,10 +48,15 @@ step "chroot ensure"
 MESA_CACHE="$(dirname "$("$CHROOT" path)")/mesa-shader-cache"
 mkdir -p "$MESA_CACHE"
 
+# the shared real scenes, read-only at /scenes (the staircase check); without them that check is skipped
+SCENES="${PHOTON_BAKE_SCENES:-$REPO/../shared/scenes}"
+SCENE_BIND=()
+[ -d "$SCENES" ] && SCENE_BIND=(--ro-bind "$(cd "$SCENES" && pwd):/scenes")
+
 rc=0
 step "checks in Blender (chroot, Xvfb)"
 "$CHROOT" run --xvfb --bind "$MESA_CACHE:/tmp/mesa-shader-cache" --env MESA_SHADER_CACHE_DIR=/tmp/mesa-shader-cache \
-    -- python3 tests/real_blender/tier.py run "$ZIP_REL" "$OUT_REL" || rc=$?
+    "${SCENE_BIND[@]}" -- python3 tests/real_blender/tier.py run "$ZIP_REL" "$OUT_REL" || rc=$?
 
 step "reference: the bpy module bakes the same file"
 if [ -f "$OUT/cornell_unbaked.blend" ]; then
@@ -72,6 +79,10 @@ if [ "$UPDATE_DOCS" = 1 ]; then
         cp "$OUT/panel.png" docs/real_blender_panel.png
         cp "$OUT/viewport.png" docs/real_blender_viewport.png
         echo "run.sh: updated docs/real_blender_panel.png and docs/real_blender_viewport.png"
+        if [ -f "$OUT/staircase.png" ]; then
+            cp "$OUT/staircase.png" docs/real_blender_staircase.png
+            echo "run.sh: updated docs/real_blender_staircase.png"
+        fi
     else
         echo "run.sh: not updating docs/ (a check failed or a screenshot is missing)" >&2
     fi

@@ -283,6 +283,36 @@ def step_failures(scenes, out_dir, env):
                    out_dir, "fail_cli_args", env, 2, r"^.*--method: invalid choice.*$")
 
 
+STAIRCASE_GLB = os.path.join(os.environ.get("PHOTON_BAKE_TIER_SCENES", "/scenes"),
+                             "wooden-staircase", "wooden_staircase.glb")
+STAIRCASE_LIT_SHARE = 0.95
+"""Share of the far wall's visible points, seen from behind, that must show light: with Lit Side Front 17 of 75
+did (the points whose pixels reach into lit faces beside them), with Auto all 75."""
+
+
+def step_staircase(out_dir, env):
+    """The wooden staircase through Blender's glTF importer, baked and rendered with its lightmaps: the far
+    stairwell wall, whose normals face away from the camera, shows light (Lit Side Auto, and materials that show
+    the map on both sides)."""
+    if not os.path.isfile(STAIRCASE_GLB):
+        print(f"SKIP staircase: {STAIRCASE_GLB} is missing (run.sh binds ../shared/scenes there)", flush=True)
+        return None
+    work = os.path.join(WORK, "staircase")
+    cmd = ["blender", "-b", "--python-exit-code", "1", "--python", BL_TIER, "--", "staircase", STAIRCASE_GLB, work]
+    rc, out, err, secs = run(cmd, timeout=900, env=env)
+    save_log(out_dir, "staircase", cmd, rc, out, err)
+    result = load_json(os.path.join(work, "staircase.json")) if rc == 0 else None
+    if result is None:
+        return check("staircase far wall", False, f"exit {rc}: {tail(err or out)}")
+    subprocess.run(["convert", os.path.join(work, "staircase.png"), "-colors", "256", "-strip",
+                    os.path.join(out_dir, "staircase.png")], check=True)  # PNG8, for the README
+    seen, lit = result["seen"], result["lit"]
+    return check("staircase far wall", seen >= 30 and lit >= STAIRCASE_LIT_SHARE * seen,
+                 f"{lit} of {seen} points of Wallpaper_211 seen from behind are lit in the render "
+                 f"(staircase.png); {result['flipped_m2']:.0f} m² baked from behind; {result['message']}; "
+                 f"Blender {secs:.0f} s")
+
+
 # ------------------------------------------------------------------------------------------------ the UI
 
 class UI:
@@ -671,6 +701,7 @@ def cmd_run(zip_path, out_dir):
         guarded("CLI", step_cli, scenes, out_dir, env)
         guarded("operator vs CLI", step_operator_vs_cli, out_dir)
         guarded("failing cases", step_failures, scenes, out_dir, env)
+        guarded("staircase", step_staircase, out_dir, env)
         if os.environ.get("DISPLAY"):
             guarded("UI", step_ui, scenes, out_dir, env)
         else:

@@ -49,7 +49,7 @@ def fake_result(extracted, value=(0.25, 0.5, 1.0), size=8, marker=True):
                                          covered=np.ones((size, size), bool)))
     stats = types.SimpleNamespace(photons=1000, ray_segments=2500, seconds={"unwrap": 0.1, "photons": 0.5},
                                   rays={}, photons_per_second=2000.0, texels=size * size * len(lms), workers=1,
-                                  post_seconds={}, noise=0.0)
+                                  post_seconds={}, noise=0.0, flipped_m2=0.0, capped=())
     return types.SimpleNamespace(lightmaps=lms, stats=stats, warnings=(), raw=())
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from analytic_scenes import MATERIAL, box_mesh, grid_plane, planar_uv, quad_mesh
 from photon_bake.engine.bake import bake
-from photon_bake.engine.lit_side import MIN_BACK_DEPOSITS, decide, face_regions, measure_sides
+from photon_bake.engine.lit_side import MIN_DEPOSITS, decide, face_regions, measure_sides
 from photon_bake.engine.plan import TraceRules
 from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight, SunLight
 from photon_bake.engine.settings import BakeSettings
@@ -59,25 +59,43 @@ def test_regions_join_coplanar_faces_and_split_creases_and_flipped_faces():
 
 
 def test_decision_needs_a_dark_front_and_enough_deposits_on_the_back():
-    """Region 0: front 0.5 % of its back, 40 deposits: flipped. Region 1: 3 %: kept. Region 2: 20 deposits, too
-    few: undecided. Region 3: nothing on its back: kept, and not undecided. Two dark-fronted regions of 20
-    deposits each are decided together: flipped."""
-    regions = np.array([0, 0, 1, 1, 2, 2, 3])
-    back = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0])
-    front = np.array([0.01, 0.0, 0.03, 0.03, 0.0, 0.0, 0.0])
-    deposits = np.array([20, 20, 20, 20, 10, 10, 0])
-    flip, undecided = decide(front, back, deposits, regions)
-    assert list(flip) == [True, True, False, False, False, False, False]
-    assert list(undecided) == [False, False, False, False, True, True, False]
-    assert 20 < MIN_BACK_DEPOSITS <= 40
-    flip, undecided = decide(np.zeros(4), np.ones(4), np.full(4, 10), np.array([0, 0, 1, 1]))
-    assert flip.all() and not undecided.any()
+    """Region 0: front 0.5 % of its back, 40 deposits on its back: flipped. Region 1: 3 %: kept. Region 2: none
+    on its front, 10 on its back: too few to tell, left to the probe. Region 3: its front hit: kept, not probed.
+    Region 4: one deposit on its front, 12 on its back: not dark enough to be lit from behind, not probed."""
+    regions = np.array([0, 0, 1, 1, 2, 2, 3, 4])
+    back = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0])
+    front = np.array([0.01, 0.0, 0.03, 0.03, 0.0, 0.0, 5.0, 0.1])
+    front_deposits = np.array([1, 0, 2, 2, 0, 0, 40, 1])
+    back_deposits = np.array([20, 20, 20, 20, 5, 5, 0, 12])
+    flip, thin = decide(front, back, front_deposits, back_deposits, regions)
+    assert list(flip) == [True, True, False, False, False, False, False, False]
+    assert list(thin) == [False, False, False, False, True, True, False, False]
+    assert 20 < MIN_DEPOSITS <= 40
+
+
+def test_small_parts_the_photons_miss_are_probed():
+    """Three 10 cm plates under a sun with 5 000 photons over a 4 m scene (a handful land on each): one faces the
+    sun, one faces away from it (its back is lit), one lies inside a closed box. The probe bakes the second from
+    behind and leaves the other two on their fronts; none is undecided."""
+    small = {"albedo": 0.5, "emission": 0.0}
+    up = quad_mesh("Up", (0, 0, 0), 0.05, 0.05, **small)
+    down = quad_mesh("Down", (1, 0, 0), 0.05, 0.05, facing_up=False, **small)
+    boxed = quad_mesh("Boxed", (-1, 0, 0), 0.05, 0.05, facing_up=False, **small)
+    box = replace(box_mesh("Box", 0.2, inward=False, **small), bake=False)
+    box = replace(box, positions=box.positions + (-1, 0, 0))
+    ground = quad_mesh("Far", (0, 0, -3), 2.0, 2.0, bake=False, albedo=0.0, emission=0.0)  # black: no bounce
+    scene = Scene([up, down, boxed, box, ground], [SunLight((0, 0, -1), 3.0)])
+    with job_folder() as job_dir:
+        sides = measure_sides(scene, TraceRules(seed=3, batch_photons=5000), 5000, [0, 1, 2], 2, job_dir, None, None)
+    assert list(sides.flipped_m2[:3] > 0) == [False, True, False], sides.flipped_m2
+    assert sides.flipped_m2[1] == pytest.approx(0.01)
+    assert not sides.undecided_m2.any()
 
 
 def test_a_wall_of_many_small_faces_is_flipped_whole_with_any_seed():
     """A 24 × 24 grid facing away from the sun (1152 triangles) with 20 000 photons: about 17 deposits per
-    triangle, well under ``MIN_BACK_DEPOSITS``, so no triangle alone could be decided, yet the region is flipped
-    whole for every seed."""
+    triangle, well under ``MIN_DEPOSITS``, so no triangle alone could be decided, yet the region is flipped whole
+    for every seed."""
     grid = flipped(grid_plane("wall", 1.0, 24, **GREY))
     scene = Scene([grid], [SunLight((0, 0, -1), 3.0)])
     for seed in range(5):

@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from .errors import BakeCancelled
-from .lit_side import LitSides, measure_sides
+from .lit_side import SIDES_PHOTON_SHARE, LitSides, measure_sides
 from .memory import check_memory
 from .normalize import normalize
 from .object_map import ObjectMap, per_triangle_map
@@ -209,7 +209,7 @@ def _lit_sides(scene: Scene, settings: BakeSettings, rules: TraceRules, baked: l
     if settings.lit_side != "AUTO":
         return LitSides.front(scene)
     start = time.perf_counter()
-    sides = measure_sides(scene, rules, settings.photons, baked, workers, job_dir,
+    sides = measure_sides(scene, rules, max(1, settings.photons // SIDES_PHOTON_SHARE), baked, workers, job_dir,
                           bar.stage("sides", "Lit sides: photons"), bar.cancel)
     seconds["sides"] = time.perf_counter() - start
     return sides

@@ -61,8 +61,11 @@ from .tally import FluxTally
 from .texel_centres import separated
 from .texel_samples import TexelSampler
 
-PASSES = ("direct", "final")
-_STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40}  # random streams apart from the photon batches'
+PASSES = ("direct", "final", "probe")
+"""The gathering passes: the direct pass, the final gather, and the lit-side probe (``lit_side``), which takes
+both at once on the few points of the regions the photons left undecided: each point's light samples of the
+lights but the world, and its gather rays over the photons' lookups, which bring the world's light."""
+_STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40, "probe": 3 << 40}  # random streams apart from the photons'
 _FAR_M = 1e30  # "unblocked to infinity" for the occlusion query
 RGB, WEIGHT, OPEN, PROBED, WORLD_RGB = slice(0, 3), 3, 4, 5, slice(6, 9)
 SPREAD, SPREAD_ALL, POSITION, SHADING = 9, 10, slice(11, 14), slice(14, 17)
@@ -74,7 +77,7 @@ samples (``SPREAD``; the direct pass's ``SPREAD_ALL`` of the value with the worl
 ``DIRECT`` mode shows): the variance of the texel's weighted mean is that over (Σ w)² (``point_variance``). The
 direct pass's guides for the denoiser: the weighted sums of the points' positions (m) and of their shading
 normals. The final gather has no world part, ``SPREAD_ALL`` or guides to keep."""
-CHANNELS = {"direct": 17, "final": 10}
+CHANNELS = {"direct": 17, "final": 10, "probe": 10}
 """Tally channels of each pass (the final gather's stop before ``SPREAD_ALL``: 56 bytes a texel less per
 process)."""
 PROBE_TEXELS = 1.5
@@ -127,7 +130,7 @@ at a chart's edge get no point, and such a texel shows the photons' lookups inst
 
 
 def samples_per_point(kind: str, samples: int, lights: SceneLights) -> int:
-    """Samples per point of the pass ``kind`` (light samples: direct; gather rays: final) for ``samples`` per
+    """Samples per point of the pass ``kind`` (light samples: direct; gather rays: final; both: probe) for ``samples`` per
     texel in a scene with ``lights``: as many as the pass takes, but no more than leave ``MIN_POINTS_PER_TEXEL``
     points per texel."""
     most = light_samples_per_point(lights) if kind == "direct" else FINAL_RAYS_PER_POINT
@@ -170,9 +173,10 @@ class TexelGatherer:
         TriangleMesh(self.embree, np.ascontiguousarray(plan.corners, dtype=np.float32))
         self.sampler = TexelSampler(plan, points_per_texel(kind, per_texel, plan.lights),
                                     samples_per_point(kind, per_texel, plan.lights))
-        self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else None
         # the final gather's estimates at close hits sample the lights but the world, whose light its rays bring
-        self.local_lights = plan.lights.light_set(plan.surface_offset_m, world=False) if kind == "final" else None
+        gathers = kind in ("final", "probe")
+        self.local_lights = plan.lights.light_set(plan.surface_offset_m, world=False) if gathers else None
+        self.lights = plan.lights.light_set(plan.surface_offset_m) if kind == "direct" else self.local_lights
         # E per texel as (3, T + 1) float32 rows: the lookups gather three contiguous rows
         self.irradiance = None if irradiance is None else np.ascontiguousarray(np.asarray(irradiance).T, np.float32)
         # lookups that go on past the texels hold each triangle's back-face irradiance, table row r at texel_count + r
@@ -180,7 +184,7 @@ class TexelGatherer:
         self.back_row = plan.texel_count if has_back else None
         self.open_fraction = open_fraction
         world = np.pi * np.asarray(plan.lights.world_radiance, np.float64)
-        self.world_irradiance = world if kind == "final" and world.max() > 0 else None  # π·L, W/m²
+        self.world_irradiance = world if gathers and world.max() > 0 else None  # π·L, W/m²
         self.uncovered = ~plan.covered
         self.keep_buried = os.environ.get("PHOTON_BAKE_KEEP_BURIED") == "1"
         self.join_all = os.environ.get("PHOTON_BAKE_JOIN_ALL_POINTS") == "1"
@@ -210,6 +214,12 @@ class TexelGatherer:
             weighted[SPREAD_ALL] = spread_all * counted ** 2
             weighted[POSITION] = points.position * counted
             weighted[SHADING] = points.shading * counted
+        elif self.kind == "probe":
+            counted = points.weight * ~self._excluded(points, np.arange(n), rng)
+            lights, _, spread_lights, _ = self._direct(points)
+            gathered, spread_gathered = self._final(points, rng)
+            value, spread = lights + gathered, spread_lights + spread_gathered
+            weighted[OPEN], weighted[PROBED] = counted, points.weight
         else:  # probe only the points of texels the direct pass found partly buried
             probe = np.flatnonzero(self.open_fraction[points.texel] < 1.0)
             counted = points.weight.copy()

@@ -8,14 +8,18 @@ back: the trace plan reverses its triangles (``TracePlan.build``'s ``flipped``),
 the buried-point probes, the photons' deposits, the final gather and the lookups of the rays that hit them —
 takes the lit side for the front, and the map holds the irradiance on that side.
 
-The decision comes before the gathering passes, from a photon pass of its own (``measure_sides``): the photons the
-photon pass traces (same seed and batches; a photon's path does not depend on which side of a face is baked),
+The decision comes before the gathering passes, from a pass of its own (``measure_sides``). First a quarter of the
+photons the photon pass traces (``SIDES_PHOTON_SHARE``: its first batches; a photon's path does not depend on
+which side of a face is baked),
 deposited at every hit, on the front or the back of each triangle. One triangle catches too few photons to
 decide on, and a wall of many small faces must not flicker between sides, so the deposits are pooled over
 regions (``face_regions``): the triangles of an object joined across shared edges where their faces bend by at
-most ``REGION_ANGLE_DEG``. A region is baked from its back when its back got at least ``MIN_BACK_DEPOSITS``
-deposits and its front's irradiance is below ``FRONT_SHARE`` of its back's; an object's dark-fronted regions
-that caught fewer are decided together (``decide``).
+most ``REGION_ANGLE_DEG``. A region with ``MIN_DEPOSITS`` deposits on a side is decided by them (``decide``):
+baked from its back when its front's irradiance is below ``FRONT_SHARE`` of its back's. A region that caught
+fewer on both sides (a switch plate, a lamp's fitting, a panel by the ceiling lit only by what the walls
+reflect) is decided by a probe instead (``_probe``): the direct pass and a final gather over the photons'
+per-triangle irradiance, on its front and on its back, at a few points per region, which read the light that
+the well-hit surfaces around it reflect rather than count the few photons it caught itself.
 """
 
 from __future__ import annotations
@@ -29,18 +33,33 @@ import numpy as np
 
 from .components import component_labels
 from .object_map import per_triangle_map
-from .plan import TracePlan, TraceRules
+from .photon_density import triangle_irradiance
+from .plan import TracePlan, TraceRules, batch_sizes, half_photons
 from .scene import MeshObject, Scene
 from .workers import trace_in_workers
+
+SIDES_PHOTON_SHARE = 4
+"""The sides pass traces one in this many of the photon pass's photons (its first batches: the same paths): the
+big regions catch thousands of them, and the probe takes the small ones, which would not catch enough with all
+of them either. The staircase's sides pass (glTF import, 8 texels/m, 2 workers): 10.4 s with all 8 M photons
+(4.5 s of photons), 8.2 s with 2 M (1.8 s of photons, 3.9 s probing 2 097 regions) of a 57 s bake."""
 
 FRONT_SHARE = 0.02
 """A region is baked from its back when its front's irradiance is below this share of its back's."""
 
-MIN_BACK_DEPOSITS = 30
-"""Photon deposits a region's back needs before it may be baked from behind. Deposits arrive about as a Poisson
+MIN_DEPOSITS = 30
+"""Photon deposits a region needs on one side to be decided by the photons. Deposits arrive about as a Poisson
 count, so with 30 on the back a region whose front truly gets a fifth of its back's light (6 deposits expected)
-reads below ``FRONT_SHARE`` (no deposit at all) with a probability of e⁻⁶ = 0.25 %. Fewer would leave small parts
-(the staircase's brass fittings of 100–200 cm² catch 30–40 of the default 8 M photons) black on their front."""
+reads below ``FRONT_SHARE`` (no deposit at all) with a probability of e⁻⁶ = 0.25 %; with 30 on a front that
+reads dark, the back would need 1500 for the region to flip. Regions with fewer on both sides are probed."""
+
+PROBE_SAMPLES = 64
+"""Samples per region of the probe on each side (``gather``'s ``probe`` pass: each a light sample and a gather
+ray; a region is sampled as one texel, and each of its triangles gets a point at least)."""
+
+PROBE_ERROR = 0.3
+"""A probed region is baked from behind only where the probe's estimate of its back's irradiance has a relative
+standard error below this: a back seen lit by one lucky ray is not enough."""
 
 REGION_ANGLE_DEG = 30.0
 """Neighbouring faces whose normals differ by at most this angle belong to one region: the faces of a curved
@@ -55,8 +74,8 @@ along UV seams and sharp edges)."""
 class LitSides:
     """The sides pass's decision. ``flipped``: (T,) bool over every triangle of the scene, in object order: the
     triangles baked from their back. Per object, m²: ``flipped_m2`` the area baked from behind, ``undecided_m2``
-    the area of regions whose back caught some photons, fewer than ``MIN_BACK_DEPOSITS``, and whose front caught
-    less than ``FRONT_SHARE`` of that (too few photons to tell), and ``area_m2`` the whole area."""
+    the area of probed regions whose front read dark and whose back read lit, but too noisily to tell
+    (``PROBE_ERROR``), and ``area_m2`` the whole area."""
 
     flipped: np.ndarray
     flipped_m2: np.ndarray
@@ -114,27 +133,21 @@ def face_regions(obj: MeshObject) -> np.ndarray:
     return component_labels(count, a[bends], b[bends])
 
 
-def decide(front: np.ndarray, back: np.ndarray, back_deposits: np.ndarray,
+def decide(front: np.ndarray, back: np.ndarray, front_deposits: np.ndarray, back_deposits: np.ndarray,
            regions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(flipped, undecided) (T,) bool each: the triangles of one object to bake from behind, and those of
-    regions too thinly hit to tell (see ``LitSides``), from each triangle's photon ``front`` and ``back`` flux
-    (T,) (any unit, both sides alike: their ratio is that of the irradiances, the area being the same), the
-    deposits on its back (T,) and its region (T,). A region decides on its own deposits where its back has
-    ``MIN_BACK_DEPOSITS``; the dark-fronted regions with fewer (the sides of a small box with inward normals)
-    are decided together, on their summed deposits, and stay undecided only if those are still too few."""
+    """(flipped, thin) (T,) bool each, from the photons: the triangles of one object to bake from behind, and
+    those of regions too thinly hit to tell (no deposit on the front, fewer than ``MIN_DEPOSITS`` on the back:
+    left to ``_probe``), from each triangle's ``front``
+    and ``back`` flux (T,) (any unit, both sides alike: their ratio is that of the irradiances, the area being
+    the same), the deposits on each side (T,) and its region (T,)."""
     count = int(regions.max(initial=-1)) + 1
-    front_r = np.bincount(regions, front, count)
-    back_r = np.bincount(regions, back, count)
-    deposits_r = np.bincount(regions, back_deposits, count)
-    dark_front = front_r < FRONT_SHARE * back_r
-    enough = deposits_r >= MIN_BACK_DEPOSITS
-    flip = enough & dark_front
-    thin = ~enough & dark_front & (deposits_r > 0)
-    pooled = (deposits_r[thin].sum() >= MIN_BACK_DEPOSITS) and (front_r[thin].sum() < FRONT_SHARE * back_r[thin].sum())
-    if pooled:
-        flip |= thin
-    undecided = thin & ~flip
-    return flip[regions], undecided[regions]
+    front_r, back_r = np.bincount(regions, front, count), np.bincount(regions, back, count)
+    front_n, back_n = np.bincount(regions, front_deposits, count), np.bincount(regions, back_deposits, count)
+    flip = (back_n >= MIN_DEPOSITS) & (front_r < FRONT_SHARE * back_r)
+    # a front that caught a deposit while the back caught fewer than MIN_DEPOSITS gets more than 1/30 of the
+    # back's light, above FRONT_SHARE: only a region whose front caught none may be lit from behind
+    thin = (back_n < MIN_DEPOSITS) & (front_n == 0)
+    return flip[regions], thin[regions]
 
 
 def measure_sides(scene: Scene, rules: TraceRules, photons: int, baked: list[int], workers: int, job_dir: str,
@@ -142,7 +155,8 @@ def measure_sides(scene: Scene, rules: TraceRules, photons: int, baked: list[int
                   cancel: Callable[[], bool] | None) -> LitSides:
     """The sides pass: trace ``photons`` photons with ``rules``' method, seed and batches in ``workers``
     processes (files in a folder of ``job_dir``), every hit depositing on its triangle's front or back, and
-    decide per region which of the ``baked`` objects' faces are baked from behind."""
+    decide per region which of the ``baked`` objects' faces are baked from behind; probe the regions the
+    photons hit too thinly."""
     maps = [per_triangle_map(obj.triangle_areas()) for obj in scene.objects]
     sides_rules = replace(rules, deposit_from_bounce=0, halves=2, back_faces=True)
     plan = TracePlan.build(scene, maps, sides_rules)
@@ -153,15 +167,84 @@ def measure_sides(scene: Scene, rules: TraceRules, photons: int, baked: list[int
     halves = sides_rules.split_halves(tally.flux)
     luminance = (halves[0, :, :3] + halves[1, :, :3]).mean(axis=1)
     deposits = halves[0, :, 3] + halves[1, :, 3]
-    front, back = luminance[:count], luminance[count + 1:]
-    back_deposits = deposits[count + 1:]
-    sides = LitSides.front(scene)
-    flipped, flipped_m2, undecided_m2 = sides.flipped.copy(), sides.flipped_m2.copy(), sides.undecided_m2.copy()
     first = np.cumsum([0] + [len(obj.triangles) for obj in scene.objects])
+    flipped, thin = np.zeros(count, bool), np.zeros(count, bool)
+    regions = np.full(count, -1, np.int64)
     for i in baked:
         part = slice(first[i], first[i + 1])
-        obj = scene.objects[i]
-        flipped[part], undecided = decide(front[part], back[part], back_deposits[part], face_regions(obj))
-        flipped_m2[i] = float(obj.triangle_areas()[flipped[part]].sum())
-        undecided_m2[i] = float(obj.triangle_areas()[undecided].sum())
-    return LitSides(flipped, flipped_m2, undecided_m2, sides.area_m2)
+        labels = face_regions(scene.objects[i])
+        flipped[part], thin[part] = decide(luminance[:count][part], luminance[count + 1:][part],
+                                           deposits[:count][part], deposits[count + 1:][part], labels)
+        regions[part] = labels + (regions.max() + 1)
+    undecided = np.zeros(count, bool)
+    if thin.any():
+        lookups = _lookups(plan, scene, halves, _half_photons(photons, sides_rules))
+        probed_flip, undecided = _probe(plan, scene, maps, sides_rules, lookups, thin, regions, workers, folder,
+                                        cancel)
+        flipped |= probed_flip
+    areas = plan.triangle_areas()
+    per_object = lambda mask: np.array([areas[first[i]:first[i + 1]][mask[first[i]:first[i + 1]]].sum()  # noqa: E731
+                                        for i in range(len(scene.objects))])
+    return LitSides(flipped, per_object(flipped), per_object(undecided), LitSides.front(scene).area_m2)
+
+
+def _half_photons(photons: int, rules: TraceRules) -> list[int]:
+    """Photons in each half of a pass of ``photons`` photons with ``rules``' batches."""
+    return half_photons(batch_sizes(photons, rules.batch_photons, rules.halves), rules.halves)
+
+
+def _lookups(plan: TracePlan, scene: Scene, halves: np.ndarray, photons: list[int]) -> np.ndarray:
+    """(2T + 1, 3) W/m² what the probe's final gather looks up: each triangle's front irradiance (rows 0 … T −
+    1), the dummy row, and each triangle's back irradiance (rows T + 1 … 2T), from the sides pass's photon
+    ``halves`` (2, 2T + 1, 4), per triangle where enough photons hit it and pooled over the object's others
+    (``photon_density.triangle_irradiance``)."""
+    count = plan.texel_count
+    group = np.repeat(np.arange(len(scene.objects)), [len(o.triangles) for o in scene.objects])
+    areas = plan.triangle_areas()
+    front = triangle_irradiance(halves[:, :count, :3], halves[:, :count, 3], areas, group, tuple(photons))
+    back = triangle_irradiance(halves[:, count + 1:, :3], halves[:, count + 1:, 3], areas, group, tuple(photons))
+    return np.concatenate([front, np.zeros((1, 3)), back])
+
+
+def _probe(plan: TracePlan, scene: Scene, maps: list, rules: TraceRules, lookups: np.ndarray, thin: np.ndarray,
+           regions: np.ndarray, workers: int, folder: str, cancel) -> tuple[np.ndarray, np.ndarray]:
+    """(flipped, undecided) (T,) bool for the ``thin`` triangles' ``regions`` (T,): the irradiance on each side
+    of them, as the light samples and gather rays over ``lookups`` of ``gather``'s probe pass measure it at
+    ``PROBE_SAMPLES`` per region; a region is baked from behind where its front reads below
+    ``FRONT_SHARE`` of its back and its back's relative standard error is below ``PROBE_ERROR``, and is
+    undecided where only the error is too large."""
+    from .texel_light import weighted_mean
+    from .workers import gather_in_workers
+
+    count = plan.texel_count
+    groups = int(regions.max()) + 1
+    picked = np.flatnonzero(thin)
+    region_m2 = np.bincount(regions[picked], plan.triangle_areas()[picked], groups)
+    density = np.zeros(count + 1)  # sample points per m²: each region is sampled as one texel
+    density[1 + picked] = np.divide(1.0, region_m2[regions[picked]], out=np.zeros(len(picked)),
+                                    where=region_m2[regions[picked]] > 0)
+    light, variance = [], []
+    for side, reverse in (("front", None), ("back", thin)):
+        side_plan = plan if reverse is None else TracePlan.build(scene, maps, rules, reverse)
+        side_plan = replace(side_plan, sample_density=density)
+        side_lookups = lookups.copy()
+        if reverse is not None:  # a reversed triangle's front is what was its back
+            front_rows, back_rows = np.flatnonzero(reverse), count + 1 + np.flatnonzero(reverse)
+            side_lookups[front_rows], side_lookups[back_rows] = lookups[back_rows], lookups[front_rows]
+        side_folder = os.path.join(folder, side)
+        os.makedirs(side_folder, exist_ok=True)
+        tally, _ = gather_in_workers(side_plan, "probe", PROBE_SAMPLES, side_lookups, None, workers, side_folder,
+                                     None, cancel)
+        value, weight, _, point_variance = weighted_mean(tally.flux)
+        weight, total, point_variance = weight[:count], value[:count].mean(axis=1), point_variance[:count]
+        sums = np.bincount(regions[picked], (weight * total)[picked], groups)
+        weights = np.bincount(regions[picked], weight[picked], groups)
+        spread = np.bincount(regions[picked], (weight ** 2 * point_variance)[picked], groups)
+        light.append(np.divide(sums, weights, out=np.zeros(groups), where=weights > 0))
+        variance.append(np.divide(spread, weights ** 2, out=np.zeros(groups), where=weights > 0))
+    front, back = light
+    dark_front = (back > 0) & (front < FRONT_SHARE * back)
+    sure = np.sqrt(variance[1]) < PROBE_ERROR * back
+    flip, unsure = dark_front & sure, dark_front & ~sure
+    labels = np.where(thin, regions, 0)
+    return thin & flip[labels], thin & unsure[labels]

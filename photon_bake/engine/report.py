@@ -91,9 +91,9 @@ def dark_objects(lightmaps: list, lit_side: str, undecided: set[str] = frozenset
     return (*_dark_line([name for name in dark if name not in undecided],
                         "on either side of their faces: they are enclosed by other geometry, or no light reaches "
                         "them"),
-            *_dark_line(thin, "on the front of their faces, and too few photons reached their back to tell "
-                              "whether it is lit (they are small): raise Photons, or flip their normals if they "
-                              "face away from the light"))
+            *_dark_line(thin, "on the front of their faces, and too little light reached their back to tell "
+                              "whether it is lit (they are small or dimly lit): raise Photons, or flip their "
+                              "normals if they face away from the light"))
 
 
 def _dark_line(dark: list[str], why: str) -> tuple[str, ...]:

@@ -44,13 +44,14 @@ SCENES = {
 
 EXPECTED = {
     # name: (objects that must be lit and named as baked from behind, objects that must be named as capped)
-    "classroom": (("Whiteboard_017",), ("Floor_035",)),  # the whiteboard faces the wall 1.9 cm behind it
+    # the whiteboard faces the wall 1.9 cm behind it; the panel by the projector and its shell face inwards
+    "classroom": (("Whiteboard_017", "Walls_011", "Projector_009"), ("Floor_035",)),
     "staircase": (("Wallpaper_211",), ()),  # one face of it, the far stairwell wall, faces out of the house
     "sponza": ((), ()),
 }
 """What a user of each scene would check first; see ``../shared/notes/lightmap-quality-facts.md``."""
 
-DARK_REASONS = ("on either side of their faces", "too few photons reached their back")
+DARK_REASONS = ("on either side of their faces", "too little light reached their back")
 """The warnings that may name a black map: the object is unlit on both sides, or too small for the photons to
 tell which side is lit."""
 

@@ -46,7 +46,7 @@ sys.path[:0] = [str(REPO), str(REPO / "benchmarks"), str(REPO / "tools")]
 from glb_scene import cut_ground, load_glb  # noqa: E402
 from cornell_box import cornell_box_scene  # noqa: E402
 from photon_bake.engine.bake import bake, refine  # noqa: E402
-from photon_bake.engine.gather import FINAL_RAYS_PER_POINT, PASSES, TexelGatherer  # noqa: E402
+from photon_bake.engine.gather import FINAL_RAYS_PER_POINT, TexelGatherer  # noqa: E402
 from photon_bake.engine.object_map import ObjectMap, per_triangle_map  # noqa: E402
 from photon_bake.engine.plan import TracePlan, TraceRules  # noqa: E402
 from photon_bake.engine.rasterize import rasterize  # noqa: E402
@@ -254,7 +254,7 @@ def run_scene(name: str, scene, settings: BakeSettings, efficiency_photons: int,
             full_maps = [m if m is not None else per_triangle_map(o.triangle_areas())
                          for m, o in zip(maps, scene.objects)]
             gather_plan = TracePlan.build(scene, full_maps, TraceRules(seed=1, batch_photons=settings.batch_photons))
-        kinds = PASSES if settings.gathers_final else ("direct",)
+        kinds = ("direct", "final") if settings.gathers_final else ("direct",)  # the bake's passes: not the probe
         for kind in kinds:
             per_texel = settings.direct_samples if kind == "direct" else settings.gather_samples
             energy = np.ones((gather_plan.texel_count + 1, 3)) if kind == "final" else None

@@ -183,9 +183,13 @@ def measure_sides(scene: Scene, rules: TraceRules, photons: int, baked: list[int
                                         cancel)
         flipped |= probed_flip
     areas = plan.triangle_areas()
-    per_object = lambda mask: np.array([areas[first[i]:first[i + 1]][mask[first[i]:first[i + 1]]].sum()  # noqa: E731
-                                        for i in range(len(scene.objects))])
-    return LitSides(flipped, per_object(flipped), per_object(undecided), LitSides.front(scene).area_m2)
+    owner = np.repeat(np.arange(len(scene.objects)), np.diff(first))
+
+    def per_object(mask: np.ndarray) -> np.ndarray:  # m² of each object's triangles in ``mask``
+        return np.bincount(owner, areas * mask, minlength=len(scene.objects))
+
+    return LitSides(flipped, per_object(flipped), per_object(undecided), np.bincount(owner, areas,
+                                                                                    minlength=len(scene.objects)))
 
 
 def _half_photons(photons: int, rules: TraceRules) -> list[int]:

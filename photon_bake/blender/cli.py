@@ -97,10 +97,15 @@ def main(argv) -> int:
     if args.output is not None:
         s.output_dir = args.output if args.output.startswith("//") else os.path.abspath(args.output) + os.sep
     print(f"Photon Bake: {'refining' if args.refine else 'baking'} {path}", flush=True)
+    from ..engine.interrupts import BakeInterrupted
+
     BakeCancelled, user_errors = operators.error_types()
     run = operators.run_refine if args.refine else operators.run_bake
     try:
         msg, warnings = run(bpy.context, progress=operators.StdoutProgress())
+    except BakeInterrupted as exc:  # SIGINT or SIGTERM: workers stopped, job folder gone, nothing written
+        operators.say_interrupted(exc, "Refine" if args.refine else "Bake")
+        return exc.exit_code
     except BakeCancelled:
         return _fail("bake cancelled")
     except user_errors as exc:

@@ -51,15 +51,32 @@ def finish(context, extracted, result, started: float):
     return msg, warnings
 
 
+def _interruptible(cancel):
+    """In background mode (scripts, the CLI, a farm) SIGINT and SIGTERM stop the bake (``interruptible``): a
+    context that yields the bake's cancel check, ``cancel`` or a signal. In the UI, Esc cancels and the signals
+    keep Blender's own handling."""
+    import contextlib
+
+    from ..engine.interrupts import interruptible
+
+    @contextlib.contextmanager
+    def either():
+        with interruptible() as interrupted:
+            yield lambda: interrupted() or (cancel is not None and cancel())
+
+    return either() if bpy.app.background else contextlib.nullcontext(cancel)
+
+
 def run_bake(context, progress=None, cancel=None):
     """Synchronous bake of the current scene. Returns (message, warnings). Raises ``ExtractError``,
-    ``AssignError`` or ``BakeError`` with a clear message, ``BakeCancelled`` when ``cancel()`` turned True; the
-    scene is then unchanged."""
+    ``AssignError`` or ``BakeError`` with a clear message, ``BakeCancelled`` when ``cancel()`` turned True (its
+    ``BakeInterrupted`` when a signal stopped a background bake); the scene is then unchanged."""
     from ..engine.bake import bake
 
     started = time.perf_counter()
     extracted = extract(context)
-    result = bake(extracted.scene, extracted.settings, progress=progress, cancel=cancel)
+    with _interruptible(cancel) as stop:
+        result = bake(extracted.scene, extracted.settings, progress=progress, cancel=stop)
     msg, warnings = finish(context, extracted, result, started)
     return msg, [*extracted.warnings, *warnings]
 
@@ -77,7 +94,8 @@ def run_refine(context, progress=None, cancel=None):
         raise AssignError("There is no bake to refine: bake first (Refine re-runs the denoiser and the seam "
                           "stitching on the last bake without tracing again)")
     s = context.scene.photon_bake
-    result = refine(raw_files(objects), bake_settings(s).post, int(s.workers), progress, cancel)
+    with _interruptible(cancel) as stop:
+        result = refine(raw_files(objects), bake_settings(s).post, int(s.workers), progress, stop)
     write_refined(objects, result.lightmaps)
     store_post_stats(context.scene, result.stats)
     msg = f"Refined {len(objects)} lightmap(s) in {time.perf_counter() - started:.1f} s"
@@ -92,12 +110,24 @@ def error_types():
     return BakeCancelled, (ExtractError, AssignError, BakeError)
 
 
+def say_interrupted(exc, what: str) -> None:
+    """The one line a signal's stop prints (stderr): what was interrupted, by which signal, and that nothing was
+    changed."""
+    print(f"Photon Bake: {what.lower()} {exc}", file=sys.stderr, flush=True)
+
+
 def run_reporting(op, context, run, what: str) -> set:
     """Run ``run_bake`` or ``run_refine`` synchronously for the operator ``op``, its outcome reported to the user
     (and printed): the operator's return value."""
+    from ..engine.interrupts import BakeInterrupted
+
     BakeCancelled, user_errors = error_types()
     try:
         msg, warnings = run(context, progress=StdoutProgress())
+    except BakeInterrupted as exc:  # the process ends as the signal would have ended it, the bake undone
+        say_interrupted(exc, what)
+        exc.resignal()
+        return {'CANCELLED'}
     except BakeCancelled:
         op.report({'WARNING'}, f"{what} cancelled; nothing was changed")
         return {'CANCELLED'}

@@ -234,6 +234,8 @@ def run_and_exit(argv: list[str]) -> None:
     it ties the process's life to its parent's (``_die_with_parent``)."""
     global _parent
     faulthandler.enable()
+    # the terminal's Ctrl-C reaches the whole process group: the parent decides (it stops the workers itself)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         _parent = int(os.environ.get(PARENT_ENV) or os.getppid())
         _die_with_parent(_parent)

@@ -40,7 +40,7 @@ def interruptible() -> Iterator[Callable[[], bool]]:
     """Within the block SIGINT and SIGTERM only set a flag: yields ``interrupted()``, which turns true when one
     came, for the bake's ``cancel``. When the block ends after one came, it raises ``BakeInterrupted``, whatever
     the block raised meanwhile (a worker that got the terminal's Ctrl-C too may have failed first). The handlers
-    it replaced are back afterwards. Signals can only be caught in the main thread: elsewhere it yields a
+    it replaced are back afterwards (those Python cannot restore: the default action). Signals can only be caught in the main thread: elsewhere it yields a
     ``interrupted()`` that stays false."""
     if threading.current_thread() is not threading.main_thread():
         yield lambda: False
@@ -58,6 +58,8 @@ def interruptible() -> Iterator[Callable[[], bool]]:
             raise
     finally:
         for signum, handler in previous.items():
-            signal.signal(signum, handler)
+            # None: a handler installed outside Python (Blender's own, in its binary), which Python cannot put
+            # back; the signal's default action takes its place
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
     if caught:
         raise BakeInterrupted(caught[0])

@@ -195,8 +195,8 @@ def test_not_enough_memory_is_refused_before_the_tracing_starts(monkeypatch):
     def must_not_run(*args, **kwargs):
         raise AssertionError("the tracing started")
 
-    monkeypatch.setattr(texel_light, "trace_in_workers", must_not_run)
-    monkeypatch.setattr(texel_light, "gather_in_workers", must_not_run)
+    monkeypatch.setattr(workers, "trace_in_workers", must_not_run)
+    monkeypatch.setattr(workers, "gather_in_workers", must_not_run)
     monkeypatch.setattr(memory, "FREE_FRACTION", 1e-9)  # a bake may use ~20 bytes
     with pytest.raises(BakeError, match=r"The lightmaps need [\d,]+ texels \(about [\d.]+ GiB\).*largest is "
                                         r"object 'box' at \d+×\d+ texels\. Lower Texels per Metre"):

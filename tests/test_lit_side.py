@@ -15,7 +15,7 @@ from photon_bake.engine.lit_side import MIN_DEPOSITS, decide, face_regions, meas
 from photon_bake.engine.plan import TraceRules
 from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight, SunLight
 from photon_bake.engine.settings import BakeSettings
-from photon_bake.engine.workers import job_folder
+from photon_bake.engine.workers import LocalPool, job_folder
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from cornell_box import cornell_box_scene  # noqa: E402
@@ -86,7 +86,8 @@ def test_small_parts_the_photons_miss_are_probed():
     ground = quad_mesh("Far", (0, 0, -3), 2.0, 2.0, bake=False, albedo=0.0, emission=0.0)  # black: no bounce
     scene = Scene([up, down, boxed, box, ground], [SunLight((0, 0, -1), 3.0)])
     with job_folder() as job_dir:
-        sides = measure_sides(scene, TraceRules(seed=3, batch_photons=5000), 5000, [0, 1, 2], 2, job_dir, None, None)
+        sides = measure_sides(scene, TraceRules(seed=3, batch_photons=5000), 5000, [0, 1, 2], LocalPool(2, job_dir),
+                              None, None)
     assert list(sides.flipped_m2[:3] > 0) == [False, True, False], sides.flipped_m2
     assert sides.flipped_m2[1] == pytest.approx(0.01)
     assert not sides.undecided_m2.any()
@@ -100,8 +101,8 @@ def test_a_wall_of_many_small_faces_is_flipped_whole_with_any_seed():
     scene = Scene([grid], [SunLight((0, 0, -1), 3.0)])
     for seed in range(5):
         with job_folder() as job_dir:
-            sides = measure_sides(scene, TraceRules(seed=seed, batch_photons=5000), 20_000, [0], 2, job_dir,
-                                  None, None)
+            sides = measure_sides(scene, TraceRules(seed=seed, batch_photons=5000), 20_000, [0],
+                                  LocalPool(2, job_dir), None, None)
         assert sides.flipped.all(), seed
         assert sides.flipped_m2[0] == pytest.approx(4.0)
 

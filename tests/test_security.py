@@ -78,13 +78,13 @@ def test_job_files_holding_object_arrays_are_refused(tmp_path):
 
 def test_the_job_folder_is_private_to_the_user(monkeypatch):
     modes = []
-    unwrap = bake_module.unwrap_in_workers
+    unwrap = workers.unwrap_in_workers
 
     def recording(objects, settings, count, job_dir, *args):
         modes.append(stat.S_IMODE(os.stat(job_dir).st_mode))
         return unwrap(objects, settings, count, job_dir, *args)
 
-    monkeypatch.setattr(bake_module, "unwrap_in_workers", recording)
+    monkeypatch.setattr(workers, "unwrap_in_workers", recording)
     umask = os.umask(0)  # even a permissive umask does not open it
     try:
         bake(small_scene(), BakeSettings(photons=10_000, workers=1, texels_per_unit=2, gather="NONE"))
@@ -97,19 +97,29 @@ NETWORK_MODULES = {"socket", "ssl", "http", "urllib", "urllib3", "requests", "ht
                    "smtplib", "poplib", "imaplib", "telnetlib", "xmlrpc", "socketserver", "websocket", "asyncio"}
 
 
+CLUSTER_SOURCES = {REPO / "photon_bake" / "engine" / name for name in ("cluster_client.py", "cluster_tasks.py")}
+"""What talks to a Dask cluster: run only in the cluster's client process and on its workers, and only for a bake
+whose scheduler the user set."""
+
+
 def test_the_add_on_imports_no_network_module():
-    """The whole package, the worker's source (``engine/worker.py``, what the worker processes run) among it."""
+    """The whole package, the worker's source (``engine/worker.py``, what the worker processes run) among it, but
+    the cluster's client and tasks; and only those import Dask."""
     assert REPO / "photon_bake" / "engine" / "worker.py" in SOURCES
-    found = []
+    assert CLUSTER_SOURCES <= set(SOURCES)
+    found, dask = [], set()
     for path in SOURCES:
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
                      [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else
                      [node.value] if isinstance(node, ast.Constant) and isinstance(node.value, str) else [])
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                dask |= {path for n in names if n.split(".")[0] in ("dask", "distributed", "cloudpickle")}
             # a module name alone in a string: importlib.import_module("socket") and the like
             found += [f"{path.relative_to(REPO)}:{node.lineno}: {n}" for n in names
-                      if n.split(".")[0] in NETWORK_MODULES]
+                      if n.split(".")[0] in NETWORK_MODULES and path not in CLUSTER_SOURCES]
     assert found == []
+    assert dask == CLUSTER_SOURCES
 
 
 _NO_SOCKETS = ("import socket\n"

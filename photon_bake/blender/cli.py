@@ -53,6 +53,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--output", metavar="DIR",
                    help="folder for the OpenEXR lightmaps (relative to the current folder; '//' = the .blend's)")
     p.add_argument("--workers", type=int, help="worker processes (0 = all cores)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="bake on a Dask cluster: local:N (N workers started on this computer) or a running "
+                        "scheduler's address, tcp://host:port or tls://host:port (empty: this computer's workers)")
     p.add_argument("--texels-per-unit", type=float, help="texels per metre for objects with resolution 0")
     p.add_argument("--max-resolution", type=int, help="largest derived lightmap size")
     p.add_argument("--unwrap", choices=("XATLAS", "EXISTING"), type=str.upper, help="lightmap UV source")
@@ -85,7 +88,8 @@ def main(argv) -> int:
         return _fail(f"cannot open {args.blend}: {exc}")
     s = bpy.context.scene.photon_bake
     for name in ("photons", "seed", "method", "gather", "direct_samples", "gather_samples", "denoiser",
-                 "denoise_strength", "lit_side", "workers", "texels_per_unit", "max_resolution", "unwrap"):
+                 "denoise_strength", "lit_side", "workers", "scheduler", "texels_per_unit", "max_resolution",
+                 "unwrap"):
         value = getattr(args, name)
         if value is not None:
             try:

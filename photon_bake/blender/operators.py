@@ -95,7 +95,8 @@ def run_refine(context, progress=None, cancel=None):
                           "stitching on the last bake without tracing again)")
     s = context.scene.photon_bake
     with _interruptible(cancel) as stop:
-        result = refine(raw_files(objects), bake_settings(s).post, int(s.workers), progress, stop)
+        settings = bake_settings(s)
+        result = refine(raw_files(objects), settings.post, settings.workers, progress, stop, settings.scheduler)
     write_refined(objects, result.lightmaps)
     store_post_stats(context.scene, result.stats)
     msg = f"Refined {len(objects)} lightmap(s) in {time.perf_counter() - started:.1f} s"

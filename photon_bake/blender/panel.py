@@ -65,7 +65,7 @@ class PHOTONBAKE_PT_panel(bpy.types.Panel):
         _draw_settings(self.layout, context, context.scene.photon_bake,
                        ("photons", "method", "gather", "direct_samples", "gather_samples", "denoiser",
                         "denoise_strength", "stitch_seams", "lit_side", "max_bounces", "survival", "seed",
-                        "workers"))
+                        "workers", "scheduler"))
         s = context.scene.photon_bake
         if s.denoiser == 'OIDN':
             from ..engine.post.oidn import oidn_available

@@ -123,6 +123,12 @@ class PhotonBakeSceneSettings(bpy.types.PropertyGroup):
                       default=0, min=0)
     workers: IntProperty(name="Workers", description="Worker processes; 0 uses all CPU cores",
                          default=0, min=0, soft_max=64)
+    scheduler: StringProperty(
+        name="Scheduler",
+        description="Where the work runs: empty for this computer's workers, local:N for a Dask cluster of N "
+                    "workers here, or a running Dask scheduler's address (tcp://host:8786, tls://host:8786)",
+        default="",
+    )
     texels_per_unit: FloatProperty(
         name="Texels per Metre", description="Lightmap texel density used when an object's resolution is 0",
         default=20.0, min=0.01, soft_max=1000.0,
@@ -246,7 +252,7 @@ def bake_settings(props: PhotonBakeSceneSettings):
                         padding=int(props.padding), gather=props.gather, direct_samples=int(props.direct_samples),
                         gather_samples=int(props.gather_samples), denoiser=props.denoiser,
                         denoise_strength=float(props.denoise_strength), stitch_seams=bool(props.stitch_seams),
-                        lit_side=props.lit_side)
+                        lit_side=props.lit_side, scheduler=props.scheduler.strip())
 
 classes = (PhotonBakeSlotRecord, PhotonBakeObjectSettings, PhotonBakeSceneSettings)
 

@@ -28,7 +28,8 @@ from .scene import Scene
 from .settings import BakeSettings, PostSettings
 from .texel_light import measure_light
 from .validation import validate, validate_post
-from .workers import default_worker_count, job_folder, post_in_workers, unwrap_in_workers
+from .executor import Executor, open_executor
+from .workers import default_worker_count, job_folder
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,10 @@ class BakeStats:
     (``post_seconds``: "denoise", "dilate", "stitch"), rays per gathering pass (``rays``: "direct" shadow rays,
     "final" gather rays), photon throughput, texels, workers, and ``noise``: the median relative standard error
     of all baked texels before denoising; ``flipped_m2``: the area baked from behind (``lit_side``), m², and
-    ``capped``: the objects whose texel density Max Resolution capped."""
+    ``capped``: the objects whose texel density Max Resolution capped; ``cluster``: on a Dask cluster, per kind
+    of request ("unwrap", "trace", "direct", "final", "probe", "post"), its "tasks", "bytes_sent" (inputs sent
+    to the workers), "bytes_received" (partial results) and "seconds_total", summed (empty for the local
+    pool)."""
 
     photons: int = 0
     ray_segments: int = 0
@@ -77,6 +81,7 @@ class BakeStats:
     noise: float = 0.0
     flipped_m2: float = 0.0
     capped: tuple[Capped, ...] = ()
+    cluster: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -155,71 +160,77 @@ def bake(scene: Scene, settings: BakeSettings, progress: Callable[[float, str], 
     raises ``BakeCancelled``. Bad input raises ``BakeError``."""
     validate(scene, settings)
     bar = _Progress(progress, cancel, _spans(settings))
-    workers = settings.workers or default_worker_count()
     seconds, post_seconds, rays = {}, {}, {}
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
     with job_folder() as job_dir:
-        bar.report(0.0, "Unwrapping")
-        maps = _unwrap(scene, settings, baked, workers, job_dir, bar, seconds)
-        texels = sum(maps[i].grid.width * maps[i].grid.height for i in baked)
-        rules = TraceRules.from_settings(settings)
-        sides = _lit_sides(scene, settings, rules, baked, workers, job_dir, bar, seconds)
-        plan = TracePlan.build(scene, [maps.get(i) for i in range(len(scene.objects))], rules, sides.flipped)
-        light = measure_light(scene, settings, maps, plan, workers, job_dir, bar.stage, bar.cancel, seconds, rays)
-        start = time.perf_counter()
-        bar.report(bar.at, "Normalizing")
-        raw = normalize(scene, settings, maps, light, plan.texel_count)
-        seconds["normalize"] = time.perf_counter() - start
-        photons, segments = light.photons.photons, light.photons.segments
-        del light, plan
-        lightmaps = _post_process(raw, settings.post, workers, job_dir, bar, seconds, post_seconds)
+        if settings.scheduler:
+            bar.report(0.0, f"Connecting to the cluster at {settings.scheduler}")
+        with open_executor(settings.scheduler, settings.workers or default_worker_count(), job_dir) as executor:
+            workers = executor.workers
+            bar.report(0.0, "Unwrapping")
+            maps = _unwrap(scene, settings, baked, executor, bar, seconds)
+            texels = sum(maps[i].grid.width * maps[i].grid.height for i in baked)
+            rules = TraceRules.from_settings(settings)
+            sides = _lit_sides(scene, settings, rules, baked, executor, bar, seconds)
+            plan = TracePlan.build(scene, [maps.get(i) for i in range(len(scene.objects))], rules, sides.flipped)
+            light = measure_light(scene, settings, maps, plan, executor, bar.stage, bar.cancel, seconds, rays)
+            start = time.perf_counter()
+            bar.report(bar.at, "Normalizing")
+            raw = normalize(scene, settings, maps, light, plan.texel_count)
+            seconds["normalize"] = time.perf_counter() - start
+            photons, segments = light.photons.photons, light.photons.segments
+            del light, plan
+            lightmaps = _post_process(raw, settings.post, executor, job_dir, bar, seconds, post_seconds)
+            cluster = executor.figures
     bar.report(1.0, "Done")
     stats = BakeStats(photons=photons, ray_segments=segments, seconds=seconds, post_seconds=post_seconds, rays=rays,
                       photons_per_second=photons / max(seconds["photons"], 1e-9), texels=texels, workers=workers,
                       noise=_pooled_noise(raw), flipped_m2=float(sides.flipped_m2.sum()),
                       capped=capped_objects([scene.objects[i] for i in baked], [maps[i].atlas for i in baked],
-                                            settings.texels_per_unit, settings.max_resolution))
+                                            settings.texels_per_unit, settings.max_resolution),
+                      cluster=cluster)
     warnings = (*sides.warning(scene), *capped_warning(stats.capped, settings.texels_per_unit,
                                                        settings.max_resolution),
                 *dark_objects(lightmaps, settings.lit_side, sides.undecided(scene)))
     return BakeResult(lightmaps, stats, warnings, tuple(raw))
 
 
-def _unwrap(scene: Scene, settings: BakeSettings, baked: list[int], workers: int, job_dir: str, bar: _Progress,
+def _unwrap(scene: Scene, settings: BakeSettings, baked: list[int], executor: Executor, bar: _Progress,
             seconds: dict) -> dict[int, ObjectMap]:
     """The unwrap pass: one xatlas atlas per baked object and the exact world area of every texel (workers); with
     the final gather also a one-texel-per-triangle map of every other object, whose light its rays find there.
     Checks that the maps fit in memory."""
     start = time.perf_counter()
-    maps = dict(zip(baked, unwrap_in_workers(_unwrap_objects(scene, baked), settings.unwrap, workers, job_dir,
-                                             bar.stage("unwrap", "Unwrapped objects"), bar.cancel)))
+    maps = dict(zip(baked, executor.unwrap(_unwrap_objects(scene, baked), settings.unwrap,
+                                           bar.stage("unwrap", "Unwrapped objects"), bar.cancel)))
     seconds["unwrap"] = time.perf_counter() - start
     if settings.gathers_final:
         for i, obj in enumerate(scene.objects):
             maps.setdefault(i, per_triangle_map(obj.triangle_areas()))
-    check_memory(sum(m.grid.width * m.grid.height for m in maps.values()), workers, _largest(scene, maps),
+    check_memory(sum(m.grid.width * m.grid.height for m in maps.values()), executor.local_processes,
+                 _largest(scene, maps),
                  gathered=settings.gathers_direct)
     return maps
 
 
-def _lit_sides(scene: Scene, settings: BakeSettings, rules: TraceRules, baked: list[int], workers: int,
-               job_dir: str, bar: _Progress, seconds: dict) -> LitSides:
+def _lit_sides(scene: Scene, settings: BakeSettings, rules: TraceRules, baked: list[int], executor: Executor,
+               bar: _Progress, seconds: dict) -> LitSides:
     """The lit sides pass (``lit_side``): with ``AUTO`` which faces are baked from behind, from the photons of
     the photon pass; with ``FRONT`` none."""
     if settings.lit_side != "AUTO":
         return LitSides.front(scene)
     start = time.perf_counter()
-    sides = measure_sides(scene, rules, max(1, settings.photons // SIDES_PHOTON_SHARE), baked, workers, job_dir,
+    sides = measure_sides(scene, rules, max(1, settings.photons // SIDES_PHOTON_SHARE), baked, executor,
                           bar.stage("sides", "Lit sides: photons"), bar.cancel)
     seconds["sides"] = time.perf_counter() - start
     return sides
 
 
-def _post_process(raw: list[RawMap | str], settings: PostSettings, workers: int, job_dir: str, bar: _Progress,
-                  seconds: dict, post_seconds: dict) -> list[Lightmap]:
+def _post_process(raw: list[RawMap | str], settings: PostSettings, executor: Executor, job_dir: str,
+                  bar: _Progress, seconds: dict, post_seconds: dict) -> list[Lightmap]:
     """The post-passes (``post.finish``: denoise → dilate → stitch) of every raw map (a ``RawMap``, written to
     the job folder for the workers, or the path of one's file, which only the workers read), one object per task
-    in the workers; stores their wall-clock seconds as ``seconds["post"]`` and each pass's CPU seconds in
+    in the ``executor``'s workers; stores their wall-clock seconds as ``seconds["post"]`` and each pass's CPU seconds in
     ``post_seconds``."""
     start = time.perf_counter()
     jobs = []
@@ -231,8 +242,8 @@ def _post_process(raw: list[RawMap | str], settings: PostSettings, workers: int,
             path = r
         jobs.append((path, os.path.join(job_dir, f"finished_{k}.npz")))
     sizes = [os.path.getsize(path) for path, _ in jobs]  # the work grows with the texels, as the file does
-    post_seconds.update(post_in_workers(jobs, sizes, settings, workers, job_dir,
-                                        bar.stage("post", "Denoised and stitched objects"), bar.cancel))
+    post_seconds.update(executor.post(jobs, sizes, settings, bar.stage("post", "Denoised and stitched objects"),
+                                      bar.cancel))
     lightmaps = []
     for _, finished in jobs:
         with np.load(finished, allow_pickle=False) as d:
@@ -253,17 +264,19 @@ def _pooled_noise(raw: list[RawMap]) -> float:
 
 def refine(raw: list[RawMap | str], settings: PostSettings, workers: int = 0,
            progress: Callable[[float, str], None] | None = None,
-           cancel: Callable[[], bool] | None = None) -> BakeResult:
+           cancel: Callable[[], bool] | None = None, scheduler: str = "") -> BakeResult:
     """Run the post-passes (denoise → dilate → stitch) of ``settings`` again on a bake's raw maps (``RawMap``
     records, or the paths of their files, which the workers read), tracing nothing: the same maps as a bake with
-    those settings and the bake's seed. The raw maps, their noise and the warnings are the bake's: the result
+    those settings and the bake's seed, in this computer's ``workers`` processes (0: one per core) or on the
+    cluster at ``scheduler`` (``executor.open_executor``). The raw maps, their noise and the warnings are the bake's: the result
     holds none of them (``raw`` and ``warnings`` empty, ``stats.noise`` 0)."""
     validate_post(settings)
     bar = _Progress(progress, cancel, {"post": 1.0})
-    workers = workers or default_worker_count()
     seconds, post_seconds = {}, {}
     with job_folder() as job_dir:
-        lightmaps = _post_process(raw, settings, workers, job_dir, bar, seconds, post_seconds)
+        with open_executor(scheduler, workers or default_worker_count(), job_dir) as executor:
+            workers = executor.workers
+            lightmaps = _post_process(raw, settings, executor, job_dir, bar, seconds, post_seconds)
     bar.report(1.0, "Done")
     texels = sum(lm.width * lm.height for lm in lightmaps)
     stats = BakeStats(seconds=seconds, post_seconds=post_seconds, texels=texels, workers=workers)

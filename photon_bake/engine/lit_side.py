@@ -25,18 +25,17 @@ the well-hit surfaces around it reflect rather than count the few photons it cau
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
 from .components import component_labels
+from .executor import Executor
 from .object_map import per_triangle_map
 from .photon_density import triangle_irradiance
 from .plan import TracePlan, TraceRules, batch_sizes, half_photons
 from .scene import MeshObject, Scene
-from .workers import trace_in_workers
 
 SIDES_PHOTON_SHARE = 4
 """The sides pass traces one in this many of the photon pass's photons (its first batches: the same paths): the
@@ -150,19 +149,17 @@ def decide(front: np.ndarray, back: np.ndarray, front_deposits: np.ndarray, back
     return flip[regions], thin[regions]
 
 
-def measure_sides(scene: Scene, rules: TraceRules, photons: int, baked: list[int], workers: int, job_dir: str,
+def measure_sides(scene: Scene, rules: TraceRules, photons: int, baked: list[int], executor: Executor,
                   progress: Callable[[int, int], None] | None,
                   cancel: Callable[[], bool] | None) -> LitSides:
-    """The sides pass: trace ``photons`` photons with ``rules``' method, seed and batches in ``workers``
-    processes (files in a folder of ``job_dir``), every hit depositing on its triangle's front or back, and
+    """The sides pass: trace ``photons`` photons with ``rules``' method, seed and batches on
+    ``executor``'s workers, every hit depositing on its triangle's front or back, and
     decide per region which of the ``baked`` objects' faces are baked from behind; probe the regions the
     photons hit too thinly."""
     maps = [per_triangle_map(obj.triangle_areas()) for obj in scene.objects]
     sides_rules = replace(rules, deposit_from_bounce=0, halves=2, back_faces=True)
     plan = TracePlan.build(scene, maps, sides_rules)
-    folder = os.path.join(job_dir, "sides")
-    os.makedirs(folder, exist_ok=True)
-    tally = trace_in_workers(plan, photons, workers, folder, progress, cancel)
+    tally = executor.trace(plan, photons, progress, cancel)
     count = plan.texel_count  # one texel per triangle: texel t is triangle t, its back row texel_count + 1 + t
     halves = sides_rules.split_halves(tally.flux)
     luminance = (halves[0, :, :3] + halves[1, :, :3]).mean(axis=1)
@@ -179,7 +176,7 @@ def measure_sides(scene: Scene, rules: TraceRules, photons: int, baked: list[int
     undecided = np.zeros(count, bool)
     if thin.any():
         lookups = _lookups(plan, scene, halves, _half_photons(photons, sides_rules))
-        probed_flip, undecided = _probe(plan, scene, maps, sides_rules, lookups, thin, regions, workers, folder,
+        probed_flip, undecided = _probe(plan, scene, maps, sides_rules, lookups, thin, regions, executor,
                                         cancel)
         flipped |= probed_flip
     areas = plan.triangle_areas()
@@ -211,14 +208,13 @@ def _lookups(plan: TracePlan, scene: Scene, halves: np.ndarray, photons: list[in
 
 
 def _probe(plan: TracePlan, scene: Scene, maps: list, rules: TraceRules, lookups: np.ndarray, thin: np.ndarray,
-           regions: np.ndarray, workers: int, folder: str, cancel) -> tuple[np.ndarray, np.ndarray]:
+           regions: np.ndarray, executor: Executor, cancel) -> tuple[np.ndarray, np.ndarray]:
     """(flipped, undecided) (T,) bool for the ``thin`` triangles' ``regions`` (T,): the irradiance on each side
     of them, as the light samples and gather rays over ``lookups`` of ``gather``'s probe pass measure it at
     ``PROBE_SAMPLES`` per region; a region is baked from behind where its front reads below
     ``FRONT_SHARE`` of its back and its back's relative standard error is below ``PROBE_ERROR``, and is
     undecided where only the error is too large."""
     from .texel_light import weighted_mean
-    from .workers import gather_in_workers
 
     count = plan.texel_count
     groups = int(regions.max()) + 1
@@ -228,17 +224,14 @@ def _probe(plan: TracePlan, scene: Scene, maps: list, rules: TraceRules, lookups
     density[1 + picked] = np.divide(1.0, region_m2[regions[picked]], out=np.zeros(len(picked)),
                                     where=region_m2[regions[picked]] > 0)
     light, variance = [], []
-    for side, reverse in (("front", None), ("back", thin)):
+    for reverse in (None, thin):
         side_plan = plan if reverse is None else TracePlan.build(scene, maps, rules, reverse)
         side_plan = replace(side_plan, sample_density=density)
         side_lookups = lookups.copy()
         if reverse is not None:  # a reversed triangle's front is what was its back
             front_rows, back_rows = np.flatnonzero(reverse), count + 1 + np.flatnonzero(reverse)
             side_lookups[front_rows], side_lookups[back_rows] = lookups[back_rows], lookups[front_rows]
-        side_folder = os.path.join(folder, side)
-        os.makedirs(side_folder, exist_ok=True)
-        tally, _ = gather_in_workers(side_plan, "probe", PROBE_SAMPLES, side_lookups, None, workers, side_folder,
-                                     None, cancel)
+        tally, _ = executor.gather(side_plan, "probe", PROBE_SAMPLES, side_lookups, None, None, cancel)
         value, weight, _, point_variance = weighted_mean(tally.flux)
         weight, total, point_variance = weight[:count], value[:count].mean(axis=1), point_variance[:count]
         sums = np.bincount(regions[picked], (weight * total)[picked], groups)

@@ -61,6 +61,9 @@ class BakeSettings:
     its surface points; ``gather_samples``: final-gather rays per texel, cast
     ``gather.FINAL_RAYS_PER_POINT`` from each of its surface points. ``denoiser``, ``denoise_strength`` and
     ``stitch_seams``: the post-passes, see ``PostSettings``. ``lit_side``: one of ``LIT_SIDES``.
+    ``scheduler``: where the work runs (``executor.open_executor``): empty for this computer's ``workers``
+    processes, ``local:N`` for a Dask cluster of N workers started for the bake, or the ``tcp://`` or ``tls://``
+    address of a running Dask scheduler; the maps are the same to float32 rounding.
     """
 
     photons: int = 8_000_000
@@ -80,6 +83,7 @@ class BakeSettings:
     denoise_strength: float = 1.0
     stitch_seams: bool = True
     lit_side: str = "AUTO"
+    scheduler: str = ""
 
     @property
     def gathers_direct(self) -> bool:

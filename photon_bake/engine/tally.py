@@ -111,3 +111,50 @@ def save_tallies(tallies: list[FluxTally], path: str) -> None:
         first += len(tally._flux)
     rows.flush()
     del rows
+
+
+class OrderedSum:
+    """The sum of ``count`` partial tallies that arrive in any order, added in float64 as a pairwise tree over
+    their indices (part 2k with part 2k + 1, then those pairs, and so on), so that the result has the same bits
+    whatever order they arrive in. A part is the span of columns of a (channels, n) tally that holds anything:
+    its first column and its rows."""
+
+    def __init__(self, count: int):
+        self.count = count
+        self._nodes: dict[tuple[int, int], tuple[int, np.ndarray]] = {}  # (level, index) → part
+        self.total: tuple[int, np.ndarray] | None = None
+
+    def add(self, index: int, first: int, rows: np.ndarray) -> None:
+        """Add part ``index`` (columns ``first`` … of ``rows``)."""
+        part, level = (int(first), np.asarray(rows, np.float64)), 0
+        while (1 << level) < self.count:
+            sibling = index ^ 1
+            if (sibling << level) < self.count:  # the sibling's subtree has parts
+                other = self._nodes.pop((level, sibling), None)
+                if other is None:
+                    self._nodes[(level, index)] = part
+                    return
+                part = _added(other, part) if sibling < index else _added(part, other)
+            index, level = index >> 1, level + 1
+        self.total = part
+
+    def save(self, path: str, columns: int) -> None:
+        """Write the sum as a (channels, ``columns``) float64 .npy, the form ``FluxTally.merge_saved`` reads."""
+        if self.total is None:
+            raise ValueError(f"only {self.count - len(self._nodes)} of {self.count} parts arrived")
+        first, rows = self.total
+        out = np.zeros((len(rows), columns))
+        out[:, first:first + rows.shape[1]] = rows
+        np.save(path, out)
+
+
+def _added(left: tuple[int, np.ndarray], right: tuple[int, np.ndarray]) -> tuple[int, np.ndarray]:
+    """The sum of two parts, over the union of their spans."""
+    first = min(left[0], right[0])
+    last = max(left[0] + left[1].shape[1], right[0] + right[1].shape[1])
+    if left[0] == right[0] and left[1].shape == right[1].shape:
+        return first, left[1] + right[1]
+    out = np.zeros((len(left[1]), last - first))
+    for start, rows in (left, right):
+        out[:, start - first:start - first + rows.shape[1]] += rows
+    return first, out

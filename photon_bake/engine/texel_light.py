@@ -20,7 +20,7 @@ from .plan import TracePlan, TraceRules, batch_sizes, half_photons
 from .scene import Scene
 from .settings import BakeSettings
 from .tally import FluxTally
-from .workers import gather_in_workers, trace_in_workers
+from .executor import Executor
 
 Stage = Callable[[str, str], Callable[[int, int], None]]
 """``stage(name, label)`` → the progress callback ``report(done, total)`` of one pass."""
@@ -57,20 +57,20 @@ class TexelLight:
 
 
 def measure_light(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMap], plan: TracePlan,
-                  workers: int, job_dir: str, stage: Stage, cancel: Callable[[], bool],
+                  executor: Executor, stage: Stage, cancel: Callable[[], bool],
                   seconds: dict, rays: dict) -> TexelLight:
-    """Run the light passes of ``settings`` over ``plan`` in ``workers`` processes (files in ``job_dir``), with
+    """Run the light passes of ``settings`` over ``plan`` on ``executor``'s workers, with
     each pass's progress from ``stage``; adds each pass's seconds and rays to ``seconds`` and ``rays``."""
     sizes = batch_sizes(settings.photons, plan.rules.batch_photons, plan.rules.halves)
     halves = tuple(half_photons(sizes, plan.rules.halves))
     if not settings.gathers_direct:
-        photons = _timed(seconds, "photons", trace_in_workers, plan, settings.photons, workers, job_dir,
+        photons = _timed(seconds, "photons", executor.trace, plan, settings.photons,
                          stage("photons", "Tracing photons"), cancel)
         return TexelLight(photons, halves)
 
     # -- direct: light samples and shadow rays from points on every texel ------------------------------------
-    tally, rays["direct"] = _timed(seconds, "direct", gather_in_workers, plan, "direct", settings.direct_samples,
-                                   None, None, workers, job_dir, stage("direct", "Direct light: points"), cancel)
+    tally, rays["direct"] = _timed(seconds, "direct", executor.gather, plan, "direct", settings.direct_samples,
+                                   None, None, stage("direct", "Direct light: points"), cancel)
     direct, weight, open_fraction, direct_variance = weighted_mean(tally.flux)
     world, _, _, all_variance = weighted_mean(tally.flux, gather.WORLD_RGB, gather.SPREAD_ALL)
     position = _guide(tally.flux, gather.POSITION)
@@ -78,7 +78,7 @@ def measure_light(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMa
     del tally
 
     # -- photons ---------------------------------------------------------------------------------------------
-    photons = _timed(seconds, "photons", trace_in_workers, plan, settings.photons, workers, job_dir,
+    photons = _timed(seconds, "photons", executor.trace, plan, settings.photons,
                      stage("photons", "Tracing photons"), cancel, open_fraction)
     area = np.concatenate([maps[i].grid.area_m2.ravel() for i in sorted(maps)] + [np.ones(1)])
     open_area = area * open_fraction  # photons land on the open part of a texel only
@@ -95,8 +95,8 @@ def measure_light(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMa
         density = _photon_density(maps, plan.rules, photons.flux, list(halves), open_area, histogram)
         back = _back_face_irradiance(plan, scene, photons, list(halves))
         lookups = np.concatenate([direct + world + density, back])
-        tally, count = gather_in_workers(plan, "final", settings.gather_samples, lookups, open_fraction, workers,
-                                         job_dir, progress, cancel_)
+        tally, count = executor.gather(plan, "final", settings.gather_samples, lookups, open_fraction, progress,
+                                       cancel_)
         return tally, count, density
 
     tally, rays["final"], density = _timed(seconds, "final", final_gather, stage("final", "Final gather: points"),

@@ -51,3 +51,19 @@ def load_object_map(path: str) -> ObjectMap:
         width, height = int(data["width"]), int(data["height"])
         return ObjectMap(Atlas(width, height, data["uv"]),
                          TexelGrid(width, height, data["area_m2"], data["covered"], data["fallback_texel"]))
+
+
+def unwrap_owner(meshes: list[MeshObject], settings: UnwrapSettings, i: int):
+    """Unwrap and rasterize mesh ``i`` and lay out the meshes that reuse its unwrap (``unwrap_like``): yields
+    (index, ``ObjectMap``) for ``i`` first, then for each of them. A mesh xatlas cannot unwrap raises
+    ``ValueError`` with a message for the user."""
+    from .rasterize import rasterize
+    from .unwrap import unwrap
+
+    atlas = unwrap(meshes[i], settings)
+    yield i, ObjectMap(atlas, rasterize(meshes[i], atlas))
+    for j, mesh in enumerate(meshes):
+        if mesh.unwrap_like == i:
+            size = (mesh.resolution, mesh.resolution) if mesh.resolution else (atlas.width, atlas.height)
+            shared = Atlas(*size, atlas.uv)
+            yield j, ObjectMap(shared, rasterize(mesh, shared))

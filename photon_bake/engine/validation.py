@@ -11,6 +11,7 @@ import numpy as np
 
 from .errors import BakeError
 from .estimators import ESTIMATORS
+from .executor import check_scheduler
 from .scene import MeshObject, Scene
 from .settings import DENOISERS, GATHER_MODES, LIT_SIDES, SURVIVAL_RULES, BakeSettings, PostSettings
 
@@ -58,6 +59,7 @@ def validate_settings(settings: BakeSettings) -> None:
         raise BakeError("The maximum bounce count must be zero or more.")
     if settings.workers < 0:
         raise BakeError("The worker count must be zero (one per core) or more.")
+    check_scheduler(settings.scheduler)
     if not MIN_RESOLUTION <= settings.max_resolution <= MAX_RESOLUTION:
         raise BakeError(f"Maximum resolution {settings.max_resolution} is outside "
                         f"{MIN_RESOLUTION}–{MAX_RESOLUTION}.")

@@ -8,7 +8,9 @@ Started by ``workers`` as ``python -I -c <boot> <paths> TASK ARGS...``:
   one per line, until stdin closes; then write the tally;
 * ``gather plan.npz KIND PER_TEXEL irradiance.npy|- open.npy|- tally.npy``: run the gathering pass KIND
   (``gather.PASSES``), with the final gather's lookups and the texels' open fractions, on the chunks of texel
-  sample points whose indices arrive on stdin; then write its tally.
+  sample points whose indices arrive on stdin; then write its tally;
+* ``post settings.json jobs.json``: the post-passes of the raw maps whose indices arrive on stdin;
+* ``cluster ADDRESS JOB_DIR``: the client of a Dask cluster (``cluster_client``), serving one pass per request.
 
 Progress goes to stdout as one JSON object per line; any failure ends the process with a non-zero exit code and a
 traceback on stderr.
@@ -36,7 +38,7 @@ import traceback
 
 from .plan import TracePlan, batch_sizes
 from .tally import FluxTally, save_tallies
-from .unwrap_job import load_meshes, save_object_map
+from .unwrap_job import load_meshes, save_object_map, unwrap_owner
 
 
 PARENT_ENV = "PHOTON_BAKE_PARENT"
@@ -123,26 +125,16 @@ def _indices(text: str) -> list[int]:
 
 def unwrap_task(meshes_path: str, out_dir: str, objects: str) -> None:
     """Unwrap objects i, j, ... and lay out the objects that reuse their unwraps (``unwrap_like``) too."""
-    from .object_map import Atlas, ObjectMap
-    from .rasterize import rasterize
-    from .unwrap import unwrap
-
     meshes, settings = load_meshes(meshes_path)
     for i in _indices(objects):
         print(json.dumps({"start": i}), flush=True)
         try:
-            atlas = unwrap(meshes[i], settings)
+            for j, entry in unwrap_owner(meshes, settings, i):
+                save_object_map(f"{out_dir}/map_{j}.npz", entry)
+                print(json.dumps({"object": j}), flush=True)
         except ValueError as error:  # bad input: the message is for the user
             print(json.dumps({"object": i, "error": str(error)}), flush=True)
             return
-        save_object_map(f"{out_dir}/map_{i}.npz", ObjectMap(atlas, rasterize(meshes[i], atlas)))
-        print(json.dumps({"object": i}), flush=True)
-        for j, mesh in enumerate(meshes):
-            if mesh.unwrap_like == i:
-                size = (mesh.resolution, mesh.resolution) if mesh.resolution else (atlas.width, atlas.height)
-                shared = Atlas(*size, atlas.uv)
-                save_object_map(f"{out_dir}/map_{j}.npz", ObjectMap(shared, rasterize(mesh, shared)))
-                print(json.dumps({"object": j}), flush=True)
 
 
 def trace_task(plan_path: str, photons: str, open_path: str, tally_path: str) -> None:
@@ -191,9 +183,7 @@ def gather_task(plan_path: str, kind: str, per_texel: str, irradiance_path: str,
 def post_task(settings_json: str, jobs_path: str) -> None:
     """Run the post-passes (``post.finish``) on the raw maps named on stdin (indices into the JSON list of [raw
     path, finished path] pairs at ``jobs_path``) and write each finished map."""
-    import numpy as np
-
-    from .post.finish import finish
+    from .post.finish import write_finished
     from .raw_map import RawMap
     from .settings import PostSettings
 
@@ -202,19 +192,19 @@ def post_task(settings_json: str, jobs_path: str) -> None:
         jobs = json.load(file)
     for item in _work_items():
         raw_path, out_path = jobs[item]
-        raw = RawMap.load(raw_path)
-        done = finish(raw, settings)
-        # everything the parent's ``bake.Lightmap`` holds, so that it need not read the raw map itself
-        arrays = {"name": np.array(raw.name), "width": raw.width, "height": raw.height, "uv": raw.uv,
-                  "covered": raw.covered, "texel_area_m2": raw.texel_area_m2, "valid": raw.valid,
-                  "open_fraction": raw.open_fraction, "pixels": done.pixels, "indirect": done.indirect}
-        if done.direct is not None:
-            arrays["direct"] = done.direct
-        np.savez(out_path, **arrays)
-        print(json.dumps({"item": item, "seconds": done.seconds}), flush=True)
+        seconds = write_finished(RawMap.load(raw_path), settings, out_path)
+        print(json.dumps({"item": item, "seconds": seconds}), flush=True)
 
 
-TASKS = {"unwrap": unwrap_task, "trace": trace_task, "gather": gather_task, "post": post_task}
+def cluster_task(address: str, job_dir: str) -> None:
+    """The client of a Dask cluster (``cluster_client.serve``), serving the requests that arrive on stdin."""
+    from .cluster_client import serve
+
+    serve(address, job_dir)
+
+
+TASKS = {"unwrap": unwrap_task, "trace": trace_task, "gather": gather_task, "post": post_task,
+         "cluster": cluster_task}
 
 
 def main(argv: list[str]) -> int:

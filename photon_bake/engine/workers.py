@@ -25,6 +25,7 @@ job folder is private to the user (0700).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import queue
@@ -36,6 +37,7 @@ import sys
 import tempfile
 import threading
 import time
+import weakref
 from collections import deque
 from dataclasses import asdict
 from typing import Callable, Iterator
@@ -107,6 +109,50 @@ def job_folder() -> Iterator[str]:
         yield path
     finally:
         shutil.rmtree(path, ignore_errors=True)
+
+
+_saved_plans: dict[tuple[int, str], str] = {}  # (id of a live plan, job folder) → its file
+
+
+def plan_file(plan: TracePlan, job_dir: str) -> str:
+    """The file of ``plan`` in ``job_dir``, ``plan_<content hash>.npz``, written on the plan's first use there:
+    every pass over one plan reads one file, and a task that names the file names the plan (the cluster's
+    workers cache what they built from it by that name)."""
+    key = (id(plan), job_dir)
+    path = _saved_plans.get(key)
+    if path is not None and os.path.exists(path):
+        return path
+    writing = os.path.join(job_dir, "plan_writing.npz")
+    plan.save(writing)
+    with open(writing, "rb") as file:
+        digest = hashlib.file_digest(file, "sha256").hexdigest()[:32]
+    path = os.path.join(job_dir, f"plan_{digest}.npz")
+    os.replace(writing, path)
+    _saved_plans[key] = path
+    weakref.finalize(plan, _saved_plans.pop, key, None)  # a later plan may get the same id
+    return path
+
+
+class LocalPool:
+    """The ``Executor`` of this computer's worker processes (``workers`` of them, files in ``job_dir``)."""
+
+    def __init__(self, workers: int, job_dir: str):
+        self.workers = self.local_processes = max(1, int(workers))
+        self.job_dir = job_dir
+        self.figures = {}
+
+    def unwrap(self, objects, settings, progress=None, cancel=None):
+        return unwrap_in_workers(objects, settings, self.workers, self.job_dir, progress, cancel)
+
+    def trace(self, plan, photons, progress=None, cancel=None, open_fraction=None):
+        return trace_in_workers(plan, photons, self.workers, self.job_dir, progress, cancel, open_fraction)
+
+    def gather(self, plan, kind, per_texel, irradiance, open_fraction, progress=None, cancel=None):
+        return gather_in_workers(plan, kind, per_texel, irradiance, open_fraction, self.workers, self.job_dir,
+                                 progress, cancel)
+
+    def post(self, jobs, sizes, settings, progress=None, cancel=None):
+        return post_in_workers(jobs, sizes, settings, self.workers, self.job_dir, progress, cancel)
 
 
 def default_worker_count() -> int:
@@ -216,7 +262,7 @@ class _Worker:
 
 
 _DOING = {"unwrap": "unwrapping", "trace": "tracing photons", "gather": "gathering light",
-          "post": "post-processing the maps"}
+          "post": "post-processing the maps", "cluster": "running the Dask client"}
 
 
 def signal_name(number: int) -> str:
@@ -433,8 +479,7 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
     terminated and ``BakeCancelled`` is raised. A worker that fails raises ``WorkerError``."""
     sizes = batch_sizes(photons, plan.rules.batch_photons, plan.rules.halves)
     workers = max(1, min(workers, len(sizes)))
-    plan_path = os.path.join(job_dir, "plan.npz")
-    plan.save(plan_path)
+    plan_path = plan_file(plan, job_dir)
     done = [0]
 
     def on_event(worker: int, event: dict) -> None:
@@ -457,8 +502,7 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, op
     """Run the gathering pass ``kind`` (``gather.PASSES``) with ``per_texel`` points per texel in ``workers``
     processes; ``irradiance`` (texel_count + 1, 3) W/m² is what the final gather looks up, and ``open_fraction``
     (texel_count + 1,) each texel's open share from the direct pass (both None for it). Returns the tally
-    (``gather.CHANNELS[kind]``) and the number of rays cast. The plan is read from ``job_dir``'s
-    plan.npz (``trace_in_workers`` wrote it) or written there first."""
+    (``gather.CHANNELS[kind]``) and the number of rays cast."""
     from .gather import CHANNELS, points_per_texel
     from .texel_samples import chunk_bounds, triangle_counts
 
@@ -466,9 +510,7 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, op
     chunks = len(chunk_bounds(counts)) - 1
     total = int(counts.sum())
     workers = max(1, min(workers, chunks))
-    plan_path = os.path.join(job_dir, "plan.npz")
-    if not os.path.exists(plan_path):
-        plan.save(plan_path)
+    plan_path = plan_file(plan, job_dir)
     inputs = []
     for name, values in (("irradiance", irradiance), ("open_fraction", open_fraction)):
         inputs.append("-" if values is None else os.path.join(job_dir, f"{name}.npy"))

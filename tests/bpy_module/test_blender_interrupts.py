@@ -1,6 +1,7 @@
 """SIGINT (Ctrl-C) and SIGTERM (a farm's job scheduler) stop a headless bake: a script through the bpy module is
-signalled in each pass; it must end within 10 s, by that signal, with one line that says the bake was
-interrupted, and leave no worker, no job folder and no lightmap file behind. (Linux: reads /proc.)"""
+signalled in each pass, with the local pool and with a Dask LocalCluster; it must end within 10 s, by that
+signal, with one line that says the bake was interrupted, and leave no worker, no job folder and no lightmap
+file behind. (Linux: reads /proc.)"""
 
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", 'SUN'))
 bpy.context.collection.objects.link(sun)
 s = bpy.context.scene.photon_bake
 s.photons, s.texels_per_unit, s.workers, s.output_dir = 40_000_000, 100.0, 2, {out!r}
+s.scheduler = {scheduler!r}
 bpy.ops.photon_bake.bake()
 print("BAKE RAN TO ITS END", flush=True)
 """
@@ -53,11 +55,37 @@ def processes_with(text: str) -> list[int]:
     return found
 
 
-@pytest.mark.parametrize("during, signum", [("unwrap", signal.SIGINT), ("direct", signal.SIGTERM),
-                                            ("photons", signal.SIGINT), ("final", signal.SIGTERM)])
-def test_a_signal_stops_a_headless_bake_in_every_pass(tmp_path, during, signum):
+def descendants(pid: int) -> set[int]:
+    """The PIDs of every process below ``pid``."""
+    children: dict[int, list[int]] = {}
+    for path in glob.glob("/proc/[0-9]*/stat"):
+        try:
+            with open(path) as f:
+                parent = int(f.read().rpartition(")")[2].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(parent, []).append(int(path.split("/")[2]))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def alive(pids: set[int]) -> set[int]:
+    return {pid for pid in pids if os.path.exists(f"/proc/{pid}") and
+            open(f"/proc/{pid}/stat").read().rpartition(")")[2].split()[0] != "Z"}
+
+
+@pytest.mark.parametrize("during, signum, scheduler", [
+    ("unwrap", signal.SIGINT, ""), ("direct", signal.SIGTERM, ""), ("photons", signal.SIGINT, ""),
+    ("final", signal.SIGTERM, ""), ("unwrap", signal.SIGTERM, "local:2"), ("direct", signal.SIGINT, "local:2"),
+    ("photons", signal.SIGTERM, "local:2"), ("final", signal.SIGINT, "local:2")])
+def test_a_signal_stops_a_headless_bake_in_every_pass(tmp_path, during, signum, scheduler):
     out = str(tmp_path / "maps") + os.sep
-    proc = subprocess.Popen([sys.executable, "-c", SCRIPT.format(repo=REPO, here=HERE, out=out)],
+    proc = subprocess.Popen([sys.executable, "-c", SCRIPT.format(repo=REPO, here=HERE, out=out,
+                                                                  scheduler=scheduler)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         seen = []
@@ -70,6 +98,7 @@ def test_a_signal_stops_a_headless_bake_in_every_pass(tmp_path, during, signum):
         time.sleep(0.5)
         job_dirs = glob.glob(f"/dev/shm/photon_bake_job_{proc.pid}_*") + glob.glob(f"/tmp/photon_bake_job_{proc.pid}_*")
         assert job_dirs, "no job folder while the bake runs"
+        workers = descendants(proc.pid)
         sent = time.monotonic()
         proc.send_signal(signum)
         rest, err = proc.communicate(timeout=30)
@@ -86,4 +115,8 @@ def test_a_signal_stops_a_headless_bake_in_every_pass(tmp_path, during, signum):
     assert "BAKE RAN TO ITS END" not in rest
     assert not [d for d in job_dirs if os.path.exists(d)], "the job folder was left"
     assert not processes_with(os.path.basename(job_dirs[0])), "a worker was left running"
+    deadline = time.monotonic() + 5  # a killed process's children may take a moment to be reaped
+    while alive(workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not alive(workers), "a worker or the cluster's client was left running"
     assert not os.path.isdir(out) or not os.listdir(out), "files were written"

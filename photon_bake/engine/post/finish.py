@@ -84,3 +84,17 @@ def _denoise(raw: RawMap, value: np.ndarray, variance: np.ndarray, filter_) -> n
     share = np.divide(value, luminance, out=np.ones_like(value), where=luminance > 0)
     filtered = filter_(value, variance[..., None] * share ** 2)
     return restore_flux(filtered, kept, raw.open_area_m2, raw.chart, valid)
+
+
+def write_finished(raw: RawMap, settings: PostSettings, out) -> dict:
+    """Run ``finish`` on ``raw`` and write everything the bake's ``Lightmap`` holds to ``out`` (a path or a
+    binary file) as .npz, so that the bake's process need not read the raw map itself; returns the passes'
+    seconds."""
+    done = finish(raw, settings)
+    arrays = {"name": np.array(raw.name), "width": raw.width, "height": raw.height, "uv": raw.uv,
+              "covered": raw.covered, "texel_area_m2": raw.texel_area_m2, "valid": raw.valid,
+              "open_fraction": raw.open_fraction, "pixels": done.pixels, "indirect": done.indirect}
+    if done.direct is not None:
+        arrays["direct"] = done.direct
+    np.savez(out, **arrays)
+    return done.seconds

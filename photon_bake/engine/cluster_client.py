@@ -1,0 +1,363 @@
+"""The client of a Dask cluster, in a process of its own (the worker task ``cluster``, which ``cluster`` starts):
+it connects, checks the workers, and serves the bake's requests, one per pass, from stdin.
+
+Each pass is split by the bake, never by the cluster: unwrap tasks per object, photon tasks of whole batches
+and gather tasks of whole chunks (their sizes come from the photon, texel and point counts only), post tasks per
+map. Partial tallies are summed in float64 as a pairwise tree over the task indices (``tally.OrderedSum``), not
+in the order they finish, so a seed gives bit-identical maps on 1, 2 or 3 workers.
+
+Inputs reach the workers by their path in the job folder where every worker can read it (a LocalCluster, or a
+job folder on shared storage: checked at the start), else as bytes held by a task (``cluster_tasks.held``): Dask
+sends them once to each worker that needs them and makes them again if the worker holding them dies.
+
+Lines on stdout, one JSON object each: ``ready`` (with the worker count), ``progress`` [done, total],
+``finished`` (the pass's figures) and ``error`` (``user``: a message for the user, else a failure). SIGTERM
+stops it: it sets the bake's cancel event (running tasks stop at their next check), cancels its tasks and
+closes its connection, so that nothing of the bake is left on the scheduler.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import time
+import uuid
+from concurrent.futures import CancelledError
+from pathlib import Path
+
+import numpy as np
+
+from . import cluster_tasks
+from .tally import OrderedSum
+
+CONNECT_S = 20.0
+"""How long connecting to a scheduler may take."""
+WORKERS_WAIT_S = 20.0
+"""How long a scheduler without workers is waited for one."""
+LOST_S = 10.0
+"""How long the scheduler may be unreachable in the middle of a pass before the bake fails."""
+
+PHOTONS_PER_TASK = 1 << 20
+"""Fewest photons a photon task traces (about 0.6 s of work on one core)..."""
+PHOTONS_PER_ROW = 2
+"""... and at least this many per tally row, so that its result (4 bytes per row and channel) stays small
+beside its work."""
+POINTS_PER_TASK = 1 << 17
+"""Fewest sample points a gather task takes (whole chunks of ``texel_samples.POINTS_PER_CHUNK``)."""
+
+
+class UserError(Exception):
+    """A message for the user: what is wrong with the cluster or the input, and what to do."""
+
+
+class TaskError(Exception):
+    """A task failed, or the cluster lost it."""
+
+
+class _Stopped(BaseException):
+    """SIGTERM: the bake was cancelled, failed or interrupted."""
+
+
+def _emit(event: dict) -> None:
+    sys.stdout.write(json.dumps(event) + "\n")
+    sys.stdout.flush()
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Stopped()
+
+
+def _worker_identity() -> dict:
+    """Run on each worker (sent by value: it needs nothing of ours to arrive): its ``cluster_tasks.identity``,
+    or why it has none."""
+    try:
+        from photon_bake.engine import cluster_tasks as tasks
+    except ImportError as error:
+        return {"missing": str(error)}
+    return tasks.identity()
+
+
+def _read_text(path: str) -> str | None:
+    """Run on each worker (sent by value): the text of ``path`` where this worker can read it."""
+    try:
+        with open(path) as file:
+            return file.read()
+    except OSError:
+        return None
+
+
+def serve(address: str, job_dir: str) -> None:
+    """Connect to ``address`` (``local:N``: start a LocalCluster of N worker processes), check its workers and
+    serve requests from stdin until it closes."""
+    import cloudpickle
+
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # ``_worker_identity`` and ``_read_text``
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    client = cluster = session = None
+    try:
+        try:
+            client, cluster = _connect(address)
+            _check_workers(client, address)
+            session = _Session(client, address, job_dir)
+        except UserError as error:
+            _emit({"error": str(error), "user": True})
+            return
+        _emit({"ready": True, "workers": len(client.scheduler_info(n_workers=-1)["workers"]),
+               "local_processes": len(cluster.workers) if cluster is not None else 0, "shared": session.shared})
+        for line in sys.stdin:
+            try:
+                _emit({"finished": session.run(json.loads(line))})
+            except UserError as error:
+                _emit({"error": str(error), "user": True})
+            except TaskError as error:
+                _emit({"error": str(error)})
+    finally:
+        if session is not None:
+            session.stop()
+        if client is not None:
+            client.close(timeout=5)
+        if cluster is not None:
+            cluster.close(timeout=5)
+
+
+def _connect(address: str):
+    """(client, the LocalCluster or None)."""
+    from distributed import Client, LocalCluster
+
+    if address.startswith("local:"):
+        cluster = LocalCluster(n_workers=int(address[len("local:"):]), threads_per_worker=1, processes=True,
+                               dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR)
+        return Client(cluster), cluster
+    try:
+        client = Client(address, timeout=CONNECT_S)
+    except (OSError, TimeoutError) as error:
+        raise UserError(f"Could not connect to the Dask scheduler at {address} ({error}). Check that it runs "
+                        f"(`dask scheduler`) and that this computer can reach it.") from None
+    try:
+        client.wait_for_workers(1, timeout=WORKERS_WAIT_S)
+    except TimeoutError:
+        client.close()
+        raise UserError(f"The Dask scheduler at {address} has no workers: start one on each machine with "
+                        f"`dask worker {address}`.") from None
+    return client, None
+
+
+def _check_workers(client, address: str) -> None:
+    """Raise ``UserError`` before any work when the workers do not run this Python, the same Dask, numpy,
+    embreex and xatlas, or the same engine."""
+    try:
+        client.get_versions(check=True, packages=["numpy", "embreex", "xatlas"])
+    except ValueError as error:
+        raise UserError(f"The workers of the Dask scheduler at {address} do not run the versions this computer "
+                        f"runs, which they must:\n{error}\nInstall the same versions there (README: Bake on a "
+                        "cluster).") from None
+    mine = cluster_tasks.identity()
+    for worker, theirs in client.run(_worker_identity).items():
+        if "missing" in theirs:
+            raise UserError(f"The Dask worker {worker} cannot import photon_bake's engine ({theirs['missing']}): "
+                            "install it there with `pip install '.[cluster]'` from photon_bake's repository.")
+        if theirs["python"] != mine["python"]:
+            raise UserError(f"The Dask worker {worker} runs Python {theirs['python']}, this computer Python "
+                            f"{mine['python']}: they must be the same (Blender 4.2–5.0 runs 3.11, 5.1 and later "
+                            "3.13).")
+        if theirs["engine"] != mine["engine"]:
+            raise UserError(f"The Dask worker {worker} runs another version of photon_bake's engine "
+                            f"({theirs['path']}): install the one this computer runs there.")
+
+
+def _digest(path: str) -> str:
+    with open(path, "rb") as file:
+        return hashlib.file_digest(file, "sha256").hexdigest()[:32]
+
+
+class _Session:
+    """One bake's requests on one client: its inputs held for the workers, its tasks and its cancel event."""
+
+    def __init__(self, client, address: str, job_dir: str):
+        self.client, self.address, self.job_dir = client, address, job_dir
+        self.token = uuid.uuid4().hex[:12]
+        self.cancel_event = f"photon_bake-cancel-{self.token}"
+        self._held: dict[str, object] = {}
+        self._futures: list = []
+        self._requests = 0
+        self.bytes_sent = 0
+        marker = os.path.join(job_dir, "shared_check.txt")
+        Path(marker).write_text(self.token)
+        self.shared = all(text == self.token for text in client.run(_read_text, marker).values())
+
+    def run(self, request: dict) -> dict:
+        self._requests += 1
+        start, sent = time.perf_counter(), self.bytes_sent
+        figures = getattr(self, "_" + request["pass"])(request)
+        return {**figures, "seconds_total": time.perf_counter() - start, "bytes_sent": self.bytes_sent - sent}
+
+    def stop(self) -> None:
+        """Stop the running tasks at their next check and drop every task of the bake from the scheduler."""
+        from distributed import Event
+
+        try:
+            if self._futures:
+                Event(self.cancel_event, client=self.client).set()
+            self.client.cancel(self._futures + list(self._held.values()), force=True)
+        except Exception:  # noqa: BLE001 - a lost scheduler has nothing left to cancel
+            pass
+
+    def _ref(self, path: str) -> tuple | None:
+        """The reference to a job file that ``cluster_tasks`` reads (see its docstring); "-" for none."""
+        if path == "-":
+            return None
+        base = os.path.basename(path)
+        name = base[len("plan_"):-len(".npz")] if base.startswith("plan_") else _digest(path)
+        if self.shared and os.path.dirname(os.path.abspath(path)) == os.path.abspath(self.job_dir):
+            return name, path, None
+        if name not in self._held:
+            data = Path(path).read_bytes()
+            self.bytes_sent += len(data)
+            self._held[name] = self.client.submit(cluster_tasks.held, data, key=f"photon_bake-data-{name}",
+                                                  pure=False)
+        return name, path, self._held[name]
+
+    def _run(self, label: str, function, calls: list[tuple], doing, on_result) -> dict:
+        """Submit ``function(*args)`` for each of ``calls`` (earlier ones first) and hand each result to
+        ``on_result(index, result)`` as it arrives; ``doing(index)`` says what a task does, for its errors.
+        Returns the tasks' count, the bytes of their results and the seconds spent waiting."""
+        from distributed import wait
+
+        futures = [self.client.submit(function, *args, key=f"photon_bake-{label}-{self.token}-{self._requests}-{k}",
+                                      priority=len(calls) - k, pure=False) for k, args in enumerate(calls)]
+        self._futures = futures
+        index = {future.key: k for k, future in enumerate(futures)}
+        pending, received, unreachable = set(futures), 0, None
+        while pending:
+            try:
+                done, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = set()
+            except CancelledError:  # the client lost the scheduler: it cancels every future
+                raise TaskError(f"The connection to the Dask scheduler at {self.address} was lost during the "
+                                f"{label} pass; the bake stopped.") from None
+            if self.client.status != "running":
+                unreachable = unreachable or time.monotonic()
+                if time.monotonic() - unreachable > LOST_S:
+                    raise TaskError(f"The connection to the Dask scheduler at {self.address} was lost during the "
+                                    f"{label} pass; the bake stopped.")
+            else:
+                unreachable = None
+            for future in done:
+                k = index[future.key]
+                result = self._result(future, doing(k))
+                received += sum(v.nbytes for v in result.values() if isinstance(v, np.ndarray))
+                future.release()
+                on_result(k, result)
+        self._futures = []
+        return {"tasks": len(calls), "bytes_received": received}
+
+    def _result(self, future, doing: str):
+        from distributed.scheduler import KilledWorker
+
+        if future.status == "cancelled":
+            raise TaskError(f"The Dask scheduler at {self.address} dropped the task that {doing} (the connection "
+                            "to it was lost, or it restarted); the bake stopped.")
+        try:
+            return future.result()
+        except KilledWorker as error:
+            raise TaskError(f"The task that {doing} killed every Dask worker that ran it ({error}); the bake "
+                            "stopped. The workers' logs say how they died.") from None
+        except Exception as error:  # noqa: BLE001 - reported with its type and message
+            raise TaskError(f"The task that {doing} failed on the cluster: {type(error).__name__}: {error}") \
+                from None
+
+    # -- the passes ----------------------------------------------------------------------------------------------
+
+    def _unwrap(self, request: dict) -> dict:
+        meshes, names, owners = self._ref(request["meshes"]), request["names"], request["owners"]
+        written = [0]
+
+        def on_result(k: int, result: dict) -> None:
+            if "error" in result:
+                raise UserError(result["error"])
+            for j, data in result["maps"].items():
+                Path(self.job_dir, f"map_{j}.npz").write_bytes(data)
+                written[0] += 1
+            _emit({"progress": [written[0], request["objects"]]})
+
+        def doing(k: int) -> str:
+            return f"unwraps object '{names[owners[k]]}'"
+
+        try:
+            return self._run("unwrap", cluster_tasks.unwrap_object, [(meshes, i) for i in owners], doing, on_result)
+        except TaskError as error:
+            if "killed every Dask worker" not in str(error):
+                raise
+            raise UserError(f"{str(error).split(';')[0]}: xatlas crashed on it. Give it a lightmap UV map of your "
+                            "own and bake with Unwrap = Existing, or change its mesh slightly.") from None
+
+    def _trace(self, request: dict) -> dict:
+        photons, batches, rows = request["photons"], request["batches"], request["rows"]
+        wanted = max(PHOTONS_PER_TASK, PHOTONS_PER_ROW * rows)
+        per_task = max(1, math.ceil(wanted / max(1, photons // batches)))
+        ranges = [(a, min(a + per_task, batches)) for a in range(0, batches, per_task)]
+        plan, open_fraction = self._ref(request["plan"]), self._ref(request["open"])
+        total, counts = OrderedSum(len(ranges)), [0, 0]
+
+        def on_result(k: int, result: dict) -> None:
+            total.add(k, result["first"], result["rows"])
+            counts[0] += result["photons"]
+            counts[1] += result["segments"]
+            _emit({"progress": [counts[0], photons]})
+
+        calls = [(plan, open_fraction, photons, a, b, k, self.cancel_event) for k, (a, b) in enumerate(ranges)]
+        figures = self._run("trace", cluster_tasks.trace_photons, calls,
+                            lambda k: f"traces photon batches {ranges[k][0]}–{ranges[k][1] - 1}", on_result)
+        total.save(request["out"], rows + 1)
+        return {**figures, "photons": counts[0], "segments": counts[1]}
+
+    def _gather(self, request: dict) -> dict:
+        points = request["points"]
+        ranges, start, taken = [], 0, 0
+        for chunk, count in enumerate(points):
+            taken += count
+            if taken >= POINTS_PER_TASK or chunk == len(points) - 1:
+                ranges.append((start, chunk + 1))
+                start, taken = chunk + 1, 0
+        plan = self._ref(request["plan"])
+        irradiance, open_fraction = self._ref(request["irradiance"]), self._ref(request["open"])
+        total, counts = OrderedSum(len(ranges)), [0, 0]
+        all_points = sum(points)
+
+        def on_result(k: int, result: dict) -> None:
+            total.add(k, result["first"], result["rows"])
+            counts[0] += sum(points[ranges[k][0]:ranges[k][1]])
+            counts[1] += result["segments"]
+            _emit({"progress": [counts[0], all_points]})
+
+        kind = request["kind"]
+        calls = [(plan, kind, request["per_texel"], irradiance, open_fraction, a, b, k, self.cancel_event)
+                 for k, (a, b) in enumerate(ranges)]
+        figures = self._run(kind, cluster_tasks.gather_chunks, calls,
+                            lambda k: f"gathers chunks {ranges[k][0]}–{ranges[k][1] - 1} of the {kind} pass",
+                            on_result)
+        total.save(request["out"], request["rows"] + 1)
+        return {**figures, "segments": counts[1]}
+
+    def _post(self, request: dict) -> dict:
+        jobs, order = request["jobs"], request["order"]
+        seconds, done = {}, [0]
+
+        def on_result(k: int, result: dict) -> None:
+            Path(jobs[order[k]][1]).write_bytes(result["data"])
+            for name, value in result["seconds"].items():
+                seconds[name] = seconds.get(name, 0.0) + value
+            done[0] += 1
+            _emit({"progress": [done[0], len(jobs)]})
+
+        calls = [(self._ref(jobs[j][0]), request["settings"], j) for j in order]
+        figures = self._run("post", cluster_tasks.post_map, calls,
+                            lambda k: f"post-processes map {order[k]}", on_result)
+        return {**figures, "seconds": seconds}

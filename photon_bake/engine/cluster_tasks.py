@@ -1,0 +1,210 @@
+"""The tasks a Dask worker runs for a bake (``cluster_client`` submits them): unwrap one object, trace a range of
+photon batches, gather a range of chunks of texel sample points, post-process one map.
+
+A task's inputs are references ``(name, path, data)``: ``name`` is the content's hash, ``path`` the file in the
+bake's job folder and ``data`` its bytes where the workers cannot read that folder (None where they can). What a
+worker builds from a plan (the plan, its Embree scene in a tracer or gatherer) is cached per process by those
+names, so it is built once per worker and reused by every task over the same plan. Tasks are idempotent: Dask
+may run one twice (after a worker died), and both runs return the same result, since batch and chunk i always
+draw on random stream (seed, i).
+
+Imported on the cluster's workers and in the client process, never in Blender's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import random
+import signal
+import sys
+import time
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from .plan import TracePlan, batch_sizes
+from .tally import FluxTally
+
+Ref = tuple  # (name, path, data | None)
+
+_CACHE_ENTRIES = 8
+"""Plans, input arrays and tracers or gatherers kept per worker, the least recently used dropped first: enough
+for the sides pass's and the bake's plans with what every pass builds from them."""
+_cache: OrderedDict = OrderedDict()
+
+CANCEL_POLL_S = 0.5
+"""How often a long task asks the scheduler whether the bake was cancelled."""
+
+
+def held(data: bytes) -> bytes:
+    """A file's bytes as a task's result, so that the scheduler can make them again (it keeps this task) when
+    the worker holding them dies; data scattered to workers would be lost with them."""
+    return data
+
+
+def identity() -> dict:
+    """What must match between the client and the workers beyond Dask's own checks: the Python version and the
+    engine's source (the hash of its files)."""
+    digest = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return {"python": f"{sys.version_info[0]}.{sys.version_info[1]}", "engine": digest.hexdigest()[:16],
+            "path": str(root)}
+
+
+def _cached(key: tuple, make):
+    if key in _cache:
+        _cache.move_to_end(key)
+        return _cache[key]
+    value = make()
+    _cache[key] = value
+    while len(_cache) > _CACHE_ENTRIES:
+        _cache.popitem(last=False)
+    return value
+
+
+def _source(ref: Ref):
+    name, path, data = ref
+    return io.BytesIO(data) if data is not None else path
+
+
+def _plan(ref: Ref) -> TracePlan:
+    return _cached(("plan", ref[0]), lambda: TracePlan.load(_source(ref)))
+
+
+def _array(ref: Ref | None) -> np.ndarray | None:
+    if ref is None:
+        return None
+    return _cached(("array", ref[0]), lambda: np.load(_source(ref), allow_pickle=False))
+
+
+def _name(ref: Ref | None) -> str | None:
+    return None if ref is None else ref[0]
+
+
+class _Cancelled(Exception):
+    """The bake was cancelled while this task ran."""
+
+
+class _CancelCheck:
+    """Asks the scheduler, at most every ``CANCEL_POLL_S``, whether the bake's cancel event ``name`` is set."""
+
+    def __init__(self, name: str | None):
+        self.name, self._next = name, time.monotonic() + CANCEL_POLL_S
+
+    def __call__(self) -> None:
+        if self.name is None or time.monotonic() < self._next:
+            return
+        self._next = time.monotonic() + CANCEL_POLL_S
+        from distributed import Event
+
+        if Event(self.name).is_set():
+            raise _Cancelled(self.name)
+
+
+def _injected_faults(task: str, index: int) -> None:
+    """Fault injection for the cluster's tests, from the environment of the workers: ``PHOTON_BAKE_TASK_DELAY_S``
+    delays every task by up to that many seconds (random per task), so that tasks finish out of order;
+    ``PHOTON_BAKE_FAULT`` = ``TASK:INDEX:always`` kills the worker that runs that task every time, and
+    ``TASK:INDEX:once:MARKER`` the first time only (the marker file records it)."""
+    delay = float(os.environ.get("PHOTON_BAKE_TASK_DELAY_S") or 0)
+    if delay > 0:
+        time.sleep(random.Random(f"{task}:{index}:{time.time_ns()}").uniform(0, delay))
+    fault = os.environ.get("PHOTON_BAKE_FAULT")
+    if not fault:
+        return
+    name, at, mode, *marker = fault.split(":", 3)
+    if name != task or int(at) != index:
+        return
+    if mode == "once":
+        if os.path.exists(marker[0]):
+            return
+        Path(marker[0]).write_text(str(os.getpid()))
+    os.kill(os.getpid(), getattr(signal, "SIGKILL", signal.SIGTERM))
+
+
+def _part(rows: np.ndarray) -> tuple[int, np.ndarray]:
+    """(first, rows[:, first:last]) as float32: the span of columns that holds anything."""
+    touched = np.flatnonzero(rows.any(axis=0))
+    if len(touched) == 0:
+        return 0, np.zeros((len(rows), 0), np.float32)
+    first, last = int(touched[0]), int(touched[-1]) + 1
+    return first, np.ascontiguousarray(rows[:, first:last], np.float32)
+
+
+def trace_photons(plan_ref: Ref, open_ref: Ref | None, photons: int, first: int, last: int, index: int,
+                  cancel: str | None) -> dict:
+    """Trace batches ``first`` … ``last`` − 1 of a pass of ``photons`` photons over the plan; returns their
+    tally's columns that hold anything ("first", "rows": (channels, span) float32, the halves' channels one
+    after another as ``save_tallies`` writes them) and their "photons" and "segments"."""
+    from .transport import PhotonTracer
+
+    _injected_faults("trace", index)
+    plan, open_fraction = _plan(plan_ref), _array(open_ref)
+    tracer = _cached(("tracer", plan_ref[0], _name(open_ref)), lambda: PhotonTracer(plan, open_fraction))
+    halves = plan.rules.halves
+    sizes = batch_sizes(photons, plan.rules.batch_photons, halves)
+    tallies = [FluxTally(plan.photon_rows, plan.rules.half_channels) for _ in range(halves)]
+    check = _CancelCheck(cancel)
+    for batch in range(first, last):
+        check()
+        tracer.trace_batch(batch, sizes[batch], tallies[batch % halves])
+    start, rows = _part(np.concatenate([t.flux.T for t in tallies]))
+    return {"first": start, "rows": rows, "photons": sum(sizes[first:last]),
+            "segments": sum(t.segments for t in tallies)}
+
+
+def gather_chunks(plan_ref: Ref, kind: str, per_texel: int, irradiance_ref: Ref | None, open_ref: Ref | None,
+                  first: int, last: int, index: int, cancel: str | None) -> dict:
+    """Gather chunks ``first`` … ``last`` − 1 of the pass ``kind``; returns their tally's columns that hold
+    anything ("first", "rows") and the rays cast ("segments")."""
+    from .gather import TexelGatherer
+
+    _injected_faults("gather", index)
+    plan = _plan(plan_ref)
+    key = ("gatherer", plan_ref[0], kind, per_texel, _name(irradiance_ref), _name(open_ref))
+    gatherer = _cached(key, lambda: TexelGatherer(plan, kind, per_texel, _array(irradiance_ref), _array(open_ref)))
+    tally = FluxTally(plan.texel_count, gatherer.channels)
+    rays = 0
+    check = _CancelCheck(cancel)
+    for chunk in range(first, last):
+        check()
+        rays += gatherer.run_chunk(chunk, tally)
+    start, rows = _part(tally.flux.T)
+    return {"first": start, "rows": rows, "segments": rays}
+
+
+def unwrap_object(meshes_ref: Ref, owner: int) -> dict:
+    """Unwrap object ``owner`` and lay out the objects that reuse its unwrap; returns "maps" {index: the
+    ``ObjectMap``'s .npz bytes}, or "error": the message for the user where xatlas cannot unwrap it."""
+    from .unwrap_job import load_meshes, save_object_map, unwrap_owner
+
+    _injected_faults("unwrap", owner)
+    meshes, settings = _cached(("meshes", meshes_ref[0]), lambda: load_meshes(_source(meshes_ref)))
+    maps = {}
+    try:
+        for j, entry in unwrap_owner(meshes, settings, owner):
+            file = io.BytesIO()
+            save_object_map(file, entry)
+            maps[j] = file.getvalue()
+    except ValueError as error:
+        return {"error": str(error)}
+    return {"maps": maps}
+
+
+def post_map(raw_ref: Ref, settings: dict, index: int) -> dict:
+    """The post-passes of one raw map: "data", the finished map's .npz bytes (``post.finish.write_finished``),
+    and the passes' "seconds"."""
+    from .post.finish import write_finished
+    from .raw_map import RawMap
+    from .settings import PostSettings
+
+    _injected_faults("post", index)
+    file = io.BytesIO()
+    seconds = write_finished(RawMap.load(_source(raw_ref)), PostSettings(**settings), file)
+    return {"data": file.getvalue(), "seconds": seconds}

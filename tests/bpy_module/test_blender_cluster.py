@@ -1,0 +1,46 @@
+"""A bake through the bpy module on a Dask LocalCluster (``Scene.photon_bake.scheduler``): the maps are written
+and assigned as with the local pool, and Blender's process never imports Dask (nor embreex or xatlas): the
+cluster's client runs in a process of its own."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("distributed", reason="the cluster extra (make test's .venv has it)")
+pytestmark = [pytest.mark.blender, pytest.mark.slow]
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(os.path.dirname(HERE))
+
+SCRIPT = r"""
+import os, sys, tempfile
+os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="photon_bake_cluster_")
+sys.path[:0] = [{repo!r}, {here!r}]
+import bpy, addon_utils
+assert addon_utils.enable("photon_bake", default_set=True, handle_error=None) is not None
+import pb_scenes as S
+bpy.ops.wm.read_homefile(use_empty=True)
+floor = S.plane("Floor", size=2.0)
+sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", 'SUN'))
+bpy.context.collection.objects.link(sun)
+s = bpy.context.scene.photon_bake
+s.photons, s.texels_per_unit, s.output_dir, s.scheduler = 200_000, 16.0, {out!r}, "local:2"
+assert bpy.ops.photon_bake.bake() == {{'FINISHED'}}
+print("WORKERS", s.stat_workers, "PHOTONS", int(s.stat_photons))
+print("FILES", sorted(os.listdir({out!r})))
+print("IMPORTED", sorted(m for m in ("distributed", "dask", "embreex", "xatlas") if m in sys.modules))
+"""
+
+
+def test_a_cluster_bake_through_the_bpy_module_never_imports_dask_in_blender(tmp_path):
+    out = str(tmp_path / "maps") + os.sep
+    done = subprocess.run([sys.executable, "-c", SCRIPT.format(repo=REPO, here=HERE, out=out)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    lines = {line.split(" ", 1)[0]: line.split(" ", 1)[1] for line in done.stdout.splitlines() if " " in line}
+    assert lines["WORKERS"].startswith("2 PHOTONS 200000"), done.stdout
+    assert "Floor" in lines["FILES"] and ".exr" in lines["FILES"], done.stdout
+    assert lines["IMPORTED"] == "[]", done.stdout

@@ -1,0 +1,230 @@
+"""Bakes on a Dask cluster (``scheduler``): a LocalCluster started for the bake, and a scheduler with two workers
+started from the command line (``dask scheduler``, ``dask worker``) as a user starts them. The same seed gives
+bit-identical maps on 1, 2 and 3 workers whatever order the tasks finish in, and the local pool's maps to float32
+rounding; a killed worker's task runs again with the same result; a task that kills every worker, a cancel, a
+lost scheduler and mismatched workers end the bake with a clear message within bounded time."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from photon_bake.engine.bake import bake
+from photon_bake.engine.errors import BakeCancelled, BakeError, WorkerError
+from photon_bake.engine.settings import BakeSettings
+from photon_bake.engine.tally import OrderedSum
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+from cornell_box import cornell_box_scene  # noqa: E402
+
+pytest.importorskip("distributed", reason="the cluster extra (make test's .venv has it)")
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[1]
+DASK = Path(sys.executable).with_name("dask")
+
+# 1.5 M photons over about 130 k texels make two photon tasks (``cluster_client.PHOTONS_PER_TASK``); the direct
+# pass and the final gather about 4 tasks each of whole chunks
+SETTINGS = BakeSettings(photons=1_500_000, batch_photons=131_072, texels_per_unit=250, direct_samples=16,
+                        gather_samples=32, workers=2)
+
+
+def _maps(result) -> list[np.ndarray]:
+    return [lm.pixels for lm in result.lightmaps]
+
+
+def test_an_ordered_sum_has_the_same_bits_in_any_order(rng):
+    parts = [(int(rng.integers(0, 50)), rng.normal(size=(3, int(rng.integers(1, 60)))) * 10.0 ** rng.integers(-8, 8))
+             for _ in range(11)]
+    sums = []
+    for _ in range(20):
+        total = OrderedSum(len(parts))
+        for k in rng.permutation(len(parts)):
+            total.add(int(k), *parts[k])
+        sums.append(total.total)
+    assert all(first == sums[0][0] and np.array_equal(rows, sums[0][1]) for first, rows in sums)
+    expected = np.zeros((3, 120))
+    for first, rows in parts:
+        expected[:, first:first + rows.shape[1]] += rows
+    first, rows = sums[0]
+    np.testing.assert_allclose(rows, expected[:, first:first + rows.shape[1]], rtol=1e-12, atol=1e-12 * 1e8)
+
+
+def test_a_local_cluster_gives_the_same_bits_on_one_two_and_three_workers(monkeypatch):
+    """Tasks are delayed at random by up to 0.3 s each, so that they finish in another order every time."""
+    scene = cornell_box_scene()
+    local = bake(scene, SETTINGS)
+    monkeypatch.setenv("PHOTON_BAKE_TASK_DELAY_S", "0.3")
+    results = {n: bake(scene, replace(SETTINGS, scheduler=f"local:{n}")) for n in (1, 2, 3)}
+    for n, result in results.items():
+        assert result.stats.workers == n
+        assert result.stats.photons == local.stats.photons == SETTINGS.photons
+        assert result.stats.cluster["trace"]["tasks"] >= 3  # the sides pass's and the photon pass's
+        assert result.stats.cluster["direct"]["tasks"] >= 3 and result.stats.cluster["final"]["tasks"] >= 3
+        for got, want in zip(_maps(result), _maps(results[1])):
+            np.testing.assert_array_equal(got, want)
+    # the local pool sums each worker's batches in float64 and hands them over in float32
+    for got, want in zip(_maps(results[2]), _maps(local)):
+        np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-5 * float(want.max()))
+    assert [lm.name for lm in results[2].lightmaps] == [lm.name for lm in local.lightmaps]
+
+
+def test_a_worker_killed_in_a_task_has_it_run_again_with_the_same_maps(monkeypatch, tmp_path):
+    scene = cornell_box_scene()
+    wanted = bake(scene, replace(SETTINGS, scheduler="local:2"))
+    marker = tmp_path / "killed"
+    monkeypatch.setenv("PHOTON_BAKE_FAULT", f"gather:2:once:{marker}")  # the direct pass's third task
+    again = bake(scene, replace(SETTINGS, scheduler="local:2"))
+    assert marker.exists()  # the task ran once and was killed; it ran again
+    for got, want in zip(_maps(again), _maps(wanted)):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_a_task_that_kills_every_worker_fails_the_bake_with_its_name(monkeypatch):
+    monkeypatch.setenv("PHOTON_BAKE_FAULT", "trace:0:always")
+    started = time.monotonic()
+    with pytest.raises(WorkerError, match=r"The task that traces photon batches 0–\d+ killed every Dask worker "
+                                          r"that ran it .*the bake stopped"):
+        bake(cornell_box_scene(), replace(SETTINGS, scheduler="local:2"))
+    assert time.monotonic() - started < 60
+
+
+def test_an_address_that_is_not_a_scheduler_is_refused_before_any_work():
+    with pytest.raises(BakeError, match="not one photon_bake can use.*'local:N'"):
+        bake(cornell_box_scene(), replace(SETTINGS, scheduler="http://farm:8786"))
+    with pytest.raises(BakeError, match="Could not connect to the Dask scheduler at tcp://127.0.0.1:9"):
+        bake(cornell_box_scene(), replace(SETTINGS, scheduler="tcp://127.0.0.1:9"))
+
+
+# -- a scheduler and two workers started from the command line ---------------------------------------------------
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class CommandLineCluster:
+    """``dask scheduler`` and ``dask worker ADDR`` processes on 127.0.0.1, as the README starts them."""
+
+    def __init__(self, workers: int = 2, env: dict | None = None):
+        self.address = f"tcp://127.0.0.1:{_free_port()}"
+        port = self.address.rsplit(":", 1)[1]
+        self.processes = [self._start(["scheduler", "--host", "127.0.0.1", "--port", port,
+                                       "--dashboard-address", ":0"], None)]
+        self._wait_for_port(int(port))
+        self.workers = [self._start(["worker", self.address, "--nthreads", "1", "--nworkers", "1",
+                                     "--no-dashboard"], env) for _ in range(workers)]
+        self.processes += self.workers
+
+    @staticmethod
+    def _start(args: list[str], env: dict | None) -> subprocess.Popen:
+        return subprocess.Popen([str(DASK), *args], env={**os.environ, **(env or {})}, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True)
+
+    @staticmethod
+    def _wait_for_port(port: int) -> None:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    return
+            time.sleep(0.1)
+        raise AssertionError("the scheduler did not start")
+
+    def client(self):
+        from distributed import Client
+
+        return Client(self.address, timeout=20)
+
+    def close(self) -> None:
+        for process in reversed(self.processes):
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGTERM)
+        for process in self.processes:
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(process.pid, signal.SIGKILL)
+                process.wait()
+
+
+@pytest.fixture(scope="module")
+def command_line_cluster():
+    cluster = CommandLineCluster()
+    with cluster.client() as client:
+        client.wait_for_workers(2, timeout=30)
+    yield cluster
+    cluster.close()
+
+
+def test_a_bake_on_a_scheduler_started_from_the_command_line_matches_the_local_cluster(command_line_cluster):
+    scene = cornell_box_scene()
+    got = bake(scene, replace(SETTINGS, scheduler=command_line_cluster.address))
+    want = bake(scene, replace(SETTINGS, scheduler="local:2"))
+    assert got.stats.workers == 2
+    for a, b in zip(_maps(got), _maps(want)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_cancel_stops_the_cluster_tasks_and_keeps_its_workers(command_line_cluster):
+    cancelled, cancel_at = threading.Event(), [0.0]
+
+    def cancel() -> None:  # in the middle of the bake's passes
+        cancel_at[0] = time.monotonic()
+        cancelled.set()
+
+    threading.Timer(4.0, cancel).start()
+    settings = replace(SETTINGS, photons=40_000_000, scheduler=command_line_cluster.address)
+    with pytest.raises(BakeCancelled):
+        bake(cornell_box_scene(), settings, cancel=cancelled.is_set)
+    stopped = time.monotonic()
+    assert stopped - cancel_at[0] < 5
+
+    def left(client) -> list:  # the bake's tasks and data still on the scheduler
+        return [key for keys in [*client.processing().values(), *client.has_what().values()] for key in keys
+                if "photon_bake" in str(key)]
+
+    with command_line_cluster.client() as client:
+        while left(client) and time.monotonic() < stopped + 5:
+            time.sleep(0.1)
+        assert left(client) == []
+        assert len(client.scheduler_info(n_workers=-1)["workers"]) == 2
+
+
+def test_workers_that_run_another_engine_are_refused_before_any_work(tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(REPO / "photon_bake", other / "photon_bake", ignore=shutil.ignore_patterns("__pycache__"))
+    with open(other / "photon_bake" / "engine" / "gather.py", "a") as file:
+        file.write("\n# another version\n")
+    cluster = CommandLineCluster(workers=1, env={"PYTHONPATH": str(other)})
+    try:
+        with pytest.raises(BakeError, match=r"runs another version of photon_bake's engine \(.*other"):
+            bake(cornell_box_scene(), replace(SETTINGS, scheduler=cluster.address))
+    finally:
+        cluster.close()
+
+
+def test_a_lost_scheduler_fails_the_bake_with_a_clear_error():
+    cluster = CommandLineCluster(workers=2)
+    killer = threading.Timer(5.0, lambda: os.killpg(cluster.processes[0].pid, signal.SIGKILL))
+    try:
+        killer.start()
+        started = time.monotonic()
+        with pytest.raises(WorkerError, match="(connection to the Dask scheduler at .* was lost|dropped the task)"):
+            bake(cornell_box_scene(), replace(SETTINGS, photons=40_000_000, scheduler=cluster.address))
+        assert time.monotonic() - started < 60
+    finally:
+        killer.cancel()
+        cluster.close()

@@ -106,7 +106,9 @@ def test_zip_bundles_cp311_and_cp313_wheels(platform):
         for python in fetch_wheels.PYTHONS:
             found = [w for w in wheels if fetch_wheels.wheel_matches(w, package, python, platform)]
             assert len(found) == 1, f"{package} for Python {python} on {platform}: {found} in {wheels}"
-    assert len(wheels) == len(BUNDLED) * len(fetch_wheels.PYTHONS), f"unexpected wheels: {wheels}"
+    unexpected = [w for w in wheels if not any(fetch_wheels.wheel_matches(w, package, python, platform)
+                                               for package in BUNDLED for python in fetch_wheels.PYTHONS)]
+    assert unexpected == [], f"unexpected wheels: {unexpected}"
     generated = zip_manifest(platform)["build"]["generated"]
     assert generated["platforms"] == [platform]
     assert sorted(Path(w).name for w in generated["wheels"]) == wheels
@@ -114,8 +116,9 @@ def test_zip_bundles_cp311_and_cp313_wheels(platform):
 
 def test_linux_zip_wheels_are_manylinux():
     wheels = [n for n in zip_names("linux-x64") if n.endswith(".whl")]
-    assert wheels and all("manylinux" in w and w.endswith("_x86_64.whl") for w in wheels)
-    for package in BUNDLED:
+    assert wheels and all(("manylinux" in w and w.endswith("_x86_64.whl")) or w.endswith("-none-any.whl")
+                          for w in wheels)
+    for package in fetch_wheels.ENGINE:
         for tag in ("cp311-cp311", "cp313-cp313"):
             assert any(Path(w).name.startswith(f"{package}-") and f"-{tag}-" in w for w in wheels), (package, tag)
 

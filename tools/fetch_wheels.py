@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Download the wheels bundled in the extension and list them in the manifest.
 
-Fetches embreex and xatlas for every Python that Blender 4.2+ ships (3.11 for
-Blender 4.2-5.0, 3.13 for 5.1+) and every platform in blender_manifest.toml,
+Fetches embreex, xatlas and Dask distributed with its dependencies for every
+Python that Blender 4.2+ ships (3.11 for Blender 4.2-5.0, 3.13 for 5.1+) and
+every platform in blender_manifest.toml (a pure-Python wheel serves them all),
 into wheels/ (gitignored). Files already present are not downloaded again, so
 a warm wheels/ works offline. Wheels that are no longer wanted are removed,
 then the manifest's ``wheels = [...]`` list is rewritten to exactly the files
@@ -23,7 +24,20 @@ MANIFEST = REPO / "blender_manifest.toml"
 WHEELS_DIR = REPO / "wheels"
 
 # Bundled packages, pinned. numpy is not bundled: Blender ships its own.
-PACKAGES = {"embreex": "4.4.0.post1", "xatlas": "0.0.11"}
+ENGINE = {"embreex": "4.4.0.post1", "xatlas": "0.0.11"}
+
+# Dask distributed and what it needs, for the cluster's client process (Blender's own process never imports
+# them); the versions of pyproject.toml's [cluster] extra, which cluster workers install (Dask checks that they
+# match). About 5 MB per platform.
+CLUSTER = {
+    "dask": "2026.11.0", "distributed": "2026.11.0", "click": "8.5.1", "cloudpickle": "3.1.3",
+    "fsspec": "2026.9.0", "importlib-metadata": "10.2.0", "jinja2": "3.1.6", "lazy-importer": "0.1.0",
+    "locket": "1.0.0", "markupsafe": "3.0.4", "msgpack": "1.2.4", "packaging": "26.4", "partd": "1.4.2",
+    "psutil": "7.2.2", "pyyaml": "6.0.5", "sortedcontainers": "2.4.0", "tblib": "3.2.2", "toolz": "1.2.0",
+    "tornado": "6.6.2", "urllib3": "2.8.1", "zict": "3.0.0", "zipp": "4.1.2",
+}
+
+PACKAGES = {**ENGINE, **CLUSTER}
 
 # Blender's Python versions since 4.2.
 PYTHONS = ("3.11", "3.13")
@@ -51,15 +65,26 @@ PLATFORMS = {
 }
 
 
-def parse_wheel_name(filename: str) -> tuple[str, str, set[str], set[str]] | None:
-    """Return (name, version, python tags, platform tags) of a wheel file name."""
+def parse_wheel_name(filename: str) -> tuple[str, str, set[str], set[str], set[str]] | None:
+    """Return (name, version, python tags, abi tags, platform tags) of a wheel file name."""
     if not filename.endswith(".whl"):
         return None
     parts = filename[: -len(".whl")].split("-")
     if len(parts) not in (5, 6):
         return None
-    name, version, python_tag, platform_tag = parts[0], parts[1], parts[-3], parts[-1]
-    return name.lower().replace("_", "-"), version, set(python_tag.split(".")), set(platform_tag.split("."))
+    name, version, python_tag, abi_tag, platform_tag = parts[0], parts[1], parts[-3], parts[-2], parts[-1]
+    return (name.lower().replace("_", "-"), version, set(python_tag.split(".")), set(abi_tag.split(".")),
+            set(platform_tag.split(".")))
+
+
+def runs_on(python: str, python_tags: set[str], abi_tags: set[str]) -> bool:
+    """Whether a wheel with these tags runs on CPython ``python``: built for it, pure Python 3, or built for
+    the stable ABI (abi3) of an earlier CPython."""
+    if cpython_tag(python) in python_tags or "py3" in python_tags:
+        return True
+    minor = int(python.split(".")[1])
+    return "abi3" in abi_tags and any(t.startswith("cp3") and t[3:].isdigit() and int(t[3:]) <= minor
+                                      for t in python_tags)
 
 
 def cpython_tag(python: str) -> str:
@@ -70,13 +95,13 @@ def wheel_matches(filename: str, package: str, python: str, platform: str) -> bo
     parsed = parse_wheel_name(filename)
     if parsed is None:
         return False
-    name, version, python_tags, platform_tags = parsed
+    name, version, python_tags, abi_tags, platform_tags = parsed
     accepts_tag = PLATFORMS[platform][1]
     return (
         name == package
         and version == PACKAGES[package]
-        and cpython_tag(python) in python_tags
-        and any(accepts_tag(tag) for tag in platform_tags)
+        and runs_on(python, python_tags, abi_tags)
+        and any(tag == "any" or accepts_tag(tag) for tag in platform_tags)
     )
 
 

@@ -2,7 +2,8 @@
 
 Runs in a separate interpreter named by ``PHOTON_BAKE_INSTALL_TEST_PYTHON`` (bpy + pytest only, no embreex or
 xatlas: ``make test`` passes ``.venv-install/bin/python``), so the wheels bundled in the zip are what the
-installed add-on and its worker processes import. The zip comes from ``make extension`` (``dist/``).
+installed add-on and its worker processes import; a second bake on a Dask LocalCluster (``scheduler``) runs on the
+bundled Dask, which Blender's process never imports. The zip comes from ``make extension`` (``dist/``).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ SCRIPT = textwrap.dedent('''
     import importlib.util, os, sys
     zip_path, user = sys.argv[1], sys.argv[2]
     os.environ["BLENDER_USER_RESOURCES"] = user
-    for name in ("embreex", "xatlas", "photon_bake"):
+    for name in ("embreex", "xatlas", "photon_bake", "distributed"):
         assert importlib.util.find_spec(name) is None, f"{name} must not be importable before the install"
     import bpy
     res = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
@@ -48,6 +49,12 @@ SCRIPT = textwrap.dedent('''
     px = np.empty(16 * 16 * 4, np.float32)
     img.pixels.foreach_get(px)
     assert px.reshape(-1, 4)[:, :3].max() > 0
+    s.scheduler = "local:1"
+    assert bpy.ops.photon_bake.bake() == {"FINISHED"}
+    clustered = np.empty_like(px)
+    ob.photon_bake.image.pixels.foreach_get(clustered)
+    np.testing.assert_allclose(clustered, px, rtol=1e-4, atol=1e-4 * float(px.max()))
+    assert s.stat_workers == 1 and "distributed" not in sys.modules
     for name in ("xatlas", "embreex"):
         m = sys.modules.get(name)
         if m is not None:

@@ -45,13 +45,14 @@ MATRIX_bpy42 := .venv-bpy42:.venv-bpy42-install
 MATRIX_bpy53 := .venv-bpy53:.venv-bpy53-install
 MATRIX_ENVS := $(foreach m,$(MATRIX),$(subst :, ,$(MATRIX_$(m))))
 
-.PHONY: help venv venv-install venvs-matrix demo test bench wheels extension \
+.PHONY: help venv venv-install venvs-matrix demo test bench bench-cluster wheels extension \
         test-matrix test-blender clean
 
 help:
 	@echo "make demo         bake the demo scene (sets up .venv first)"
 	@echo "make test         build the extension and run the pytest suite"
 	@echo "make bench        run the engine benchmarks"
+	@echo "make bench-cluster the classroom on the local pool against a Dask LocalCluster"
 	@echo "make wheels       download the bundled embreex/xatlas wheels into wheels/"
 	@echo "make extension    build dist/photon_bake-<version>-<platform>.zip"
 	@echo "make test-matrix  run the suite under bpy 4.5 (default), 4.2 and 5.3"
@@ -67,6 +68,9 @@ demo: venv
 
 bench: venv
 	$(VENV_PY) benchmarks/bench.py
+
+bench-cluster: venv
+	$(VENV_PY) benchmarks/cluster.py
 
 wheels: venv
 	$(VENV_PY) tools/fetch_wheels.py

@@ -66,9 +66,9 @@ class BakeStats:
     "final" gather rays), photon throughput, texels, workers, and ``noise``: the median relative standard error
     of all baked texels before denoising; ``flipped_m2``: the area baked from behind (``lit_side``), m², and
     ``capped``: the objects whose texel density Max Resolution capped; ``cluster``: on a Dask cluster, per kind
-    of request ("unwrap", "trace", "direct", "final", "probe", "post"), its "tasks", "bytes_sent" (inputs sent
-    to the workers), "bytes_received" (partial results) and "seconds_total", summed (empty for the local
-    pool)."""
+    of request ("unwrap", "trace", "direct", "final", "probe", "post"), its "tasks", "bytes_inputs" (the inputs its
+    tasks read: plans, arrays, meshes, raw maps), "bytes_sent" (those sent to the workers as bytes), "bytes_received" (partial results), "seconds_total" (wall clock), "work_s" (the tasks' own
+    seconds) and "reduce_s" (the client's seconds on their results), summed (empty for the local pool)."""
 
     photons: int = 0
     ray_segments: int = 0

@@ -89,7 +89,8 @@ class ClusterExecutor:
         self._client.send(json.dumps(request))
         done = self._reply(progress, cancel)["finished"]
         kept = self.figures.setdefault(request.get("kind", request["pass"]), {})
-        for name in ("tasks", "bytes_sent", "bytes_received", "seconds_total"):
+        for name in ("tasks", "bytes_inputs", "bytes_sent", "bytes_received", "seconds_total", "work_s",
+                     "reduce_s"):
             kept[name] = kept.get(name, 0) + done[name]
         return done
 

@@ -184,6 +184,8 @@ class _Session:
         self.token = uuid.uuid4().hex[:12]
         self.cancel_event = f"photon_bake-cancel-{self.token}"
         self._held: dict[str, object] = {}
+        self._inputs: set[str] = set()  # the names of the inputs referenced so far
+        self.bytes_inputs = 0  # their bytes, sent or read from the shared job folder
         self._futures: list = []
         self._requests = 0
         self.bytes_sent = 0
@@ -193,9 +195,10 @@ class _Session:
 
     def run(self, request: dict) -> dict:
         self._requests += 1
-        start, sent = time.perf_counter(), self.bytes_sent
+        start, sent, inputs = time.perf_counter(), self.bytes_sent, self.bytes_inputs
         figures = getattr(self, "_" + request["pass"])(request)
-        return {**figures, "seconds_total": time.perf_counter() - start, "bytes_sent": self.bytes_sent - sent}
+        return {**figures, "seconds_total": time.perf_counter() - start, "bytes_sent": self.bytes_sent - sent,
+                "bytes_inputs": self.bytes_inputs - inputs}
 
     def stop(self) -> None:
         """Stop the running tasks at their next check and drop every task of the bake from the scheduler."""
@@ -214,6 +217,9 @@ class _Session:
             return None
         base = os.path.basename(path)
         name = base[len("plan_"):-len(".npz")] if base.startswith("plan_") else _digest(path)
+        if name not in self._inputs:
+            self._inputs.add(name)
+            self.bytes_inputs += os.path.getsize(path)
         if self.shared and os.path.dirname(os.path.abspath(path)) == os.path.abspath(self.job_dir):
             return name, path, None
         if name not in self._held:
@@ -226,7 +232,8 @@ class _Session:
     def _run(self, label: str, function, calls: list[tuple], doing, on_result) -> dict:
         """Submit ``function(*args)`` for each of ``calls`` (earlier ones first) and hand each result to
         ``on_result(index, result)`` as it arrives; ``doing(index)`` says what a task does, for its errors.
-        Returns the tasks' count, the bytes of their results and the seconds spent waiting."""
+        Returns the tasks' count, the bytes of their results ("bytes_received"), their seconds of work summed
+        ("work_s") and the seconds this process spent on their results ("reduce_s": summing, writing)."""
         from distributed import wait
 
         futures = [self.client.submit(function, *args, key=f"photon_bake-{label}-{self.token}-{self._requests}-{k}",
@@ -234,6 +241,7 @@ class _Session:
         self._futures = futures
         index = {future.key: k for k, future in enumerate(futures)}
         pending, received, unreachable = set(futures), 0, None
+        work_s = reduce_s = 0.0
         while pending:
             try:
                 done, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
@@ -252,11 +260,16 @@ class _Session:
             for future in done:
                 k = index[future.key]
                 result = self._result(future, doing(k))
-                received += sum(v.nbytes for v in result.values() if isinstance(v, np.ndarray))
+                received += sum(v.nbytes if isinstance(v, np.ndarray) else len(v) if isinstance(v, bytes) else 0
+                                for v in result.values())
+                received += sum(map(len, result.get("maps", {}).values()))
+                work_s += result.get("work_s", 0.0)
                 future.release()
+                start = time.perf_counter()
                 on_result(k, result)
+                reduce_s += time.perf_counter() - start
         self._futures = []
-        return {"tasks": len(calls), "bytes_received": received}
+        return {"tasks": len(calls), "bytes_received": received, "work_s": work_s, "reduce_s": reduce_s}
 
     def _result(self, future, doing: str):
         from distributed.scheduler import KilledWorker

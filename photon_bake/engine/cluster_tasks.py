@@ -141,10 +141,12 @@ def trace_photons(plan_ref: Ref, open_ref: Ref | None, photons: int, first: int,
                   cancel: str | None) -> dict:
     """Trace batches ``first`` … ``last`` − 1 of a pass of ``photons`` photons over the plan; returns their
     tally's columns that hold anything ("first", "rows": (channels, span) float32, the halves' channels one
-    after another as ``save_tallies`` writes them) and their "photons" and "segments"."""
+    after another as ``save_tallies`` writes them), their "photons" and "segments", and the task's seconds of
+    work ("work_s", what it built from the plan included)."""
     from .transport import PhotonTracer
 
     _injected_faults("trace", index)
+    start_s = time.perf_counter()
     plan, open_fraction = _plan(plan_ref), _array(open_ref)
     tracer = _cached(("tracer", plan_ref[0], _name(open_ref)), lambda: PhotonTracer(plan, open_fraction))
     halves = plan.rules.halves
@@ -156,16 +158,17 @@ def trace_photons(plan_ref: Ref, open_ref: Ref | None, photons: int, first: int,
         tracer.trace_batch(batch, sizes[batch], tallies[batch % halves])
     start, rows = _part(np.concatenate([t.flux.T for t in tallies]))
     return {"first": start, "rows": rows, "photons": sum(sizes[first:last]),
-            "segments": sum(t.segments for t in tallies)}
+            "segments": sum(t.segments for t in tallies), "work_s": time.perf_counter() - start_s}
 
 
 def gather_chunks(plan_ref: Ref, kind: str, per_texel: int, irradiance_ref: Ref | None, open_ref: Ref | None,
                   first: int, last: int, index: int, cancel: str | None) -> dict:
     """Gather chunks ``first`` … ``last`` − 1 of the pass ``kind``; returns their tally's columns that hold
-    anything ("first", "rows") and the rays cast ("segments")."""
+    anything ("first", "rows"), the rays cast ("segments") and its seconds of work ("work_s")."""
     from .gather import TexelGatherer
 
     _injected_faults("gather", index)
+    start_s = time.perf_counter()
     plan = _plan(plan_ref)
     key = ("gatherer", plan_ref[0], kind, per_texel, _name(irradiance_ref), _name(open_ref))
     gatherer = _cached(key, lambda: TexelGatherer(plan, kind, per_texel, _array(irradiance_ref), _array(open_ref)))
@@ -176,7 +179,7 @@ def gather_chunks(plan_ref: Ref, kind: str, per_texel: int, irradiance_ref: Ref 
         check()
         rays += gatherer.run_chunk(chunk, tally)
     start, rows = _part(tally.flux.T)
-    return {"first": start, "rows": rows, "segments": rays}
+    return {"first": start, "rows": rows, "segments": rays, "work_s": time.perf_counter() - start_s}
 
 
 def unwrap_object(meshes_ref: Ref, owner: int) -> dict:
@@ -185,6 +188,7 @@ def unwrap_object(meshes_ref: Ref, owner: int) -> dict:
     from .unwrap_job import load_meshes, save_object_map, unwrap_owner
 
     _injected_faults("unwrap", owner)
+    start_s = time.perf_counter()
     meshes, settings = _cached(("meshes", meshes_ref[0]), lambda: load_meshes(_source(meshes_ref)))
     maps = {}
     try:
@@ -194,7 +198,7 @@ def unwrap_object(meshes_ref: Ref, owner: int) -> dict:
             maps[j] = file.getvalue()
     except ValueError as error:
         return {"error": str(error)}
-    return {"maps": maps}
+    return {"maps": maps, "work_s": time.perf_counter() - start_s}
 
 
 def post_map(raw_ref: Ref, settings: dict, index: int) -> dict:
@@ -205,6 +209,7 @@ def post_map(raw_ref: Ref, settings: dict, index: int) -> dict:
     from .settings import PostSettings
 
     _injected_faults("post", index)
+    start_s = time.perf_counter()
     file = io.BytesIO()
     seconds = write_finished(RawMap.load(_source(raw_ref)), PostSettings(**settings), file)
-    return {"data": file.getvalue(), "seconds": seconds}
+    return {"data": file.getvalue(), "seconds": seconds, "work_s": time.perf_counter() - start_s}

@@ -57,6 +57,26 @@ def identity() -> dict:
             "path": str(root)}
 
 
+def _let_malloc_keep_memory() -> None:
+    """Undo what a Dask nanny does to glibc's malloc: it starts workers with ``MALLOC_TRIM_THRESHOLD_`` set,
+    which also fixes the threshold above which malloc maps fresh memory from the system at 128 KiB, so every
+    large numpy temporary is mapped, zeroed page by page and unmapped again (a bake's tasks ran 2–3 × slower
+    than the same work in the local pool's workers). The thresholds set here are glibc's own dynamic ceiling."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        libc.mallopt(-3, 32 << 20)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 64 << 20)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
+_let_malloc_keep_memory()
+
+
 def _cached(key: tuple, make):
     if key in _cache:
         _cache.move_to_end(key)

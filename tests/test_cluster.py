@@ -216,6 +216,20 @@ def test_workers_that_run_another_engine_are_refused_before_any_work(tmp_path):
         cluster.close()
 
 
+def test_workers_with_other_package_versions_are_refused_before_any_work(tmp_path):
+    """A worker whose xatlas says it is 0.0.1 (a distribution record first on its path)."""
+    record = tmp_path / "xatlas-0.0.1.dist-info"
+    record.mkdir()
+    (record / "METADATA").write_text("Metadata-Version: 2.1\nName: xatlas\nVersion: 0.0.1\n")
+    cluster = CommandLineCluster(workers=1, env={"PYTHONPATH": str(tmp_path)})
+    try:
+        with pytest.raises(BakeError, match=r"does not run the versions this computer runs: xatlas 0\.0\.1 on "
+                                            r"worker tcp://127\.0\.0\.1:\d+\. Install dask 2026"):
+            bake(cornell_box_scene(), replace(SETTINGS, scheduler=cluster.address))
+    finally:
+        cluster.close()
+
+
 def test_a_lost_scheduler_fails_the_bake_with_a_clear_error():
     cluster = CommandLineCluster(workers=2)
     killer = threading.Timer(5.0, lambda: os.killpg(cluster.processes[0].pid, signal.SIGKILL))

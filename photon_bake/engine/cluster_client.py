@@ -148,15 +148,29 @@ def _connect(address: str):
     return client, None
 
 
+MATCHED = ("dask", "distributed", "msgpack", "cloudpickle", "tornado", "toolz", "numpy", "embreex", "xatlas")
+"""Packages whose versions the workers must share with the client: Dask's own list (``distributed.versions``),
+which Dask itself only warns about, and what the tasks compute with. The scheduler needs only Dask's."""
+SCHEDULER_MATCHED = MATCHED[:6]
+
+
 def _check_workers(client, address: str) -> None:
-    """Raise ``UserError`` before any work when the workers do not run this Python, the same Dask, numpy,
-    embreex and xatlas, or the same engine."""
-    try:
-        client.get_versions(check=True, packages=["numpy", "embreex", "xatlas"])
-    except ValueError as error:
-        raise UserError(f"The workers of the Dask scheduler at {address} do not run the versions this computer "
-                        f"runs, which they must:\n{error}\nInstall the same versions there (README: Bake on a "
-                        "cluster).") from None
+    """Raise ``UserError`` before any work when the scheduler or a worker does not run the same Dask, the workers
+    the same numpy, embreex and xatlas, the same Python (major.minor) and the same engine."""
+    versions = client.get_versions(packages=["numpy", "embreex", "xatlas"])
+    mine = versions["client"]["packages"]
+    differ = []
+    for where, info, names in [("the scheduler", versions["scheduler"], SCHEDULER_MATCHED),
+                               *[(f"worker {w}", info, MATCHED) for w, info in versions["workers"].items()]]:
+        theirs = (info or {}).get("packages") or {}
+        differ += [f"{name} {theirs.get(name) or 'missing'} on {where}" for name in names
+                   if theirs.get(name) != mine.get(name)]
+    if differ:
+        wanted = ", ".join(f"{name} {mine.get(name)}" for name in MATCHED)
+        raise UserError(f"The Dask cluster at {address} does not run the versions this computer runs: "
+                        f"{'; '.join(differ[:6])}{' …' if len(differ) > 6 else ''}. Install {wanted} there "
+                        "(`pip install '.[cluster]'` from photon_bake's repository pins them; numpy as this "
+                        "Blender ships it).")
     mine = cluster_tasks.identity()
     for worker, theirs in client.run(_worker_identity).items():
         if "missing" in theirs:

@@ -45,20 +45,28 @@ def _maps(result) -> list[np.ndarray]:
 
 
 def test_an_ordered_sum_has_the_same_bits_in_any_order(rng):
-    parts = [(int(rng.integers(0, 50)), rng.normal(size=(3, int(rng.integers(1, 60)))) * 10.0 ** rng.integers(-8, 8))
-             for _ in range(11)]
+    """Parts of both forms (a span of consecutive texels, or distinct texel indices) of values 16 orders of
+    magnitude apart, so that the order of the additions shows in the bits."""
+    parts = []
+    for k in range(11):
+        rows = rng.normal(size=(3, int(rng.integers(1, 60)))) * 10.0 ** rng.integers(-8, 8)
+        where = (int(rng.integers(0, 50)) if k % 2 else
+                 np.sort(rng.choice(110, size=rows.shape[1], replace=False)).astype(np.int32))
+        parts.append((where, rows.astype(np.float32)))
     sums = []
     for _ in range(20):
-        total = OrderedSum(len(parts))
+        total = OrderedSum(len(parts), 120)
         for k in rng.permutation(len(parts)):
             total.add(int(k), *parts[k])
         sums.append(total.total)
-    assert all(first == sums[0][0] and np.array_equal(rows, sums[0][1]) for first, rows in sums)
+    assert all(np.array_equal(other, sums[0]) for other in sums)
     expected = np.zeros((3, 120))
-    for first, rows in parts:
-        expected[:, first:first + rows.shape[1]] += rows
-    first, rows = sums[0]
-    np.testing.assert_allclose(rows, expected[:, first:first + rows.shape[1]], rtol=1e-12, atol=1e-12 * 1e8)
+    for where, rows in parts:
+        if isinstance(where, np.ndarray):
+            expected[:, where] += rows
+        else:
+            expected[:, where:where + rows.shape[1]] += rows
+    np.testing.assert_allclose(sums[0], expected, rtol=1e-12, atol=1e-12 * 1e8)
 
 
 def test_a_local_cluster_gives_the_same_bits_on_one_two_and_three_workers(monkeypatch):

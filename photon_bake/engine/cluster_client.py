@@ -3,8 +3,8 @@ it connects, checks the workers, and serves the bake's requests, one per pass, f
 
 Each pass is split by the bake, never by the cluster: unwrap tasks per object, photon tasks of whole batches
 and gather tasks of whole chunks (their sizes come from the photon, texel and point counts only), post tasks per
-map. Partial tallies are summed in float64 as a pairwise tree over the task indices (``tally.OrderedSum``), not
-in the order they finish, so a seed gives bit-identical maps on 1, 2 or 3 workers.
+map. Partial tallies are summed in float64 in the order of their task indices (``tally.OrderedSum``), not in the
+order they finish, so a seed gives bit-identical maps on 1, 2 or 3 workers.
 
 Inputs reach the workers by their path in the job folder where every worker can read it (a LocalCluster, or a
 job folder on shared storage: checked at the start), else as bytes held by a task (``cluster_tasks.held``): Dask
@@ -331,10 +331,10 @@ class _Session:
         per_task = max(1, math.ceil(wanted / max(1, photons // batches)))
         ranges = [(a, min(a + per_task, batches)) for a in range(0, batches, per_task)]
         plan, open_fraction = self._ref(request["plan"]), self._ref(request["open"])
-        total, counts = OrderedSum(len(ranges)), [0, 0]
+        total, counts = OrderedSum(len(ranges), rows + 1), [0, 0]
 
         def on_result(k: int, result: dict) -> None:
-            total.add(k, result["first"], result["rows"])
+            total.add(k, result["where"], result["rows"])
             counts[0] += result["photons"]
             counts[1] += result["segments"]
             _emit({"progress": [counts[0], photons]})
@@ -342,7 +342,7 @@ class _Session:
         calls = [(plan, open_fraction, photons, a, b, k, self.cancel_event) for k, (a, b) in enumerate(ranges)]
         figures = self._run("trace", cluster_tasks.trace_photons, calls,
                             lambda k: f"traces photon batches {ranges[k][0]}–{ranges[k][1] - 1}", on_result)
-        total.save(request["out"], rows + 1)
+        total.save(request["out"])
         return {**figures, "photons": counts[0], "segments": counts[1]}
 
     def _gather(self, request: dict) -> dict:
@@ -355,11 +355,11 @@ class _Session:
                 start, taken = chunk + 1, 0
         plan = self._ref(request["plan"])
         irradiance, open_fraction = self._ref(request["irradiance"]), self._ref(request["open"])
-        total, counts = OrderedSum(len(ranges)), [0, 0]
+        total, counts = OrderedSum(len(ranges), request["rows"] + 1), [0, 0]
         all_points = sum(points)
 
         def on_result(k: int, result: dict) -> None:
-            total.add(k, result["first"], result["rows"])
+            total.add(k, result["where"], result["rows"])
             counts[0] += sum(points[ranges[k][0]:ranges[k][1]])
             counts[1] += result["segments"]
             _emit({"progress": [counts[0], all_points]})
@@ -370,7 +370,7 @@ class _Session:
         figures = self._run(kind, cluster_tasks.gather_chunks, calls,
                             lambda k: f"gathers chunks {ranges[k][0]}–{ranges[k][1] - 1} of the {kind} pass",
                             on_result)
-        total.save(request["out"], request["rows"] + 1)
+        total.save(request["out"])
         return {**figures, "segments": counts[1]}
 
     def _post(self, request: dict) -> dict:

@@ -4,7 +4,7 @@ photon batches, gather a range of chunks of texel sample points, post-process on
 A task's inputs are references ``(name, path, data)``: ``name`` is the content's hash, ``path`` the file in the
 bake's job folder and ``data`` its bytes where the workers cannot read that folder (None where they can). What a
 worker builds from a plan (the plan, its Embree scene in a tracer or gatherer) is cached per process by those
-names, so it is built once per worker and reused by every task over the same plan. Tasks are idempotent: Dask
+names, so it is built once per worker (per task thread) and reused by every task over the same plan. Tasks are idempotent: Dask
 may run one twice (after a worker died), and both runs return the same result, since batch and chunk i always
 draw on random stream (seed, i).
 
@@ -19,6 +19,7 @@ import os
 import random
 import signal
 import sys
+import threading
 import time
 from collections import OrderedDict
 from pathlib import Path
@@ -31,9 +32,10 @@ from .tally import FluxTally
 Ref = tuple  # (name, path, data | None)
 
 _CACHE_ENTRIES = 8
-"""Plans, input arrays and tracers or gatherers kept per worker, the least recently used dropped first: enough
-for the sides pass's and the bake's plans with what every pass builds from them."""
-_cache: OrderedDict = OrderedDict()
+"""Plans, input arrays and tracers or gatherers kept per task thread (a tracer's or gatherer's buffers serve one
+thread at a time), the least recently used dropped first: enough for the sides pass's and the bake's plans with
+what every pass builds from them."""
+_thread = threading.local()
 
 CANCEL_POLL_S = 0.5
 """How often a long task asks the scheduler whether the bake was cancelled."""
@@ -78,6 +80,9 @@ _let_malloc_keep_memory()
 
 
 def _cached(key: tuple, make):
+    _cache = getattr(_thread, "cache", None)
+    if _cache is None:
+        _cache = _thread.cache = OrderedDict()
     if key in _cache:
         _cache.move_to_end(key)
         return _cache[key]
@@ -148,21 +153,27 @@ def _injected_faults(task: str, index: int) -> None:
     os.kill(os.getpid(), getattr(signal, "SIGKILL", signal.SIGTERM))
 
 
-def _part(rows: np.ndarray) -> tuple[int, np.ndarray]:
-    """(first, rows[:, first:last]) as float32: the span of columns that holds anything."""
-    touched = np.flatnonzero(rows.any(axis=0))
-    if len(touched) == 0:
-        return 0, np.zeros((len(rows), 0), np.float32)
-    first, last = int(touched[0]), int(touched[-1]) + 1
-    return first, np.ascontiguousarray(rows[:, first:last], np.float32)
+
+
+def _tally(rows: int, channels: int, slot: int = 0) -> FluxTally:
+    """A tally of ``rows`` texels and ``channels`` for this thread's task, used again by its next tasks of the
+    same shape: a fresh one per task would fault in and scan its pages every time (a classroom tally of 3 M
+    texels is 400 MB)."""
+    key = (rows, channels, slot)
+    kept = getattr(_thread, "tallies", None)  # this thread's last tallies, zeroed where they got deposits
+    if kept is None or key not in kept:
+        kept = {k: v for k, v in (kept or {}).items() if k[0] == rows and k[1] == channels}
+        kept[key] = FluxTally(rows, channels, track_touched=True)
+        _thread.tallies = kept
+    return kept[key]
 
 
 def trace_photons(plan_ref: Ref, open_ref: Ref | None, photons: int, first: int, last: int, index: int,
                   cancel: str | None) -> dict:
     """Trace batches ``first`` … ``last`` − 1 of a pass of ``photons`` photons over the plan; returns their
-    tally's columns that hold anything ("first", "rows": (channels, span) float32, the halves' channels one
-    after another as ``save_tallies`` writes them), their "photons" and "segments", and the task's seconds of
-    work ("work_s", what it built from the plan included)."""
+    tally as a part of ``tally.OrderedSum`` ("where", "rows" float32: the halves' channels one after another
+    as ``save_tallies`` writes them), their "photons" and "segments", and the task's seconds of work
+    ("work_s", what it built from the plan included)."""
     from .transport import PhotonTracer
 
     _injected_faults("trace", index)
@@ -171,20 +182,41 @@ def trace_photons(plan_ref: Ref, open_ref: Ref | None, photons: int, first: int,
     tracer = _cached(("tracer", plan_ref[0], _name(open_ref)), lambda: PhotonTracer(plan, open_fraction))
     halves = plan.rules.halves
     sizes = batch_sizes(photons, plan.rules.batch_photons, halves)
-    tallies = [FluxTally(plan.photon_rows, plan.rules.half_channels) for _ in range(halves)]
+    tallies = [_tally(plan.photon_rows, plan.rules.half_channels, h) for h in range(halves)]
     check = _CancelCheck(cancel)
     for batch in range(first, last):
         check()
         tracer.trace_batch(batch, sizes[batch], tallies[batch % halves])
-    start, rows = _part(np.concatenate([t.flux.T for t in tallies]))
-    return {"first": start, "rows": rows, "photons": sum(sizes[first:last]),
-            "segments": sum(t.segments for t in tallies), "work_s": time.perf_counter() - start_s}
+    segments = sum(t.segments for t in tallies)
+    parts = [t.take_touched() for t in tallies]
+    if len(parts) > 1:  # the halves' channels one after another, over the texels of both
+        parts = [_merged_halves(parts, plan.photon_rows + 1)]
+    where, rows = parts[0]
+    return {"where": where, "rows": rows, "photons": sum(sizes[first:last]), "segments": segments,
+            "work_s": time.perf_counter() - start_s}
+
+
+def _merged_halves(parts: list[tuple], columns: int) -> tuple:
+    """The parts of the halves' tallies as one part, their channels one after another."""
+    dense = np.zeros((sum(len(rows) for _, rows in parts), columns), np.float32)
+    channel = 0
+    for where, rows in parts:
+        if isinstance(where, np.ndarray):
+            dense[channel:channel + len(rows), where] = rows
+        else:
+            dense[channel:channel + len(rows), where:where + rows.shape[1]] = rows
+        channel += len(rows)
+    touched = np.flatnonzero(dense.any(axis=0))
+    if len(touched) == 0:
+        return 0, dense[:, :0]
+    first, last = int(touched[0]), int(touched[-1]) + 1
+    return first, np.ascontiguousarray(dense[:, first:last])
 
 
 def gather_chunks(plan_ref: Ref, kind: str, per_texel: int, irradiance_ref: Ref | None, open_ref: Ref | None,
                   first: int, last: int, index: int, cancel: str | None) -> dict:
-    """Gather chunks ``first`` … ``last`` − 1 of the pass ``kind``; returns their tally's columns that hold
-    anything ("first", "rows"), the rays cast ("segments") and its seconds of work ("work_s")."""
+    """Gather chunks ``first`` … ``last`` − 1 of the pass ``kind``; returns their tally as a part of
+    ``tally.OrderedSum`` ("where", "rows"), the rays cast ("segments") and its seconds of work ("work_s")."""
     from .gather import TexelGatherer
 
     _injected_faults("gather", index)
@@ -192,14 +224,14 @@ def gather_chunks(plan_ref: Ref, kind: str, per_texel: int, irradiance_ref: Ref 
     plan = _plan(plan_ref)
     key = ("gatherer", plan_ref[0], kind, per_texel, _name(irradiance_ref), _name(open_ref))
     gatherer = _cached(key, lambda: TexelGatherer(plan, kind, per_texel, _array(irradiance_ref), _array(open_ref)))
-    tally = FluxTally(plan.texel_count, gatherer.channels)
+    tally = _tally(plan.texel_count, gatherer.channels)
     rays = 0
     check = _CancelCheck(cancel)
     for chunk in range(first, last):
         check()
         rays += gatherer.run_chunk(chunk, tally)
-    start, rows = _part(tally.flux.T)
-    return {"first": start, "rows": rows, "segments": rays, "work_s": time.perf_counter() - start_s}
+    where, rows = tally.take_touched()
+    return {"where": where, "rows": rows, "segments": rays, "work_s": time.perf_counter() - start_s}
 
 
 def unwrap_object(meshes_ref: Ref, owner: int) -> dict:

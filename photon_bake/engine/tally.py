@@ -20,12 +20,15 @@ class FluxTally:
 
     _BUFFER_DEPOSITS = 1 << 18  # 8 MiB of buffer
 
-    def __init__(self, texel_count: int, channels: int = 3):
+    def __init__(self, texel_count: int, channels: int = 3, track_touched: bool = False):
+        """``track_touched``: remember which texels got deposits, so that ``take_touched`` can hand over just
+        those and the tally can be used again (a cluster task's)."""
         self._flux = np.zeros((channels, texel_count + 1))  # float64 texel sums, one row per channel
         self.photons = 0
         self.segments = 0
         self._texel = self._rgb = None  # deposit buffer, allocated by the first deposit
         self._pending = 0
+        self._touched = np.zeros(texel_count + 1, bool) if track_touched else None
 
     def add(self, texel: np.ndarray, rgb: np.ndarray, where: np.ndarray) -> None:
         """Deposit ``rgb`` (channels, n) into flat texels ``texel`` (n,) where ``where`` (n,) is true. Given one
@@ -39,6 +42,8 @@ class FluxTally:
         if self._pending + n > self._BUFFER_DEPOSITS:
             self._flush()
         end = self._pending + n
+        if self._touched is not None:
+            self._touched[texel] = True
         self._texel[self._pending:end] = texel
         np.multiply(rgb, where, out=self._rgb[:len(rgb), self._pending:end])
         if len(rgb) < len(self._flux):
@@ -51,6 +56,8 @@ class FluxTally:
         back to the buffered ``add`` when the span is much wider than the deposits."""
         if len(texel) == 0:
             return
+        if self._touched is not None:
+            self._touched[texel] = True
         first = int(texel.min())
         span = int(texel.max()) - first + 1
         if span > 4 * len(texel):
@@ -79,6 +86,26 @@ class FluxTally:
     def flux(self) -> np.ndarray:
         self._flush()
         return self._flux.T
+
+    def take_touched(self) -> tuple[int | np.ndarray, np.ndarray]:
+        """The sums of the texels that got deposits since the last call (needs ``track_touched``), as a part for
+        ``OrderedSum``: (their first texel, (channels, span) float32) where they fill most of their span, else
+        (their texel indices (n,) int32, (channels, n) float32); then those texels, the photon and the segment
+        counts are zero again."""
+        self._flush()
+        texels = np.flatnonzero(self._touched)
+        self._touched[texels] = False
+        self.photons = self.segments = 0
+        if len(texels) == 0:
+            return 0, np.zeros((len(self._flux), 0), np.float32)
+        first, last = int(texels[0]), int(texels[-1]) + 1
+        if 2 * len(texels) >= last - first:
+            rows = self._flux[:, first:last].astype(np.float32)
+            self._flux[:, first:last] = 0.0
+            return first, rows
+        rows = self._flux[:, texels].astype(np.float32)
+        self._flux[:, texels] = 0.0
+        return texels.astype(np.int32), rows
 
     def save(self, path: str) -> None:
         """Write the texel sums to ``path`` (.npy) for the parent process (``save_tallies``)."""
@@ -114,47 +141,36 @@ def save_tallies(tallies: list[FluxTally], path: str) -> None:
 
 
 class OrderedSum:
-    """The sum of ``count`` partial tallies that arrive in any order, added in float64 as a pairwise tree over
-    their indices (part 2k with part 2k + 1, then those pairs, and so on), so that the result has the same bits
-    whatever order they arrive in. A part is the span of columns of a (channels, n) tally that holds anything:
-    its first column and its rows."""
+    """The sum of ``count`` partial tallies (parts, from ``FluxTally.take_touched``) that arrive in any order,
+    added in float64 in the order of their indices: a part that arrives before those ahead of it waits for them,
+    so the sum has the same bits whatever order the parts arrive in. (A pairwise tree over the indices would be
+    a little more accurate, but merging parts of differing texels costs a copy of their union at every level:
+    15 s of the client's CPU for the classroom's direct pass; summed in order, ~200 float64 terms lose about
+    1e-14 relative, far below the float32 the parts travel in.)"""
 
-    def __init__(self, count: int):
-        self.count = count
-        self._nodes: dict[tuple[int, int], tuple[int, np.ndarray]] = {}  # (level, index) → part
-        self.total: tuple[int, np.ndarray] | None = None
+    def __init__(self, count: int, columns: int):
+        """``columns``: the tally's texels and its dummy texel."""
+        self.count, self.columns = count, columns
+        self._next = 0
+        self._waiting: dict[int, tuple] = {}
+        self.total: np.ndarray | None = None  # (channels, columns) float64, from the first part
 
-    def add(self, index: int, first: int, rows: np.ndarray) -> None:
-        """Add part ``index`` (columns ``first`` … of ``rows``)."""
-        part, level = (int(first), np.asarray(rows, np.float64)), 0
-        while (1 << level) < self.count:
-            sibling = index ^ 1
-            if (sibling << level) < self.count:  # the sibling's subtree has parts
-                other = self._nodes.pop((level, sibling), None)
-                if other is None:
-                    self._nodes[(level, index)] = part
-                    return
-                part = _added(other, part) if sibling < index else _added(part, other)
-            index, level = index >> 1, level + 1
-        self.total = part
+    def add(self, index: int, where, rows: np.ndarray) -> None:
+        """Add part ``index``: ``rows`` (channels, n) for texels ``where`` (their indices, or the first of n
+        consecutive ones)."""
+        self._waiting[index] = (where, rows)
+        while self._next in self._waiting:
+            where, rows = self._waiting.pop(self._next)
+            if self.total is None:
+                self.total = np.zeros((len(rows), self.columns))
+            if isinstance(where, np.ndarray):
+                self.total[:, where] += rows  # a part's texels are distinct
+            else:
+                self.total[:, where:where + rows.shape[1]] += rows
+            self._next += 1
 
-    def save(self, path: str, columns: int) -> None:
+    def save(self, path: str) -> None:
         """Write the sum as a (channels, ``columns``) float64 .npy, the form ``FluxTally.merge_saved`` reads."""
-        if self.total is None:
-            raise ValueError(f"only {self.count - len(self._nodes)} of {self.count} parts arrived")
-        first, rows = self.total
-        out = np.zeros((len(rows), columns))
-        out[:, first:first + rows.shape[1]] = rows
-        np.save(path, out)
-
-
-def _added(left: tuple[int, np.ndarray], right: tuple[int, np.ndarray]) -> tuple[int, np.ndarray]:
-    """The sum of two parts, over the union of their spans."""
-    first = min(left[0], right[0])
-    last = max(left[0] + left[1].shape[1], right[0] + right[1].shape[1])
-    if left[0] == right[0] and left[1].shape == right[1].shape:
-        return first, left[1] + right[1]
-    out = np.zeros((len(left[1]), last - first))
-    for start, rows in (left, right):
-        out[:, start - first:start - first + rows.shape[1]] += rows
-    return first, out
+        if self._next < self.count:
+            raise ValueError(f"only {self._next} of {self.count} parts were added in order")
+        np.save(path, self.total)

@@ -84,7 +84,16 @@ PROBE_TEXELS = 1.5
 """Length of the buried-point probes along the surface, in texels of the point's map."""
 MIN_OPEN_FRACTION = 0.1
 """A texel with less of its surface open (not buried in other geometry) holds no trusted value: it is filled by
-dilation from its neighbours, and the final gather leaves its points out."""
+dilation from its neighbours, and the final gather leaves its points out (``is_open``)."""
+
+
+def is_open(open_fraction: np.ndarray) -> np.ndarray:
+    """Whether texels with these open fractions hold trusted values (at least ``MIN_OPEN_FRACTION``). An open
+    fraction is a ratio of float32 sums, so one point of ten open reads 0.1 or 0.09999999 as the sums' order
+    has it (the local pool and a cluster add in different orders): the comparison allows for that rounding, or
+    the texel, and with it the random numbers of every later point of its chunk in the final gather, would
+    depend on the order."""
+    return open_fraction >= MIN_OPEN_FRACTION - 1e-6
 
 FINAL_RAYS_PER_POINT = 8
 """Gather rays per final-gather sample point. Making a point (its position, texel and sample numbers) costs
@@ -201,7 +210,7 @@ class TexelGatherer:
         rng = random_generator(self.plan.rules.seed, _STREAM_BASE[self.kind] + chunk)
         points = self.sampler.points(chunk)
         if self.kind == "final":  # masked texels are filled from their neighbours: their points would cast in vain
-            points = points.subset(np.flatnonzero(self.open_fraction[points.texel] >= MIN_OPEN_FRACTION))
+            points = points.subset(np.flatnonzero(is_open(self.open_fraction[points.texel])))
         n = len(points.weight)
         if n == 0:
             return 0

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .estimators import estimator
-from .gather import MIN_OPEN_FRACTION
+from .gather import is_open
 from .object_map import ObjectMap
 from .photon_density import chart_labels
 from .plan import TraceRules
@@ -46,7 +46,7 @@ def normalize(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMap], 
             return (flat[part] * scale).reshape(*shape, *flat.shape[1:]).astype(np.float32)
 
         if light.gathered:
-            usable = (light.weight[part] > 0) & (light.open_fraction[part] >= MIN_OPEN_FRACTION)
+            usable = (light.weight[part] > 0) & is_open(light.open_fraction[part])
             valid = grid.covered & usable.reshape(shape)
             shading = light.shading[part].reshape(*shape, 3)
             length = np.linalg.norm(shading, axis=-1, keepdims=True)

@@ -35,9 +35,9 @@ REPO = Path(__file__).resolve().parents[1]
 DASK = Path(sys.executable).with_name("dask")
 
 # 1.5 M photons over about 130 k texels make two photon tasks (``cluster_client.PHOTONS_PER_TASK``); the direct
-# pass and the final gather about 4 tasks each of whole chunks
-SETTINGS = BakeSettings(photons=1_500_000, batch_photons=131_072, texels_per_unit=250, direct_samples=16,
-                        gather_samples=32, workers=2)
+# pass and the final gather (8 points per texel each) 4 tasks each of whole chunks (``POINTS_PER_TASK``)
+SETTINGS = BakeSettings(photons=1_500_000, batch_photons=131_072, texels_per_unit=250, direct_samples=32,
+                        gather_samples=64, workers=2)
 
 
 def _maps(result) -> list[np.ndarray]:
@@ -82,10 +82,16 @@ def test_a_local_cluster_gives_the_same_bits_on_one_two_and_three_workers(monkey
         assert result.stats.cluster["direct"]["tasks"] >= 3 and result.stats.cluster["final"]["tasks"] >= 3
         for got, want in zip(_maps(result), _maps(results[1])):
             np.testing.assert_array_equal(got, want)
-    # the local pool sums each worker's batches in float64 and hands them over in float32
+    # the local pool sums each worker's batches in float64 and hands them over in float32, the cluster each
+    # task's: the raw maps agree to float32 rounding (a few units of 6e-8 per summed term), and so do the
+    # decisions on them (``gather.is_open``)
+    assert [lm.name for lm in results[2].lightmaps] == [lm.name for lm in local.lightmaps]
+    for got, want in zip(results[2].raw, local.raw):
+        np.testing.assert_array_equal(got.valid, want.valid)
+        for a, b in ((got.direct, want.direct), (got.indirect, want.indirect)):
+            np.testing.assert_allclose(a, b, rtol=2e-6, atol=2e-6 * float(b.max()))
     for got, want in zip(_maps(results[2]), _maps(local)):
         np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-5 * float(want.max()))
-    assert [lm.name for lm in results[2].lightmaps] == [lm.name for lm in local.lightmaps]
 
 
 def test_a_worker_killed_in_a_task_has_it_run_again_with_the_same_maps(monkeypatch, tmp_path):

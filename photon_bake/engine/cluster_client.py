@@ -47,7 +47,7 @@ PHOTONS_PER_TASK = 1 << 20
 PHOTONS_PER_ROW = 2
 """... and at least this many per tally row, so that its result (4 bytes per row and channel) stays small
 beside its work."""
-POINTS_PER_TASK = 1 << 17
+POINTS_PER_TASK = 1 << 18
 """Fewest sample points a gather task takes (whole chunks of ``texel_samples.POINTS_PER_CHUNK``)."""
 
 

@@ -170,7 +170,8 @@ class OrderedSum:
             self._next += 1
 
     def save(self, path: str) -> None:
-        """Write the sum as a (channels, ``columns``) float64 .npy, the form ``FluxTally.merge_saved`` reads."""
+        """Write the sum as a (channels, ``columns``) .npy, the form ``FluxTally.merge_saved`` reads, in float32
+        as a local worker hands its sum over (``save_tallies``)."""
         if self._next < self.count:
             raise ValueError(f"only {self._next} of {self.count} parts were added in order")
-        np.save(path, self.total)
+        np.save(path, self.total.astype(np.float32))

@@ -283,6 +283,84 @@ def step_failures(scenes, out_dir, env):
                    out_dir, "fail_cli_args", env, 2, r"^.*--method: invalid choice.*$")
 
 
+INTERRUPT_PHOTONS = 40_000_000  # a bake of about a minute: the signal comes long before its end
+
+
+def descendants(pid):
+    """The PIDs of every process below ``pid`` (from /proc)."""
+    children = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    children.setdefault(int(f.read().rpartition(")")[2].split()[1]), []).append(int(entry))
+            except (OSError, ValueError, IndexError):
+                pass
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def running(pids):
+    alive = set()
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rpartition(")")[2].split()[0] != "Z":
+                    alive.add(pid)
+        except OSError:
+            pass
+    return alive
+
+
+def step_interrupt(scenes, out_dir, env):
+    """Ctrl-C (SIGINT) to ``blender --command photon_bake`` in the photon pass, with this computer's workers and
+    with a Dask LocalCluster (the bundled Dask wheels, in the client process Blender starts): it must end within
+    10 s with exit code 130 and one line saying so, leaving no worker, no job folder and no lightmap."""
+    for scheduler in ("", "local:2"):
+        name = "CLI Ctrl-C" + (f" on --scheduler {scheduler}" if scheduler else "")
+        blend = fresh_copy(scenes, "cornell.blend", "interrupt" + scheduler.replace(":", ""))
+        maps = os.path.join(os.path.dirname(blend), "lightmaps")
+        cmd = ["blender", "--command", "photon_bake", blend, "--photons", str(INTERRUPT_PHOTONS), "--output", maps]
+        cmd += ["--scheduler", scheduler] if scheduler else []
+        proc = subprocess.Popen(cmd, env=env, cwd=os.path.dirname(blend), stdin=subprocess.DEVNULL,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        seen, took, workers, jobs, err = [], None, set(), [], ""
+        try:
+            for line in proc.stdout:
+                seen.append(line)
+                if "Tracing photons" in line:
+                    break
+            time.sleep(1.0)
+            workers = descendants(proc.pid)
+            jobs = [os.path.join(d, e) for d in ("/dev/shm", "/tmp") if os.path.isdir(d) for e in os.listdir(d)
+                    if e.startswith(f"photon_bake_job_{proc.pid}_")]
+            sent = time.monotonic()
+            proc.send_signal(2)  # SIGINT
+            rest, err = proc.communicate(timeout=60)
+            took = time.monotonic() - sent
+            seen.append(rest)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rest, err = proc.communicate()
+        save_log(out_dir, "interrupt" + scheduler.replace(":", ""), cmd, proc.returncode, "".join(seen), err)
+        deadline = time.monotonic() + 5
+        while running(workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = running(workers)
+        said = "Photon Bake: bake interrupted by SIGINT; nothing was changed" in err
+        ok = (took is not None and took < 10 and proc.returncode == 130 and said and bool(workers) and not left
+              and bool(jobs) and not any(os.path.exists(j) for j in jobs)
+              and not (os.path.isdir(maps) and os.listdir(maps)))
+        check(name, ok, f"exit {proc.returncode} {took:.2f} s after SIGINT, {len(workers)} processes below Blender "
+              f"all gone, job folder removed, no map written" if ok else
+              f"exit {proc.returncode} after {took} s, line said: {said}, processes left: {sorted(left)}, job "
+              f"folders {jobs}: {tail(err)}")
+
+
 STAIRCASE_GLB = os.path.join(os.environ.get("PHOTON_BAKE_TIER_SCENES", "/scenes"),
                              "wooden-staircase", "wooden_staircase.glb")
 STAIRCASE_LIT_SHARE = 0.95
@@ -701,6 +779,7 @@ def cmd_run(zip_path, out_dir):
         guarded("CLI", step_cli, scenes, out_dir, env)
         guarded("operator vs CLI", step_operator_vs_cli, out_dir)
         guarded("failing cases", step_failures, scenes, out_dir, env)
+        guarded("CLI Ctrl-C", step_interrupt, scenes, out_dir, env)
         guarded("staircase", step_staircase, out_dir, env)
         if os.environ.get("DISPLAY"):
             guarded("UI", step_ui, scenes, out_dir, env)

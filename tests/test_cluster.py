@@ -9,8 +9,6 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
-import subprocess
 import sys
 import threading
 import time
@@ -24,6 +22,7 @@ from photon_bake.engine.bake import bake
 from photon_bake.engine.errors import BakeCancelled, BakeError, WorkerError
 from photon_bake.engine.settings import BakeSettings
 from photon_bake.engine.tally import OrderedSum
+from dask_cluster import CommandLineCluster
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from cornell_box import cornell_box_scene  # noqa: E402
@@ -32,7 +31,6 @@ pytest.importorskip("distributed", reason="the cluster extra (make test's .venv 
 pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
-DASK = Path(sys.executable).with_name("dask")
 
 # 1.5 M photons over about 130 k texels make two photon tasks (``cluster_client.PHOTONS_PER_TASK``); the direct
 # pass and the final gather (8 points per texel each) 4 tasks each of whole chunks (``POINTS_PER_TASK``)
@@ -123,57 +121,6 @@ def test_an_address_that_is_not_a_scheduler_is_refused_before_any_work():
 
 # -- a scheduler and two workers started from the command line ---------------------------------------------------
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class CommandLineCluster:
-    """``dask scheduler`` and ``dask worker ADDR`` processes on 127.0.0.1, as the README starts them."""
-
-    def __init__(self, workers: int = 2, env: dict | None = None):
-        self.address = f"tcp://127.0.0.1:{_free_port()}"
-        port = self.address.rsplit(":", 1)[1]
-        self.processes = [self._start(["scheduler", "--host", "127.0.0.1", "--port", port,
-                                       "--dashboard-address", ":0"], None)]
-        self._wait_for_port(int(port))
-        self.workers = [self._start(["worker", self.address, "--nthreads", "1", "--nworkers", "1",
-                                     "--no-dashboard"], env) for _ in range(workers)]
-        self.processes += self.workers
-
-    @staticmethod
-    def _start(args: list[str], env: dict | None) -> subprocess.Popen:
-        return subprocess.Popen([str(DASK), *args], env={**os.environ, **(env or {})}, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, start_new_session=True)
-
-    @staticmethod
-    def _wait_for_port(port: int) -> None:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    return
-            time.sleep(0.1)
-        raise AssertionError("the scheduler did not start")
-
-    def client(self):
-        from distributed import Client
-
-        return Client(self.address, timeout=20)
-
-    def close(self) -> None:
-        for process in reversed(self.processes):
-            if process.poll() is None:
-                os.killpg(process.pid, signal.SIGTERM)
-        for process in self.processes:
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(process.pid, signal.SIGKILL)
-                process.wait()
-
-
 @pytest.fixture(scope="module")
 def command_line_cluster():
     cluster = CommandLineCluster()
@@ -188,6 +135,27 @@ def test_a_bake_on_a_scheduler_started_from_the_command_line_matches_the_local_c
     got = bake(scene, replace(SETTINGS, scheduler=command_line_cluster.address))
     want = bake(scene, replace(SETTINGS, scheduler="local:2"))
     assert got.stats.workers == 2
+    for a, b in zip(_maps(got), _maps(want)):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("unshare"), reason="a mount namespace needs root")
+def test_workers_that_cannot_read_the_job_folder_get_its_files_sent_once():
+    """Workers with their own /dev/shm and /tmp, as on other machines: the plans and arrays go to them as
+    bytes through Dask, each once, and the maps are those of workers that read the job folder."""
+    scene = cornell_box_scene()
+    want = bake(scene, replace(SETTINGS, scheduler="local:2"))
+    cluster = CommandLineCluster(workers=2, private_tmp=True)
+    try:
+        with cluster.client() as client:
+            client.wait_for_workers(2, timeout=30)
+        got = bake(scene, replace(SETTINGS, scheduler=cluster.address))
+    finally:
+        cluster.close()
+    figures = got.stats.cluster
+    assert want.stats.cluster["trace"]["bytes_sent"] == 0
+    for kind in ("unwrap", "trace", "direct", "final", "post"):
+        assert figures[kind]["bytes_sent"] == figures[kind]["bytes_inputs"] > 0, (kind, figures[kind])
     for a, b in zip(_maps(got), _maps(want)):
         np.testing.assert_array_equal(a, b)
 

@@ -119,6 +119,17 @@ def test_an_address_that_is_not_a_scheduler_is_refused_before_any_work():
         bake(cornell_box_scene(), replace(SETTINGS, scheduler="tcp://127.0.0.1:9"))
 
 
+def test_a_python_without_dask_gets_a_clear_message(tmp_path, monkeypatch):
+    """The client process runs on the bake's Python and its path: a cloudpickle that cannot be imported, first on
+    that path, stands for a Python without the cluster extra."""
+    (tmp_path / "cloudpickle").mkdir()
+    (tmp_path / "cloudpickle" / "__init__.py").write_text("raise ImportError('hidden by the test')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(BakeError, match=r"Baking on a Dask cluster needs Dask distributed, which this Python .* "
+                                        r"cannot import \(hidden by the test\)\..*pip install '\.\[cluster\]'"):
+        bake(cornell_box_scene(), replace(SETTINGS, scheduler="local:1"))
+
+
 # -- a scheduler and two workers started from the command line ---------------------------------------------------
 
 @pytest.fixture(scope="module")

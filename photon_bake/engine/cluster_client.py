@@ -94,7 +94,14 @@ def _read_text(path: str) -> str | None:
 def serve(address: str, job_dir: str) -> None:
     """Connect to ``address`` (``local:N``: start a LocalCluster of N worker processes), check its workers and
     serve requests from stdin until it closes."""
-    import cloudpickle
+    try:
+        import cloudpickle
+        import distributed  # noqa: F401 - its absence is reported here, before anything starts
+    except ImportError as error:
+        _emit({"error": f"Baking on a Dask cluster needs Dask distributed, which this Python ({sys.executable}) "
+                        f"cannot import ({error}). The extension bundles it; for the engine on a Python of your "
+                        "own, install photon_bake's cluster extra: pip install '.[cluster]'.", "user": True})
+        return
 
     signal.signal(signal.SIGTERM, _on_sigterm)
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # ``_worker_identity`` and ``_read_text``

@@ -6,6 +6,7 @@ file behind. (Linux: reads /proc.)"""
 from __future__ import annotations
 
 import glob
+import importlib.util
 import os
 import signal
 import subprocess
@@ -78,10 +79,15 @@ def alive(pids: set[int]) -> set[int]:
             open(f"/proc/{pid}/stat").read().rpartition(")")[2].split()[0] != "Z"}
 
 
+HAS_DASK = importlib.util.find_spec("distributed") is not None
+ON_CLUSTER = pytest.mark.skipif(not HAS_DASK, reason="the cluster extra (Dask) is not installed here")
+
+
 @pytest.mark.parametrize("during, signum, scheduler", [
     ("unwrap", signal.SIGINT, ""), ("direct", signal.SIGTERM, ""), ("photons", signal.SIGINT, ""),
-    ("final", signal.SIGTERM, ""), ("unwrap", signal.SIGTERM, "local:2"), ("direct", signal.SIGINT, "local:2"),
-    ("photons", signal.SIGTERM, "local:2"), ("final", signal.SIGINT, "local:2")])
+    ("final", signal.SIGTERM, ""),
+    *[pytest.param(during, signum, "local:2", marks=ON_CLUSTER) for during, signum in
+      (("unwrap", signal.SIGTERM), ("direct", signal.SIGINT), ("photons", signal.SIGTERM), ("final", signal.SIGINT))]])
 def test_a_signal_stops_a_headless_bake_in_every_pass(tmp_path, during, signum, scheduler):
     out = str(tmp_path / "maps") + os.sep
     proc = subprocess.Popen([sys.executable, "-c", SCRIPT.format(repo=REPO, here=HERE, out=out,

@@ -49,6 +49,12 @@ PHOTONS_PER_ROW = 2
 beside its work."""
 POINTS_PER_TASK = 1 << 18
 """Fewest sample points a gather task takes (whole chunks of ``texel_samples.POINTS_PER_CHUNK``)."""
+LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s"}
+"""Dask settings for a ``local:N`` cluster, whose workers share this machine's cores with the bake: no statistical
+profiler (it walks the task thread's stack every 10 ms) and the event loop's health tick once a second instead of
+every 20 ms. Both wake a worker's event loop, which then takes the GIL from the task: on 20 chunks of the
+classroom's direct pass in two workers the tasks' wall clock exceeded their CPU time by 5–6 % with Dask's
+defaults, by 1–2 % with these, as in plain processes. The README gives the same settings for ``dask worker``."""
 
 
 class UserError(Exception):
@@ -135,11 +141,13 @@ def serve(address: str, job_dir: str) -> None:
 
 def _connect(address: str):
     """(client, the LocalCluster or None)."""
+    import dask
     from distributed import Client, LocalCluster
 
     if address.startswith("local:"):
-        cluster = LocalCluster(n_workers=int(address[len("local:"):]), threads_per_worker=1, processes=True,
-                               dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR)
+        with dask.config.set(LOCAL_WORKER_CONFIG):  # the nannies hand it to their workers
+            cluster = LocalCluster(n_workers=int(address[len("local:"):]), threads_per_worker=1, processes=True,
+                                   dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR)
         return Client(cluster), cluster
     try:
         client = Client(address, timeout=CONNECT_S)

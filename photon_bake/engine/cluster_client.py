@@ -43,12 +43,17 @@ LOST_S = 10.0
 """How long the scheduler may be unreachable in the middle of a pass before the bake fails."""
 
 PHOTONS_PER_TASK = 1 << 20
-"""Fewest photons a photon task traces (about 0.6 s of work on one core)..."""
+"""A photon pass has as many tasks as tasks of this many photons (about 0.6 s of work on one core) ..."""
 PHOTONS_PER_ROW = 2
-"""... and at least this many per tally row, so that its result (4 bytes per row and channel) stays small
-beside its work."""
+"""... and of this many per tally row would make, so that a task's result (4 bytes per row and channel) stays
+small beside its work, rounded up, with the batches shared out evenly."""
 POINTS_PER_TASK = 1 << 18
-"""Fewest sample points a gather task takes (whole chunks of ``texel_samples.POINTS_PER_CHUNK``)."""
+"""A gather pass has as many tasks as it has this many sample points (tasks of whole chunks of
+``texel_samples.POINTS_PER_CHUNK``, shared out evenly), ..."""
+GATHER_TASKS = 8
+"""... except in a pass of fewer points, which is split into this many tasks where its chunks allow, so that a
+small pass (the sides pass's probe: 5 chunks in the classroom) is shared by the workers too. A gather task's
+result holds only its own texels, so more tasks send no more bytes."""
 LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s"}
 """Dask settings for a ``local:N`` cluster, whose workers share this machine's cores with the bake: no statistical
 profiler (it walks the task thread's stack every 10 ms) and the event loop's health tick once a second instead of
@@ -200,6 +205,14 @@ def _check_workers(client, address: str) -> None:
                             f"({theirs['path']}): install the one this computer runs there.")
 
 
+def _even_ranges(count: int, parts: int) -> list[tuple[int, int]]:
+    """``count`` items (batches, chunks) as ``parts`` consecutive ranges whose sizes differ by at most one (fewer
+    where there are fewer items); the split depends on the counts only, never on the workers."""
+    parts = max(1, min(parts, count))
+    bounds = [count * k // parts for k in range(parts + 1)]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
 def _digest(path: str) -> str:
     with open(path, "rb") as file:
         return hashlib.file_digest(file, "sha256").hexdigest()[:32]
@@ -342,9 +355,7 @@ class _Session:
 
     def _trace(self, request: dict) -> dict:
         photons, batches, rows = request["photons"], request["batches"], request["rows"]
-        wanted = max(PHOTONS_PER_TASK, PHOTONS_PER_ROW * rows)
-        per_task = max(1, math.ceil(wanted / max(1, photons // batches)))
-        ranges = [(a, min(a + per_task, batches)) for a in range(0, batches, per_task)]
+        ranges = _even_ranges(batches, math.ceil(photons / max(PHOTONS_PER_TASK, PHOTONS_PER_ROW * rows)))
         plan, open_fraction = self._ref(request["plan"]), self._ref(request["open"])
         total, counts = OrderedSum(len(ranges), rows + 1), [0, 0]
 
@@ -362,12 +373,7 @@ class _Session:
 
     def _gather(self, request: dict) -> dict:
         points = request["points"]
-        ranges, start, taken = [], 0, 0
-        for chunk, count in enumerate(points):
-            taken += count
-            if taken >= POINTS_PER_TASK or chunk == len(points) - 1:
-                ranges.append((start, chunk + 1))
-                start, taken = chunk + 1, 0
+        ranges = _even_ranges(len(points), max(GATHER_TASKS, sum(points) // POINTS_PER_TASK))
         plan = self._ref(request["plan"])
         irradiance, open_fraction = self._ref(request["irradiance"]), self._ref(request["open"])
         total, counts = OrderedSum(len(ranges), request["rows"] + 1), [0, 0]

@@ -25,12 +25,13 @@ class CommandLineCluster:
     """``dask scheduler`` and ``dask worker ADDR`` processes on 127.0.0.1, as the README starts them."""
 
     def __init__(self, workers: int = 2, env: dict | None = None, private_tmp: bool = False):
-        """``private_tmp``: each worker gets its own empty /dev/shm and /tmp (a mount namespace, ``unshare``;
-        needs root), so that it cannot read the bake's job folder, as a worker on another machine cannot."""
+        """``env``: added to the scheduler's and the workers' environment. ``private_tmp``: each worker gets its
+        own empty /dev/shm and /tmp (a mount namespace, ``unshare``; needs root), so that it cannot read the
+        bake's job folder, as a worker on another machine cannot."""
         self.address = f"tcp://127.0.0.1:{_free_port()}"
         port = self.address.rsplit(":", 1)[1]
         self.processes = [self._start(["scheduler", "--host", "127.0.0.1", "--port", port,
-                                       "--dashboard-address", ":0"], None)]
+                                       "--dashboard-address", ":0"], env)]
         self._wait_for_port(int(port))
         self.workers = [self._start(["worker", self.address, "--nthreads", "1", "--nworkers", "1",
                                      "--no-dashboard"], env, private_tmp) for _ in range(workers)]

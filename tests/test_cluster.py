@@ -33,7 +33,7 @@ pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
 
 # 1.5 M photons over about 130 k texels make two photon tasks (``cluster_client.PHOTONS_PER_TASK``); the direct
-# pass and the final gather (8 points per texel each) 4 tasks each of whole chunks (``POINTS_PER_TASK``)
+# pass and the final gather (8 points per texel each, 16 chunks) 8 tasks each (``GATHER_TASKS``)
 SETTINGS = BakeSettings(photons=1_500_000, batch_photons=131_072, texels_per_unit=250, direct_samples=32,
                         gather_samples=64, workers=2)
 
@@ -92,13 +92,27 @@ def test_a_local_cluster_gives_the_same_bits_on_one_two_and_three_workers(monkey
         np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-5 * float(want.max()))
 
 
-def test_a_worker_killed_in_a_task_has_it_run_again_with_the_same_maps(monkeypatch, tmp_path):
+def test_a_worker_killed_in_a_task_has_it_run_again_with_the_same_maps(tmp_path):
+    """On a scheduler and two workers started from the command line, the first worker to run the direct pass's
+    third task is killed in it: the scheduler's transition log shows that task sent to a worker twice (the log
+    is made long enough to hold the whole bake), and the maps are those of a bake without the fault."""
     scene = cornell_box_scene()
     wanted = bake(scene, replace(SETTINGS, scheduler="local:2"))
     marker = tmp_path / "killed"
-    monkeypatch.setenv("PHOTON_BAKE_FAULT", f"gather:2:once:{marker}")  # the direct pass's third task
-    again = bake(scene, replace(SETTINGS, scheduler="local:2"))
-    assert marker.exists()  # the task ran once and was killed; it ran again
+    cluster = CommandLineCluster(env={"PHOTON_BAKE_FAULT": f"gather:2:once:{marker}",
+                                      "DASK_DISTRIBUTED__ADMIN__LOW_LEVEL_LOG_LENGTH": "100000"})
+    try:
+        with cluster.client() as client:
+            client.wait_for_workers(2, timeout=30)
+            again = bake(scene, replace(SETTINGS, scheduler=cluster.address))
+            log = client.run_on_scheduler(
+                lambda dask_scheduler: [(str(t.key), t.finish) for t in dask_scheduler.transition_log])
+    finally:
+        cluster.close()
+    assert marker.exists()  # the worker that first ran the task died in it
+    sent = [key for key, finish in log if key.startswith("photon_bake-direct-") and finish == "processing"]
+    assert len([key for key in sent if key.endswith("-2")]) == 2, sent  # (the tasks queued on the dead worker
+    # behind it were sent again too)
     for got, want in zip(_maps(again), _maps(wanted)):
         np.testing.assert_array_equal(got, want)
 

@@ -94,13 +94,6 @@ class ClusterExecutor:
             kept[name] = kept.get(name, 0) + done[name]
         return done
 
-    def _save(self, name: str, values: np.ndarray | None) -> str:
-        if values is None:
-            return "-"
-        path = os.path.join(self.job_dir, f"{name}.npy")
-        np.save(path, np.asarray(values, np.float32))
-        return path
-
     def unwrap(self, objects, settings, progress=None, cancel=None) -> list[ObjectMap]:
         meshes = os.path.join(self.job_dir, "meshes.npz")
         save_meshes(meshes, objects, settings)
@@ -110,14 +103,15 @@ class ClusterExecutor:
         return [load_object_map(os.path.join(self.job_dir, f"map_{i}.npz")) for i in range(len(objects))]
 
     def trace(self, plan, photons, progress=None, cancel=None, open_fraction=None) -> FluxTally:
-        from .workers import plan_file
+        from .workers import input_file, plan_file
 
         rules = plan.rules
         out = os.path.join(self.job_dir, "tally_photons.npy")
         done = self._request({"pass": "trace", "plan": plan_file(plan, self.job_dir), "photons": int(photons),
                               "batches": len(batch_sizes(photons, rules.batch_photons, rules.halves)),
-                              "rows": plan.photon_rows, "open": self._save("open_fraction", open_fraction),
-                              "out": out}, progress, cancel)
+                              "rows": plan.photon_rows,
+                              "open": input_file(self.job_dir, "open_fraction", open_fraction), "out": out},
+                             progress, cancel)
         tally = FluxTally(plan.photon_rows, rules.tally_channels)
         tally.merge_saved(out, done["photons"], done["segments"])
         return tally
@@ -125,14 +119,16 @@ class ClusterExecutor:
     def gather(self, plan, kind, per_texel, irradiance, open_fraction, progress=None, cancel=None):
         from .gather import CHANNELS, points_per_texel
         from .texel_samples import chunk_bounds, triangle_counts
-        from .workers import plan_file
+        from .workers import input_file, plan_file
 
         bounds = chunk_bounds(triangle_counts(plan, points_per_texel(kind, per_texel, plan.lights)))
         out = os.path.join(self.job_dir, f"tally_{kind}.npy")
         done = self._request({"pass": "gather", "plan": plan_file(plan, self.job_dir), "kind": kind,
                               "per_texel": int(per_texel), "points": np.diff(bounds).tolist(),
-                              "rows": plan.texel_count, "irradiance": self._save("irradiance", irradiance),
-                              "open": self._save("open_fraction", open_fraction), "out": out}, progress, cancel)
+                              "rows": plan.texel_count,
+                              "irradiance": input_file(self.job_dir, "irradiance", irradiance),
+                              "open": input_file(self.job_dir, "open_fraction", open_fraction), "out": out},
+                             progress, cancel)
         tally = FluxTally(plan.texel_count, CHANNELS[kind])
         tally.merge_saved(out, 0, done["segments"])
         return tally, done["segments"]

@@ -114,6 +114,15 @@ def job_folder() -> Iterator[str]:
 _saved_plans: dict[tuple[int, str], str] = {}  # (id of a live plan, job folder) → its file
 
 
+def input_file(job_dir: str, name: str, values: np.ndarray | None) -> str:
+    """``values`` written to ``job_dir``/``name``.npy in float32 for a pass's workers to read, or "-" for None."""
+    if values is None:
+        return "-"
+    path = os.path.join(job_dir, f"{name}.npy")
+    np.save(path, np.asarray(values, np.float32))
+    return path
+
+
 def plan_file(plan: TracePlan, job_dir: str) -> str:
     """The file of ``plan`` in ``job_dir``, ``plan_<content hash>.npz``, written on the plan's first use there:
     every pass over one plan reads one file, and a task that names the file names the plan (the cluster's
@@ -487,10 +496,7 @@ def trace_in_workers(plan: TracePlan, photons: int, workers: int, job_dir: str,
         if progress is not None:
             progress(done[0], photons)
 
-    open_path = "-"
-    if open_fraction is not None:
-        open_path = os.path.join(job_dir, "open_fraction.npy")
-        np.save(open_path, np.asarray(open_fraction, np.float32))
+    open_path = input_file(job_dir, "open_fraction", open_fraction)
     args = [["trace", plan_path, photons, open_path, os.path.join(job_dir, f"tally_{k}.npy")]
             for k in range(workers)]
     return _tally_pass(args, job_dir, len(sizes), plan.photon_rows, plan.rules.tally_channels, on_event, cancel)[0]
@@ -511,11 +517,7 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, op
     total = int(counts.sum())
     workers = max(1, min(workers, chunks))
     plan_path = plan_file(plan, job_dir)
-    inputs = []
-    for name, values in (("irradiance", irradiance), ("open_fraction", open_fraction)):
-        inputs.append("-" if values is None else os.path.join(job_dir, f"{name}.npy"))
-        if values is not None:
-            np.save(inputs[-1], np.asarray(values, np.float32))
+    inputs = [input_file(job_dir, "irradiance", irradiance), input_file(job_dir, "open_fraction", open_fraction)]
     done = [0]
 
     def on_event(worker: int, event: dict) -> None:

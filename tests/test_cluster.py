@@ -129,8 +129,18 @@ def test_a_task_that_kills_every_worker_fails_the_bake_with_its_name(monkeypatch
 def test_an_address_that_is_not_a_scheduler_is_refused_before_any_work():
     with pytest.raises(BakeError, match="not one photon_bake can use.*'local:N'"):
         bake(cornell_box_scene(), replace(SETTINGS, scheduler="http://farm:8786"))
-    with pytest.raises(BakeError, match="Could not connect to the Dask scheduler at tcp://127.0.0.1:9"):
-        bake(cornell_box_scene(), replace(SETTINGS, scheduler="tcp://127.0.0.1:9"))
+
+
+def test_an_address_where_nothing_listens_is_refused_without_waiting_for_the_connect_timeout():
+    """Dask would retry both for its 20 s connect timeout (``cluster_client.CONNECT_S``); the bound leaves room
+    for the client process's start and a slow name resolver."""
+    for address, message in [("tcp://127.0.0.1:9", "nothing listens on port 9 of 127.0.0.1"),
+                             ("tcp://photon-bake-no-such-host.invalid:8786",
+                              "the host name photon-bake-no-such-host.invalid is unknown")]:
+        started = time.monotonic()
+        with pytest.raises(BakeError, match=f"Could not connect to the Dask scheduler at {address}: {message}"):
+            bake(cornell_box_scene(), replace(SETTINGS, scheduler=address))
+        assert time.monotonic() - started < 15
 
 
 def test_a_python_without_dask_gets_a_clear_message(tmp_path, monkeypatch):

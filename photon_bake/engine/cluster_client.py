@@ -24,6 +24,7 @@ import logging
 import math
 import os
 import signal
+import socket
 import sys
 import time
 import uuid
@@ -154,6 +155,7 @@ def _connect(address: str):
             cluster = LocalCluster(n_workers=int(address[len("local:"):]), threads_per_worker=1, processes=True,
                                    dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR)
         return Client(cluster), cluster
+    _check_listening(address)
     try:
         client = Client(address, timeout=CONNECT_S)
     except (OSError, TimeoutError) as error:
@@ -166,6 +168,24 @@ def _connect(address: str):
         raise UserError(f"The Dask scheduler at {address} has no workers: start one on each machine with "
                         f"`dask worker {address}`.") from None
     return client, None
+
+
+def _check_listening(address: str) -> None:
+    """Raise ``UserError`` at once where nothing listens at the address's host and port (the connection is
+    refused) or the host name is unknown; Dask would retry those until its connect timeout. A host that does
+    not answer at all is left to that timeout."""
+    host, port = address.split("://", 1)[1].rsplit(":", 1)
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_S).close()
+    except ConnectionRefusedError:
+        raise UserError(f"Could not connect to the Dask scheduler at {address}: nothing listens on port {port} of "
+                        f"{host}. Check that the scheduler runs there (`dask scheduler`) and the address's "
+                        "port.") from None
+    except socket.gaierror as error:
+        raise UserError(f"Could not connect to the Dask scheduler at {address}: the host name {host} is unknown "
+                        f"({error.strerror}).") from None
+    except OSError:
+        pass  # a timeout, or a network that is down: Dask's own connect says so
 
 
 MATCHED = ("dask", "distributed", "msgpack", "cloudpickle", "tornado", "toolz", "numpy", "embreex", "xatlas")

@@ -34,7 +34,7 @@ from .components import component_labels
 from .executor import Executor
 from .object_map import per_triangle_map
 from .photon_density import triangle_irradiance
-from .plan import TracePlan, TraceRules, batch_sizes, half_photons
+from .plan import TracePlan, TraceRules, half_photons
 from .scene import MeshObject, Scene
 
 SIDES_PHOTON_SHARE = 4
@@ -175,12 +175,12 @@ def measure_sides(scene: Scene, rules: TraceRules, photons: int, baked: list[int
         regions[part] = labels + (regions.max() + 1)
     undecided = np.zeros(count, bool)
     if thin.any():
-        lookups = _lookups(plan, scene, halves, _half_photons(photons, sides_rules))
+        lookups = _lookups(plan, scene, halves, half_photons(photons, sides_rules))
         probed_flip, undecided = _probe(plan, scene, maps, sides_rules, lookups, thin, regions, executor,
                                         cancel)
         flipped |= probed_flip
     areas = plan.triangle_areas()
-    owner = np.repeat(np.arange(len(scene.objects)), np.diff(first))
+    owner = scene.triangle_owners()
 
     def per_object(mask: np.ndarray) -> np.ndarray:  # m² of each object's triangles in ``mask``
         return np.bincount(owner, areas * mask, minlength=len(scene.objects))
@@ -189,18 +189,13 @@ def measure_sides(scene: Scene, rules: TraceRules, photons: int, baked: list[int
                                                                                     minlength=len(scene.objects)))
 
 
-def _half_photons(photons: int, rules: TraceRules) -> list[int]:
-    """Photons in each half of a pass of ``photons`` photons with ``rules``' batches."""
-    return half_photons(batch_sizes(photons, rules.batch_photons, rules.halves), rules.halves)
-
-
-def _lookups(plan: TracePlan, scene: Scene, halves: np.ndarray, photons: list[int]) -> np.ndarray:
+def _lookups(plan: TracePlan, scene: Scene, halves: np.ndarray, photons: tuple[int, ...]) -> np.ndarray:
     """(2T + 1, 3) W/m² what the probe's final gather looks up: each triangle's front irradiance (rows 0 … T −
     1), the dummy row, and each triangle's back irradiance (rows T + 1 … 2T), from the sides pass's photon
     ``halves`` (2, 2T + 1, 4), per triangle where enough photons hit it and pooled over the object's others
     (``photon_density.triangle_irradiance``)."""
     count = plan.texel_count
-    group = np.repeat(np.arange(len(scene.objects)), [len(o.triangles) for o in scene.objects])
+    group = scene.triangle_owners()
     areas = plan.triangle_areas()
     front = triangle_irradiance(halves[:, :count, :3], halves[:, :count, 3], areas, group, tuple(photons))
     back = triangle_irradiance(halves[:, count + 1:, :3], halves[:, count + 1:, 3], areas, group, tuple(photons))

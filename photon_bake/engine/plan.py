@@ -298,6 +298,8 @@ def batch_sizes(photons: int, batch_photons: int, at_least: int = 1) -> list[int
     return sizes
 
 
-def half_photons(sizes: list[int], halves: int) -> list[int]:
-    """Photons in each half of the batches ``sizes``: half h holds the batches i with i mod ``halves`` = h."""
-    return [sum(sizes[h::halves]) for h in range(halves)]
+def half_photons(photons: int, rules: TraceRules) -> tuple[int, ...]:
+    """Photons in each half of a pass of ``photons`` photons in ``rules``' batches (``batch_sizes``): half h
+    holds the batches i with i mod ``rules.halves`` = h."""
+    sizes = batch_sizes(photons, rules.batch_photons, rules.halves)
+    return tuple(sum(sizes[h::rules.halves]) for h in range(rules.halves))

@@ -203,6 +203,11 @@ class Scene:
         _set(self, "lights", list(self.lights))
         _set(self, "world_radiance", _vec3(self.world_radiance))
 
+    def triangle_owners(self) -> np.ndarray:
+        """(T,) for each triangle of the scene (the objects' triangles one object after another) the index of
+        its object."""
+        return np.repeat(np.arange(len(self.objects)), [len(o.triangles) for o in self.objects])
+
     def emits_light(self) -> bool:
         """Whether anything emits: a light with power, an emissive triangle or a world colour."""
         lights = any(float(getattr(light, "power_w", getattr(light, "irradiance_w_m2", 0.0))) > 0

@@ -16,7 +16,7 @@ import numpy as np
 from . import gather
 from .object_map import ObjectMap
 from .photon_density import chart_labels, smoothed_irradiance, triangle_irradiance
-from .plan import TracePlan, TraceRules, batch_sizes, half_photons
+from .plan import TracePlan, TraceRules, half_photons
 from .scene import Scene
 from .settings import BakeSettings
 from .tally import FluxTally
@@ -61,8 +61,7 @@ def measure_light(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMa
                   seconds: dict, rays: dict) -> TexelLight:
     """Run the light passes of ``settings`` over ``plan`` on ``executor``'s workers, with
     each pass's progress from ``stage``; adds each pass's seconds and rays to ``seconds`` and ``rays``."""
-    sizes = batch_sizes(settings.photons, plan.rules.batch_photons, plan.rules.halves)
-    halves = tuple(half_photons(sizes, plan.rules.halves))
+    halves = half_photons(settings.photons, plan.rules)
     if not settings.gathers_direct:
         photons = _timed(seconds, "photons", executor.trace, plan, settings.photons,
                          stage("photons", "Tracing photons"), cancel)
@@ -166,8 +165,8 @@ def _back_face_irradiance(plan: TracePlan, scene: Scene, photons: FluxTally, hal
     if not plan.rules.back_faces:
         return np.zeros((0, 3))
     rows = plan.rules.split_halves(photons.flux[plan.texel_count + 1:])  # (2, T, 4)
-    group = np.repeat(np.arange(len(scene.objects)), [len(o.triangles) for o in scene.objects])
-    return triangle_irradiance(rows[..., :3], rows[..., 3], plan.triangle_areas(), group, tuple(halves))
+    return triangle_irradiance(rows[..., :3], rows[..., 3], plan.triangle_areas(), scene.triangle_owners(),
+                               tuple(halves))
 
 
 def _photon_density(maps: dict[int, ObjectMap], rules: TraceRules, flux: np.ndarray, photons: list[int],

@@ -53,14 +53,16 @@ POINTS_PER_TASK = 1 << 18
 ``texel_samples.POINTS_PER_CHUNK``, shared out evenly), ..."""
 GATHER_TASKS = 8
 """... except in a pass of fewer points, which is split into this many tasks where its chunks allow, so that a
-small pass (the sides pass's probe: 5 chunks in the classroom) is shared by the workers too. A gather task's
+small pass is shared by the workers too (the classroom's sides probe: two requests of 2 chunks each, which
+were one task each). A gather task's
 result holds only its own texels, so more tasks send no more bytes."""
 LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s"}
 """Dask settings for a ``local:N`` cluster, whose workers share this machine's cores with the bake: no statistical
 profiler (it walks the task thread's stack every 10 ms) and the event loop's health tick once a second instead of
 every 20 ms. Both wake a worker's event loop, which then takes the GIL from the task: on 20 chunks of the
-classroom's direct pass in two workers the tasks' wall clock exceeded their CPU time by 5–6 % with Dask's
-defaults, by 1–2 % with these, as in plain processes. The README gives the same settings for ``dask worker``."""
+classroom's direct pass in two workers the tasks' wall clock exceeded their CPU time by 6.5 % with Dask's
+defaults and by 2.5 % with these (plain processes: about 1 %). The README gives the same settings for
+``dask worker``."""
 
 
 class UserError(Exception):

@@ -9,11 +9,13 @@ from __future__ import annotations
 import os
 import shutil
 import signal
+import socket
 import sys
 import threading
 import time
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -141,6 +143,21 @@ def test_an_address_where_nothing_listens_is_refused_without_waiting_for_the_con
         with pytest.raises(BakeError, match=f"Could not connect to the Dask scheduler at {address}: {message}"):
             bake(cornell_box_scene(), replace(SETTINGS, scheduler=address))
         assert time.monotonic() - started < 15
+
+
+def test_a_host_that_does_not_answer_is_refused_once_its_connect_times_out(monkeypatch):
+    """This machine's network refuses unroutable addresses at once, so the socket stands in for a host that
+    drops the connection: the client must not hand it on to Dask's connect, which would wait as long again."""
+    from photon_bake.engine import cluster_client
+
+    def silent(address, timeout):
+        assert timeout == cluster_client.CONNECT_S
+        raise TimeoutError("timed out")
+
+    monkeypatch.setattr(cluster_client, "socket", SimpleNamespace(create_connection=silent, gaierror=socket.gaierror))
+    with pytest.raises(cluster_client.UserError, match=r"at tcp://10\.1\.2\.3:8786: 10\.1\.2\.3 did not answer "
+                                                        r"within 20 s"):
+        cluster_client._check_listening("tcp://10.1.2.3:8786")
 
 
 def test_a_python_without_dask_gets_a_clear_message(tmp_path, monkeypatch):

@@ -173,9 +173,10 @@ def _connect(address: str):
 
 
 def _check_listening(address: str) -> None:
-    """Raise ``UserError`` at once where nothing listens at the address's host and port (the connection is
-    refused) or the host name is unknown; Dask would retry those until its connect timeout. A host that does
-    not answer at all is left to that timeout."""
+    """Raise ``UserError`` where the address's host and port take no TCP connection: at once where nothing
+    listens there (refused) or the host name is unknown, which Dask would retry until its connect timeout,
+    and after ``CONNECT_S`` where the host does not answer, so that Dask's own connect does not wait that
+    long again."""
     host, port = address.split("://", 1)[1].rsplit(":", 1)
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_S).close()
@@ -186,8 +187,12 @@ def _check_listening(address: str) -> None:
     except socket.gaierror as error:
         raise UserError(f"Could not connect to the Dask scheduler at {address}: the host name {host} is unknown "
                         f"({error.strerror}).") from None
-    except OSError:
-        pass  # a timeout, or a network that is down: Dask's own connect says so
+    except TimeoutError:
+        raise UserError(f"Could not connect to the Dask scheduler at {address}: {host} did not answer within "
+                        f"{CONNECT_S:.0f} s. Check the address and that this computer can reach it.") from None
+    except OSError as error:
+        raise UserError(f"Could not connect to the Dask scheduler at {address} ({error.strerror or error}).") \
+            from None
 
 
 MATCHED = ("dask", "distributed", "msgpack", "cloudpickle", "tornado", "toolz", "numpy", "embreex", "xatlas")

@@ -341,6 +341,7 @@ class _Session:
         return {"tasks": len(calls), "bytes_received": received, "work_s": work_s, "reduce_s": reduce_s}
 
     def _result(self, future, doing: str):
+        from distributed.comm import CommClosedError
         from distributed.scheduler import KilledWorker
 
         if future.status == "cancelled":
@@ -351,6 +352,9 @@ class _Session:
         except KilledWorker as error:
             raise TaskError(f"The task that {doing} killed every Dask worker that ran it ({error}); the bake "
                             "stopped. The workers' logs say how they died.") from None
+        except CommClosedError:  # its result's transfer broke off: the scheduler or that worker went away
+            raise TaskError(f"The connection to the Dask scheduler at {self.address} was lost while the task that "
+                            f"{doing} handed back its result; the bake stopped.") from None
         except Exception as error:  # noqa: BLE001 - reported with its type and message
             raise TaskError(f"The task that {doing} failed on the cluster: {type(error).__name__}: {error}") \
                 from None

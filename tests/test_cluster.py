@@ -24,7 +24,7 @@ from photon_bake.engine.bake import bake
 from photon_bake.engine.errors import BakeCancelled, BakeError, WorkerError
 from photon_bake.engine.settings import BakeSettings
 from photon_bake.engine.tally import OrderedSum
-from dask_cluster import CommandLineCluster
+from dask_cluster import CommandLineCluster, self_signed_certificate
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from cornell_box import cornell_box_scene  # noqa: E402
@@ -186,6 +186,32 @@ def test_a_bake_on_a_scheduler_started_from_the_command_line_matches_the_local_c
     scene = cornell_box_scene()
     got = bake(scene, replace(SETTINGS, scheduler=command_line_cluster.address))
     want = bake(scene, replace(SETTINGS, scheduler="local:2"))
+    assert got.stats.workers == 2
+    for a, b in zip(_maps(got), _maps(want)):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.skipif(not shutil.which("openssl"), reason="the test makes its certificate with openssl")
+def test_a_bake_over_tls_matches_the_local_cluster_and_needs_the_certificate(tmp_path, monkeypatch):
+    """A scheduler and workers started with the README's --tls-* options: a bake against the tls:// address with
+    the README's environment variables gives the maps of a LocalCluster; without them, or against its tcp://
+    address, it fails with a message that says what to do, before any work."""
+    scene = cornell_box_scene()
+    want = bake(scene, replace(SETTINGS, scheduler="local:2"))
+    cluster = CommandLineCluster(workers=2, tls=self_signed_certificate(tmp_path))
+    try:
+        with cluster.client() as client:
+            client.wait_for_workers(2, timeout=30)
+        settings = replace(SETTINGS, scheduler=cluster.address)
+        with pytest.raises(BakeError, match="takes TLS connections, but no DASK_DISTRIBUTED__COMM__TLS__CA_FILE"):
+            bake(scene, settings)
+        with pytest.raises(BakeError, match="A scheduler started with TLS takes only its tls:// address"):
+            bake(scene, replace(settings, scheduler=cluster.address.replace("tls://", "tcp://")))
+        for name, value in cluster.client_environment().items():
+            monkeypatch.setenv(name, value)
+        got = bake(scene, settings)
+    finally:
+        cluster.close()
     assert got.stats.workers == 2
     for a, b in zip(_maps(got), _maps(want)):
         np.testing.assert_array_equal(a, b)

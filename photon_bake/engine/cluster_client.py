@@ -158,11 +158,13 @@ def _connect(address: str):
                                    dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR)
         return Client(cluster), cluster
     _check_listening(address)
+    _check_tls_files(address)
     try:
         client = Client(address, timeout=CONNECT_S)
-    except (OSError, TimeoutError) as error:
+    except (OSError, TimeoutError) as error:  # ssl.SSLError is an OSError
+        hint = " A scheduler started with TLS takes only its tls:// address." if address.startswith("tcp://") else ""
         raise UserError(f"Could not connect to the Dask scheduler at {address} ({error}). Check that it runs "
-                        f"(`dask scheduler`) and that this computer can reach it.") from None
+                        f"(`dask scheduler`) and that this computer can reach it.{hint}") from None
     try:
         client.wait_for_workers(1, timeout=WORKERS_WAIT_S)
     except TimeoutError:
@@ -193,6 +195,26 @@ def _check_listening(address: str) -> None:
     except OSError as error:
         raise UserError(f"Could not connect to the Dask scheduler at {address} ({error.strerror or error}).") \
             from None
+
+
+TLS_FILES = (("distributed.comm.tls.ca-file", "DASK_DISTRIBUTED__COMM__TLS__CA_FILE"),
+             ("distributed.comm.tls.client.cert", "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT"))
+"""The Dask settings a client needs for a tls:// scheduler, with the environment variables that set them (the key
+may sit in the certificate's file, else in DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY)."""
+
+
+def _check_tls_files(address: str) -> None:
+    """Raise ``UserError`` where ``address`` is tls:// but this process has no CA file or certificate set: Dask
+    would fail with a TypeError about a missing SSL context."""
+    if not address.startswith("tls://"):
+        return
+    import dask
+
+    missing = [variable for key, variable in TLS_FILES if not dask.config.get(key, None)]
+    if missing:
+        raise UserError(f"The Dask scheduler at {address} takes TLS connections, but no {' and no '.join(missing)} "
+                        "is set: set them (and DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY, unless the key is in the "
+                        "certificate's file) in the environment Blender or the command line starts with.")
 
 
 MATCHED = ("dask", "distributed", "msgpack", "cloudpickle", "tornado", "toolz", "numpy", "embreex", "xatlas")

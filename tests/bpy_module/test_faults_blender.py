@@ -354,9 +354,60 @@ def job_folders() -> list[str]:
     return [p for parent in parents for p in glob.glob(os.path.join(parent, f"photon_bake_job_{os.getpid()}_*"))]
 
 
+def descendant_processes() -> list[int]:
+    """Live processes below this one (children, their children, …), such as a LocalCluster's scheduler and
+    workers under the cluster client's process."""
+    parent = {}
+    for stat_path in glob.glob("/proc/[0-9]*/stat"):
+        try:
+            with open(stat_path) as f:
+                state, ppid = f.read().rpartition(")")[2].split()[:2]
+        except (OSError, ValueError):
+            continue
+        if state != "Z":
+            parent[int(os.path.basename(os.path.dirname(stat_path)))] = int(ppid)
+    below = []
+    for pid in parent:
+        up = parent.get(pid)
+        while up is not None and up != os.getpid():
+            up = parent.get(up)
+        if up == os.getpid():
+            below.append(pid)
+    return below
+
+
 @needs_proc
 @pytest.mark.parametrize("pass_prefix", ["Unwrapping", "Direct light", "Tracing photons", "Final gather"])
 def test_esc_in_every_pass_leaves_scene_as_it_was(empty, tmp_path, pass_prefix):
+    esc_in_pass(empty, tmp_path, pass_prefix)
+
+
+@needs_proc
+@pytest.mark.slow
+@pytest.mark.parametrize("pass_prefix", ["Direct light", "Final gather"])
+def test_esc_in_a_cluster_bake_leaves_scene_as_it_was_and_no_process_behind(empty, tmp_path, pass_prefix):
+    pytest.importorskip("distributed", reason="the cluster extra (make test's .venv has it)")
+    empty.photon_bake.scheduler = "local:2"
+    running = []
+
+    def look():
+        for pid in descendant_processes():
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                running.append(f.read().replace(b"\0", b" ")[:120])
+
+    esc_in_pass(empty, tmp_path, pass_prefix, while_held=look)
+    # the client's process, and under it the LocalCluster's two worker processes (its scheduler and nannies run
+    # in the client's)
+    assert sum(b"spawn_main" in line for line in running) >= 2, running
+    deadline = time.time() + 10  # the client process closes its LocalCluster (5 s at most each) and ends
+    while descendant_processes() and time.time() < deadline:
+        time.sleep(0.1)
+    assert descendant_processes() == []
+
+
+def esc_in_pass(empty, tmp_path, pass_prefix, while_held=lambda: None):
+    """Esc while the bake of a small scene is in ``pass_prefix`` (``while_held()`` is called just before): the
+    bake is cancelled, the scene is as it was, no file is written and no worker or job folder is left."""
     small_scene()
     empty.photon_bake.output_dir = str(tmp_path / "maps")
     before = full_snapshot()
@@ -365,6 +416,7 @@ def test_esc_in_every_pass_leaves_scene_as_it_was(empty, tmp_path, pass_prefix):
     try:
         assert wait_until_held(job, reached), f"the bake never reached '{pass_prefix}' (last: {job.message!r})"
         assert job.message.startswith(pass_prefix)
+        while_held()
         assert drive.event('ESC') == {'PASS_THROUGH'}  # Esc while the pass runs
     finally:
         release.set()

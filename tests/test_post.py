@@ -160,6 +160,25 @@ def test_a_smooth_spheres_seams_agree_after_stitching(seed):
     assert after <= 0.01 and after < before, (before, after)
 
 
+def test_stitching_leaves_parts_smaller_than_their_seams_need_as_they_are(seed):
+    # 24 smooth balls of 3 cm radius in one mesh at 20 texels/m: 144 charts of about 4 texels, each ball under a
+    # texel and a half across, as a chair's rubber feet in the classroom. Their seams cannot agree without giving
+    # up the texels' own light: stitching them all moved the valid texels by 64 % RMS (the classroom's chair
+    # frames went from 18 % to 170 % per-texel error); now they are left as they are (measured: 0)
+    ball = smooth_uv_sphere("ball", 0.03, 16, 8)
+    offsets = [np.array([0.2 * (i % 6), 0.2 * (i // 6), 0.0]) for i in range(24)]
+    balls = MeshObject("balls", np.concatenate([ball.positions + o for o in offsets]),
+                       np.concatenate([ball.triangles + i * len(ball.positions) for i in range(24)]),
+                       albedo=0.7, emission=0.0, corner_normals=np.concatenate([ball.corner_normals] * 24))
+    settings = BakeSettings(photons=100_000, seed=seed, workers=2, gather="DIRECT", direct_samples=16,
+                            denoiser="NONE")
+    stitched = bake(Scene([balls], [PointLight((0.5, 0.3, 1.0), 50.0)]), settings)
+    plain = refine(list(stitched.raw), replace(settings, stitch_seams=False).post)
+    raw = stitched.raw[0]
+    assert raw.chart.max() > 100  # many charts of a few texels
+    assert relative_rmse(stitched.lightmaps[0].pixels, plain.lightmaps[0].pixels, raw.valid) <= 0.05
+
+
 def test_refine_gives_the_maps_of_a_bake_with_its_settings_and_traces_nothing(seed, monkeypatch):
     sphere = smooth_uv_sphere("ball", 0.5, 24, 12)
     floor = quad_mesh("floor", (0, 0, -0.6), 2, 2, albedo=0.6, emission=0.0)

@@ -58,6 +58,19 @@ change linearly between texel centres, so 4 points a texel already tie both side
 (1e-2, 2 rounds) the test sphere keeps 0.20 % with 4 and 0.24 % with 8, in 0.09 s against 0.14 s; the classroom's
 chair frames 0.69 of their mismatch in 4.4 s (42 s with 8 rows, 1e-3 and 4 rounds, for 0.49)."""
 
+DARK_ALLOWANCE = 0.5
+"""A stitch may change a valid texel by at most its own light plus this share of the map's mean light (a dark
+texel next to lit ones may take some light); the seams of a chart where it changed a texel more are left
+unstitched and the rest solved again. Stitching a smooth map changes its texels by about as much as the mismatch
+it removes, a few per cent. Where the two sides of a seam cannot agree without giving up the texels' own light,
+the least squares swing the texels far from it instead: in the classroom at the defaults, stitching every seam
+took ChairFrame_027 (1555 charts, tubes a few texels thick) from 18 % to 170 % per-texel error against a bake
+with 16 × the samples, some texels to 45 times the map's mean."""
+
+HARM_ROUNDS = 3
+"""How many times the charts a solve harmed are taken out and the rest solved again (each costs one solve); what
+the last solve does is kept."""
+
 _EDGE_ENDS = ((0, 1), (1, 2), (2, 0))
 """Each triangle's edges as pairs of its corners."""
 
@@ -261,6 +274,11 @@ def stitch(pixels: np.ndarray, seams: Seams, valid: np.ndarray, open_area_m2: np
     then raised to 0, and ``restore_flux`` (scaling footprint texels only) removes the flux change that this and
     float32 rounding leave.
 
+    Seams the least squares cannot serve are left as they are: a lookup that reads a valid texel of a chart other
+    than its side's, a side whose chart is nowhere 3 texels thick (``_row_charts``), and the seams of a chart in
+    which the solve moved a texel by more than its own light plus ``DARK_ALLOWANCE`` of the map's mean
+    (``_harmed_charts``; the rest is then solved again, up to ``HARM_ROUNDS`` times).
+
     Texels outside the footprints are returned bit-identical; no seams: a copy of ``pixels``. Returns float32.
 
     Measured on one core of a busy 2-core machine, at 8 rows per texel, 1e-3 and four rounds: the 2208-triangle
@@ -275,12 +293,30 @@ def stitch(pixels: np.ndarray, seams: Seams, valid: np.ndarray, open_area_m2: np
     if seams.count == 0:
         return out
     rows = _seam_rows(seams, samples_per_texel)
+    label = np.where(np.asarray(valid, bool) & (chart >= 0), chart, -1).ravel()
+    sides, keep = _row_charts(rows, label, out.shape[:2])
+    before = out.reshape(-1, 3).astype(np.float64)
+    for attempt in range(HARM_ROUNDS + 1):
+        if not keep.any():
+            return out
+        stitched, footprint = _stitched(out, _Rows(rows.texel[keep], rows.weight[keep]), label, open_area_m2, pull)
+        harmed = _harmed_charts(before, stitched.reshape(-1, 3), label)
+        if not harmed.any() or attempt == HARM_ROUNDS:
+            break
+        keep &= ~harmed[np.maximum(sides, 0)].any(axis=1)
+    return restore_flux(stitched, pixels, open_area_m2, chart, valid, changeable=footprint)
+
+
+def _stitched(pixels: np.ndarray, rows: _Rows, label: np.ndarray, open_area_m2: np.ndarray,
+              pull: float) -> tuple[np.ndarray, np.ndarray]:
+    """``pixels`` (H, W, 3) with the least squares of ``rows`` solved (see ``stitch``; ``label`` (H·W,) each
+    valid texel's chart, −1 elsewhere), float32, before its flux is restored; and (H, W) bool the unknowns."""
+    out = np.array(pixels, np.float32)
     # the unknowns: the texels some lookup reads with a weight above 0; a tap of weight 0 points at unknown 0
     read = rows.weight != 0
     texel = np.unique(rows.texel[read])
-    counted = np.asarray(valid, bool) & (chart >= 0)
     problem = _Problem(np.where(read, np.searchsorted(texel, rows.texel), 0).T.copy(), rows.weight.T.copy(),
-                       out.reshape(-1, 3)[texel].T.astype(np.float64), np.where(counted, chart, -1).ravel()[texel],
+                       out.reshape(-1, 3)[texel].T.astype(np.float64), label[texel],
                        np.asarray(open_area_m2, np.float64).ravel()[texel], float(pull))
     held = np.zeros(problem.start.shape, bool)
     change = np.zeros_like(problem.start)
@@ -293,7 +329,47 @@ def stitch(pixels: np.ndarray, seams: Seams, valid: np.ndarray, open_area_m2: np
     out.reshape(-1, 3)[texel] = np.maximum(problem.start + change, 0.0).T.astype(np.float32)
     footprint = np.zeros(out.shape[:2], bool)
     footprint.ravel()[texel] = True
-    return restore_flux(out, pixels, open_area_m2, chart, valid, changeable=footprint)
+    return out, footprint
+
+
+def _row_charts(rows: _Rows, label: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's side charts (P, 2): the chart of the heaviest tap on a valid texel of either side (−1 where a
+    side reads no valid texel), and (P,) bool whether the row is clean: both sides have a chart that is at least
+    3 texels thick somewhere (a valid texel of it has 8 neighbours of it), and read only it and texels that are
+    not valid (its gutter), never a valid texel of another chart. ``label`` (H·W,) holds each valid texel's
+    chart, −1 elsewhere, on a map of ``shape`` (H, W). A chart thinner than that (a part smaller than a texel, a
+    thin tube) holds too few texels for its seams to agree without giving up their own light."""
+    h, w = shape
+    image = label.reshape(h, w)
+    padded = np.pad(image, 1, constant_values=-1)
+    interior = image >= 0
+    for dy in range(3):
+        for dx in range(3):
+            interior &= padded[dy:dy + h, dx:dx + w] == image
+    thick = np.zeros(int(label.max(initial=-1)) + 2, bool)  # indexed by chart + 1: −1 is never thick
+    thick[image[interior] + 1] = True
+    charts, clean = [], np.ones(len(rows.texel), bool)
+    for side in (slice(0, 4), slice(4, 8)):
+        labels, weight = label[rows.texel[:, side]], np.abs(rows.weight[:, side])
+        heaviest = np.argmax(np.where(labels >= 0, weight, -1.0), axis=1)
+        own = labels[np.arange(len(labels)), heaviest]
+        foreign = (weight > 0) & (labels >= 0) & (labels != own[:, None])
+        clean &= thick[own + 1] & ~foreign.any(axis=1)
+        charts.append(own)
+    return np.stack(charts, axis=1), clean
+
+
+def _harmed_charts(before: np.ndarray, after: np.ndarray, label: np.ndarray) -> np.ndarray:
+    """(charts,) bool the charts in which a stitch from ``before`` to ``after`` (H·W, 3) changed a valid texel by
+    more than its own light plus ``DARK_ALLOWANCE`` of the map's mean light (in some channel)."""
+    counted = label >= 0
+    charts = int(label.max(initial=-1)) + 1
+    if not counted.any():
+        return np.zeros(charts, bool)
+    old = np.abs(before[counted])
+    allowance = DARK_ALLOWANCE * float(old.mean())
+    too_much = (np.abs(after[counted] - before[counted]) > old + allowance).any(axis=1)
+    return np.bincount(label[counted][too_much], minlength=charts) > 0
 
 
 def _vertex_ids(points_m: np.ndarray) -> np.ndarray:

@@ -14,7 +14,11 @@ memory. Then the quality figures, each printed beside its target:
   measured at the defaults from two seeds), and for NONE given the defaults' wall time;
 * the classroom at the default settings: per-texel relative noise between two seeds, and the bake time;
 * the classroom at 10 texels/m against Cycles in the same UVs (``cycles_classroom.py``, run in a subprocess: it
-  needs the ``bpy`` module).
+  needs the ``bpy`` module);
+* the Cornell box, with its emissive quad and with an area light, against converged Cycles in the same UVs
+  (``cycles_cornell.py``, a subprocess too): error, per-object means and the share of Cycles' time;
+* the classroom (glTF import, defaults) against photon_bake with 16 × its samples (``classroom_reference.py``, a
+  subprocess; the reference is cached in ``out/bench_cache``): the denoised bake's per-texel error.
 * the unwrap of big single meshes (the Stanford bunny and dragon scans, read from ``--scenes``, and a 1 M-triangle
   torus, ``torus_mesh``): seconds of unwrap + exact texel areas, texel stretch and wasted map area
   (``layout_quality``), and with ``--unwrap-before`` the same for the scans with the whole mesh charted at
@@ -302,9 +306,10 @@ REFERENCE_WORK = 50
 CLASSROOM = pathlib.PurePath("japanese-classroom", "japanese_classroom.glb")
 
 
-PLUMBING = {"worker.py", "workers.py", "memory.py", "errors.py"}
-"""Engine modules that move work between processes but do not change a map (the maps do not depend on the worker
-count): edits to them keep the cached reference."""
+PLUMBING = {"worker.py", "workers.py", "memory.py", "errors.py", "executor.py", "interrupts.py", "cluster.py",
+            "cluster_client.py", "cluster_tasks.py"}
+"""Engine modules that move work between processes or machines but do not change a map (the maps do not depend on
+the worker count or the backend): edits to them keep the cached references."""
 
 
 def engine_fingerprint() -> str:
@@ -528,26 +533,33 @@ def classroom_noise(scene, settings: BakeSettings) -> dict:
             "texels": stats.texels, "covered_texels": len(a), "zero_share": zeros}
 
 
-def cycles_comparison(scenes: str) -> dict | None:
-    """Runs ``cycles_classroom.py`` (needs the ``bpy`` module) with this interpreter; its last line is JSON."""
-    script = REPO / "benchmarks" / "cycles_classroom.py"
-    print(f"\n== Japanese classroom against Cycles ({script.name}, bpy module)", flush=True)
-    if not (pathlib.Path(scenes) / CLASSROOM).exists():
-        print(f"error: skipped, {pathlib.Path(scenes) / CLASSROOM} not found (pass --scenes DIR)", file=sys.stderr)
-        return None
-    process = subprocess.Popen([sys.executable, str(script), "--scenes", scenes], stdout=subprocess.PIPE,
-                               text=True, cwd=REPO)
+def bpy_script(name: str, title: str, args: list) -> dict | None:
+    """Runs the benchmark script ``name`` (it needs the ``bpy`` module) with this interpreter and ``args``,
+    printing its output under ``title``; returns its last line, which is JSON, or None when it failed."""
+    script = REPO / "benchmarks" / name
+    print(f"\n== {title} ({script.name}, bpy module)", flush=True)
+    process = subprocess.Popen([sys.executable, str(script), *args], stdout=subprocess.PIPE, text=True, cwd=REPO)
     last = None
     for line in process.stdout:
         if line.startswith("{"):
             last = line
-        elif not line.startswith(("Info: Baking map saved", "Info: Baking map written")) and "| INFO:" not in line:
-            # (Cycles says one per image, the glTF importer one per node)
+        elif not line.startswith(("Info: Baking map saved", "Info: Baking map written", "Fra:")) and \
+                "| INFO:" not in line:
+            # (Cycles says one per image and reports its progress, the glTF importer one per node)
             print(line, end="", flush=True)
     if process.wait() != 0 or last is None:
         print(f"error: {script.name} failed (exit code {process.returncode})", file=sys.stderr)
         return None
     return json.loads(last)
+
+
+def classroom_script(name: str, title: str, scenes: str) -> dict | None:
+    """``bpy_script`` for a script that imports the classroom from ``scenes``; None when the file is missing."""
+    if not (pathlib.Path(scenes) / CLASSROOM).exists():
+        print(f"error: {title} skipped, {pathlib.Path(scenes) / CLASSROOM} not found (pass --scenes DIR)",
+              file=sys.stderr)
+        return None
+    return bpy_script(name, title, ["--scenes", scenes])
 
 
 def classroom_scene(scenes: str):
@@ -663,7 +675,8 @@ def unwrap_speed(scenes: str, before: bool) -> dict | None:
     return figures
 
 
-PARTS = ("cornell", "classroom", "classroom-noise", "cycles", "cornell-quality", "unwrap")
+PARTS = ("cornell", "classroom", "classroom-noise", "cycles", "cornell-quality", "cornell-cycles",
+         "classroom-reference", "unwrap")
 
 
 def main(argv=None) -> int:
@@ -702,10 +715,18 @@ def main(argv=None) -> int:
             if "classroom-noise" in parts:
                 figures["classroom_noise"] = classroom_noise(scene, BakeSettings())
     if "cycles" in parts:
-        figures["cycles_classroom"] = cycles_comparison(args.scenes)
+        figures["cycles_classroom"] = classroom_script("cycles_classroom.py", "Japanese classroom against Cycles",
+                                                       args.scenes)
         status = status or int(figures["cycles_classroom"] is None)
     if "cornell-quality" in parts:  # at the engine's default photons and samples, in the benchmark's layout
         figures["cornell_quality"] = cornell_quality(BakeSettings(texels_per_unit=200, max_resolution=256))
+    if "cornell-cycles" in parts:
+        figures["cornell_cycles"] = bpy_script("cycles_cornell.py", "Cornell box against converged Cycles", [])
+        status = status or int(figures["cornell_cycles"] is None)
+    if "classroom-reference" in parts:
+        figures["classroom_reference"] = classroom_script(
+            "classroom_reference.py", "Japanese classroom against 16 × its samples", args.scenes)
+        status = status or int(figures["classroom_reference"] is None)
     if "unwrap" in parts:
         figures["unwrap"] = unwrap_speed(args.scenes, before=args.unwrap_before)
         status = status or int(figures["unwrap"] is None)

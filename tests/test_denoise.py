@@ -139,7 +139,7 @@ def border_ring(chart_id: int) -> np.ndarray:
 def test_noise_drops_below_a_third():
     raw = relative_rmse(scene()[0]["value"])
     assert raw == pytest.approx(RELATIVE_NOISE, rel=0.05)
-    # measured: 0.26 of the raw (0.21 when the filter compared the light itself, not the light over its pilot)
+    # measured: 0.27 of the raw
     assert relative_rmse(denoised()) <= raw / 3
 
 

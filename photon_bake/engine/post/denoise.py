@@ -8,21 +8,15 @@ neighbour's weight is the product of
   as NFOR (Bitterli et al. 2016) uses it, over a (2·PATCH_RADIUS + 1)² patch and the three channels,
 - a position guide on the texels' world positions, in units of the texel's world size, and
 - a normal guide on the texels' shading normals.
-The light is filtered relative to its pilot, the mean over the same window weighted by the guides alone: the
-filter runs on light / pilot (variances / pilot²) and multiplies its result by the pilot again.
 
 Why. Photon noise is independent from texel to texel and the bake knows each texel's variance, so the patch
 distance can subtract the difference that noise alone explains and keep only what is light: hard shadow edges,
-which a filter guided by geometry alone blurs over many texels, stay sharp. The variance is itself estimated from
-few samples, so it is smoothed first (a 3×3 box over the valid texels of the chart). The guides keep apart what the
-light alone may not: texels that the UV layout put close but the world did not, and the two sides of a crease. The
-pilot is there for smooth gradients, which are most of a lightmap's light: a neighbour up or down a gradient
-differs from the texel by more than the noise, so the patch distance alone keeps only the few closest neighbours
-along it (a sphere light over a plane, 16 direct samples: its light changes by up to 6 % per texel under 1.4 %
-noise). Over its pilot a gradient is flat, so the patch distance keeps the whole window, and multiplying back
-restores the gradient (the pilot's own blur cancels). The filter never reads an invalid texel (empty, masked or
-buried; their values may be anything, NaN included) and never mixes two charts, since charts that lie side by side
-in the atlas need not touch in the world.
+which a filter guided by geometry alone blurs over many texels, stay sharp. The variance is itself estimated
+from few samples, so it is smoothed first (a 3×3 box over the valid texels of the chart). The guides keep
+apart what the light alone may not: texels that the UV layout put close but the world did not, and the two
+sides of a crease. The filter never reads an invalid texel (empty, masked or buried; their values may be
+anything, NaN included) and never mixes two charts, since charts that lie side by side in the atlas need not
+touch in the world.
 
 How. The image is laid out flat, with a margin of invalid texels around it, so that a window offset is a fixed
 index shift; the loop runs over blocks of texels (sized for the CPU caches) and window offsets, never over
@@ -30,10 +24,9 @@ texels. Each offset o and its mirror −o are done together, since a pair's diff
 are shared. Arithmetic is float32.
 
 Cost, measured on one core of an AMD EPYC (2 cores, shared) on a 1024² map with 88 % of its texels valid:
-0.75–0.85 s per million texels (H·W, valid or not) per pass before the pilot, and a peak of about 120 bytes of
-memory per texel; small maps pay numpy's per-call overhead (a 64² map takes 7 ms, 1.8 s per million texels).
-The pilot's pass is light next to the filter's: on 2026-12-24, with the machine slower than then, the 1024² map
-took 1.34–1.43 s with it and 1.40–1.42 s without, in alternated runs. Blocks without a valid texel are skipped.
+0.75–0.85 s per million texels (H·W, valid or not) per pass, and a peak of about 120 bytes of memory per texel;
+small maps pay numpy's per-call overhead (a 64² map takes 7 ms, 1.8 s per million texels). Blocks without a
+valid texel are skipped.
 """
 
 from __future__ import annotations
@@ -50,17 +43,6 @@ PATCH_RADIUS = 1
 tests' noise a little more (RMSE 0.25 of the raw against 0.27) but took 20 % more time, blurred a low-contrast
 step more (3.0 texels against 2.8 for the fold of the tests without its normal guide) and filled a one-texel
 dark line twice as much (2.2 % against 1.1 % of its depth)."""
-
-PILOT_RADIUS = 3
-"""Half-width in texels of the pilot's window, as the filter's. Measured as relative RMSE after / before on
-tests/test_post.py's scenes (a sphere light over a plane against its exact map; the Cornell box at 40 texels/m,
-16/32 samples, against a bake with 16 × the samples) and test_denoise.py's synthetic map: radius 3 gave 0.26,
-0.47 and 0.26 (without a pilot 0.42, 0.45 and 0.21); radius 5 gave 0.36, 0.45 and 0.25, its wider mean curving
-away from a point light's falloff."""
-
-PILOT_FLOOR_REL = 1e-3
-"""The least pilot, relative to the map's mean light: texels whose window holds next to no light are filtered
-as they are, not divided by nearly 0."""
 
 BANDWIDTH_K = 0.9
 """k of the patch distance at strength 1 (a difference of k standard deviations at every patch place costs one
@@ -110,9 +92,7 @@ def denoise_nlm(value: np.ndarray, variance: np.ndarray, valid: np.ndarray, char
     where ΔE and the σ are those of the texels at the same place in the two patches, the patch places where
     either texel is invalid or of another chart are left out of the mean, c = POSITION_SIGMA_TEXELS, τ² is the
     mean of the two texels' squared sizes and σ_n = NORMAL_SIGMA (1 − nᵢ·nⱼ is computed as |nᵢ − nⱼ|²/2, the
-    same for unit normals). A texel's own weight is 1. E and σ² there are the light and its variance over the
-    pilot P and P² (``_guided_mean``, at least PILOT_FLOOR_REL of the mean light), and the result at i is
-    Pᵢ times the weighted mean of E / P.
+    same for unit normals). A texel's own weight is 1.
 
     Returns (H, W, 3) float32: the filtered light on valid texels, 0 on the others. No value, variance or guide of
     an invalid texel is read, so the valid output does not depend on them (NaN included).
@@ -120,7 +100,7 @@ def denoise_nlm(value: np.ndarray, variance: np.ndarray, valid: np.ndarray, char
     ok = np.asarray(valid, bool) & (np.asarray(chart) >= 0)
     if not ok.any():
         return np.zeros(ok.shape + (3,), np.float32)
-    grid = _FlatGrid(ok, np.asarray(chart), margin=max(SEARCH_RADIUS, PILOT_RADIUS) + max(PATCH_RADIUS, 1) + 1)
+    grid = _FlatGrid(ok, np.asarray(chart), margin=SEARCH_RADIUS + max(PATCH_RADIUS, 1) + 1)
     light = grid.flat(value)
     if strength <= 0:
         return grid.image(light)
@@ -133,15 +113,9 @@ def denoise_nlm(value: np.ndarray, variance: np.ndarray, valid: np.ndarray, char
     texel2 = grid.flat(np.square(np.asarray(texel_m, np.float64))[..., None])[0]
     texel2[~(texel2 > 0)] = 1.0  # invalid texels (0 here) and degenerate sizes must not divide by 0
     mean_light = float(np.abs(light[:, grid.valid]).mean())
-    if not mean_light > 0:
-        return grid.image(light)  # no light to filter
-    # the filter runs on the light over its guided local mean, which a gradient leaves flat
-    pilot = np.maximum(_guided_mean(grid, light, geometry, texel2), np.float32(PILOT_FLOOR_REL * mean_light))
-    light = light / pilot
-    variance_flat = variance_flat / np.square(pilot)
-    epsilon = EPSILON_REL * float(np.abs(light[:, grid.valid]).mean()) ** 2
+    epsilon = EPSILON_REL * max(mean_light ** 2, 1e-30)  # the floor keeps an all-dark map's ε above 0
     filtered = _filter(grid, light, variance_flat, geometry, texel2, (BANDWIDTH_K * strength) ** 2, epsilon)
-    return grid.image(filtered * pilot)
+    return grid.image(filtered)
 
 
 class _FlatGrid:
@@ -226,52 +200,20 @@ def _smoothed_variance(grid: _FlatGrid, variance: np.ndarray) -> np.ndarray:
     return smoothed
 
 
-def _guide(geometry: np.ndarray, texel2: np.ndarray, centre: slice, other: slice) -> np.ndarray:
-    """The guides' exponent of each texel pair (centre, other) (slices of one length): position over c·τ and
-    normal over σ_n (see ``denoise_nlm``)."""
-    apart = np.square(geometry[:, other] - geometry[:, centre])
-    return apart[:3].sum(axis=0) / (texel2[centre] + texel2[other]) + apart[3:].sum(axis=0)
-
-
-def _window_offsets(grid: _FlatGrid, radius: int) -> list[int]:
-    """One of each mirrored pair of offsets of a (2·radius + 1)² window, as index shifts: the pair (p, p + o)
-    serves p's neighbour +o and (p + o)'s −o."""
-    return [dy * grid.row + dx for dy in range(radius + 1) for dx in range(-radius, radius + 1) if dy > 0 or dx > 0]
-
-
-def _guided_mean(grid: _FlatGrid, light: np.ndarray, geometry: np.ndarray, texel2: np.ndarray) -> np.ndarray:
-    """(3, size) the pilot: the mean of ``light`` over each texel's (2·PILOT_RADIUS + 1)² window, weighted by the
-    guides alone (the valid texels of its chart, the texel itself with weight 1); 0 on invalid texels."""
-    numerator = light.copy()
-    weight_sum = np.ones(grid.size, np.float32)
-    for start in range(grid.first, grid.end, BLOCK_TEXELS):
-        end = min(start + BLOCK_TEXELS, grid.end)
-        if not grid.valid[start:end].any():
-            continue
-        for o in _window_offsets(grid, PILOT_RADIUS):
-            centre, other = slice(start, end), slice(start + o, end + o)
-            weight = np.exp(-_guide(geometry, texel2, centre, other))
-            weight *= grid.label[centre] == grid.label[other]
-            numerator[:, centre] += weight * light[:, other]
-            weight_sum[centre] += weight
-            numerator[:, other] += weight * light[:, centre]
-            weight_sum[other] += weight
-    return numerator / weight_sum
-
-
 def _filter(grid: _FlatGrid, light: np.ndarray, variance: np.ndarray, geometry: np.ndarray, texel2: np.ndarray,
             k2: float, epsilon: float) -> np.ndarray:
     """(3, size) NL-means of ``light`` (3, size) (see ``denoise_nlm``), from its smoothed ``variance`` (3, size),
     ``geometry`` (6, size) (positions over c, normals over √(2σ_n)), the texels' squared sizes ``texel2``
     (size,), the squared bandwidth ``k2`` and ``epsilon``."""
-    row = grid.row
+    row, radius = grid.row, SEARCH_RADIUS
     reach = PATCH_RADIUS * (row + 1)
     # the denominator of a channel's term, times 3 to take the mean of the channels as a plain sum:
     # 3(ε + k²(σᵢ² + σⱼ²)) = scaled_i + scaled_j
     scaled = np.float32(3 * k2) * variance + np.float32(1.5 * epsilon)
     numerator = light.copy()  # each texel's own weight is 1
     weight_sum = np.ones(grid.size, np.float32)
-    offsets = _window_offsets(grid, SEARCH_RADIUS)
+    # one of each mirrored pair of window offsets: the pair (p, p + o) serves p's neighbour +o and (p + o)'s −o
+    offsets = [dy * row + dx for dy in range(radius + 1) for dx in range(-radius, radius + 1) if dy > 0 or dx > 0]
     for start in range(grid.first, grid.end, BLOCK_TEXELS):
         end = min(start + BLOCK_TEXELS, grid.end)
         if not grid.valid[start:end].any():
@@ -294,7 +236,8 @@ def _filter(grid: _FlatGrid, light: np.ndarray, variance: np.ndarray, geometry: 
             places = np.maximum(patch[2], 1.0)
             # guides of the pair (centre, centre + o), shared by both directions
             centre, other = slice(start, end), slice(start + o, end + o)
-            guide = _guide(geometry, texel2, centre, other)
+            apart = np.square(geometry[:, other] - geometry[:, centre])
+            guide = apart[:3].sum(axis=0) / (texel2[centre] + texel2[other]) + apart[3:].sum(axis=0)
             # the weights of centre + o for the centre (forward) and of the centre for centre + o (backward)
             weights = np.maximum(patch[:2], 0.0)
             weights /= places

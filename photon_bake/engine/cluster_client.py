@@ -6,9 +6,10 @@ and gather tasks of whole chunks (their sizes come from the photon, texel and po
 map. Partial tallies are summed in float64 in the order of their task indices (``tally.OrderedSum``), not in the
 order they finish, so a seed gives bit-identical maps on 1, 2 or 3 workers.
 
-Inputs reach the workers by their path in the job folder where every worker can read it (a LocalCluster, or a
-job folder on shared storage: checked at the start), else as bytes held by a task (``cluster_tasks.held``): Dask
-sends them once to each worker that needs them and makes them again if the worker holding them dies.
+Inputs reach the workers by their path in the job folder where every worker can read and write it (a
+LocalCluster, or a job folder on shared storage: checked at the start), and the tasks write their results there;
+else inputs go as bytes held by a task (``cluster_tasks.held``): Dask sends them once to each worker that needs
+them and makes them again if the worker holding them dies, and the results come back through Dask.
 
 Lines on stdout, one JSON object each: ``ready`` (with the worker count), ``progress`` [done, total],
 ``finished`` (the pass's figures) and ``error`` (``user``: a message for the user, else a failure). SIGTERM
@@ -96,11 +97,13 @@ def _worker_identity() -> dict:
     return tasks.identity()
 
 
-def _read_text(path: str) -> str | None:
-    """Run on each worker (sent by value): the text of ``path`` where this worker can read it."""
+def _answer(path: str) -> str | None:
+    """Run on each worker (sent by value): the text of ``path``, written back beside it (to ``path`` and this
+    process's id), where this worker can read and write there; else None."""
     try:
-        with open(path) as file:
-            return file.read()
+        text = Path(path).read_text()
+        Path(f"{path}.{os.getpid()}").write_text(text)
+        return f"{path}.{os.getpid()}"
     except OSError:
         return None
 
@@ -118,7 +121,7 @@ def serve(address: str, job_dir: str) -> None:
         return
 
     signal.signal(signal.SIGTERM, _on_sigterm)
-    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # ``_worker_identity`` and ``_read_text``
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # ``_worker_identity`` and ``_answer``
     logging.getLogger("distributed").setLevel(logging.ERROR)
     client = cluster = session = None
     try:
@@ -262,6 +265,13 @@ def _even_ranges(count: int, parts: int) -> list[tuple[int, int]]:
     return list(zip(bounds[:-1], bounds[1:]))
 
 
+def _read(path: str) -> str | None:
+    try:
+        return Path(path).read_text()
+    except OSError:
+        return None
+
+
 def _digest(path: str) -> str:
     with open(path, "rb") as file:
         return hashlib.file_digest(file, "sha256").hexdigest()[:32]
@@ -282,7 +292,8 @@ class _Session:
         self.bytes_sent = 0
         marker = os.path.join(job_dir, "shared_check.txt")
         Path(marker).write_text(self.token)
-        self.shared = all(text == self.token for text in client.run(_read_text, marker).values())
+        answers = client.run(_answer, marker).values()
+        self.shared = all(answer is not None and _read(answer) == self.token for answer in answers)
 
     def run(self, request: dict) -> dict:
         self._requests += 1
@@ -320,10 +331,16 @@ class _Session:
                                                   pure=False)
         return name, path, self._held[name]
 
+    def _out(self, name: str) -> str | None:
+        """Where a task writes its result ``name`` in the job folder, or None where the workers share no
+        folder with this process (the result comes through Dask)."""
+        return os.path.join(self.job_dir, f"result_{self._requests}_{name}") if self.shared else None
+
     def _run(self, label: str, function, calls: list[tuple], doing, on_result) -> dict:
         """Submit ``function(*args)`` for each of ``calls`` (earlier ones first) and hand each result to
         ``on_result(index, result)`` as it arrives; ``doing(index)`` says what a task does, for its errors.
-        Returns the tasks' count, the bytes of their results ("bytes_received"), their seconds of work summed
+        Returns the tasks' count, the bytes of their results ("bytes_received", through Dask or the job folder:
+        ``_out``), their seconds of work summed
         ("work_s") and the seconds this process spent on their results ("reduce_s": summing, writing)."""
         from distributed import wait
 
@@ -353,7 +370,8 @@ class _Session:
                 result = self._result(future, doing(k))
                 received += sum(v.nbytes if isinstance(v, np.ndarray) else len(v) if isinstance(v, bytes) else 0
                                 for v in result.values())
-                received += sum(map(len, result.get("maps", {}).values()))
+                received += sum(len(data) for data in result.get("maps", {}).values() if data is not None)
+                received += result.get("written_bytes", 0)
                 work_s += result.get("work_s", 0.0)
                 future.release()
                 start = time.perf_counter()
@@ -391,7 +409,8 @@ class _Session:
             if "error" in result:
                 raise UserError(result["error"])
             for j, data in result["maps"].items():
-                Path(self.job_dir, f"map_{j}.npz").write_bytes(data)
+                if data is not None:  # else the task wrote it
+                    Path(self.job_dir, f"map_{j}.npz").write_bytes(data)
                 written[0] += 1
             _emit({"progress": [written[0], request["objects"]]})
 
@@ -399,7 +418,8 @@ class _Session:
             return f"unwraps object '{names[owners[k]]}'"
 
         try:
-            return self._run("unwrap", cluster_tasks.unwrap_object, [(meshes, i) for i in owners], doing, on_result)
+            return self._run("unwrap", cluster_tasks.unwrap_object,
+                             [(meshes, i, self.job_dir if self.shared else None) for i in owners], doing, on_result)
         except TaskError as error:
             if "killed every Dask worker" not in str(error):
                 raise
@@ -413,12 +433,13 @@ class _Session:
         total, counts = OrderedSum(len(ranges), rows + 1), [0, 0]
 
         def on_result(k: int, result: dict) -> None:
-            total.add(k, result["where"], result["rows"])
+            total.add(k, *cluster_tasks.read_part(result))
             counts[0] += result["photons"]
             counts[1] += result["segments"]
             _emit({"progress": [counts[0], photons]})
 
-        calls = [(plan, open_fraction, photons, a, b, k, self.cancel_event) for k, (a, b) in enumerate(ranges)]
+        calls = [(plan, open_fraction, photons, a, b, k, self.cancel_event, self._out(f"trace_{k}.npy"))
+                 for k, (a, b) in enumerate(ranges)]
         figures = self._run("trace", cluster_tasks.trace_photons, calls,
                             lambda k: f"traces photon batches {ranges[k][0]}–{ranges[k][1] - 1}", on_result)
         total.save(request["out"])
@@ -433,14 +454,14 @@ class _Session:
         all_points = sum(points)
 
         def on_result(k: int, result: dict) -> None:
-            total.add(k, result["where"], result["rows"])
+            total.add(k, *cluster_tasks.read_part(result))
             counts[0] += sum(points[ranges[k][0]:ranges[k][1]])
             counts[1] += result["segments"]
             _emit({"progress": [counts[0], all_points]})
 
         kind = request["kind"]
-        calls = [(plan, kind, request["per_texel"], irradiance, open_fraction, a, b, k, self.cancel_event)
-                 for k, (a, b) in enumerate(ranges)]
+        calls = [(plan, kind, request["per_texel"], irradiance, open_fraction, a, b, k, self.cancel_event,
+                  self._out(f"{kind}_{k}.npy")) for k, (a, b) in enumerate(ranges)]
         figures = self._run(kind, cluster_tasks.gather_chunks, calls,
                             lambda k: f"gathers chunks {ranges[k][0]}–{ranges[k][1] - 1} of the {kind} pass",
                             on_result)
@@ -452,13 +473,14 @@ class _Session:
         seconds, done = {}, [0]
 
         def on_result(k: int, result: dict) -> None:
-            Path(jobs[order[k]][1]).write_bytes(result["data"])
+            if "data" in result:  # else the task wrote it
+                Path(jobs[order[k]][1]).write_bytes(result["data"])
             for name, value in result["seconds"].items():
                 seconds[name] = seconds.get(name, 0.0) + value
             done[0] += 1
             _emit({"progress": [done[0], len(jobs)]})
 
-        calls = [(self._ref(jobs[j][0]), request["settings"], j) for j in order]
+        calls = [(self._ref(jobs[j][0]), request["settings"], j, jobs[j][1] if self.shared else None) for j in order]
         figures = self._run("post", cluster_tasks.post_map, calls,
                             lambda k: f"post-processes map {order[k]}", on_result)
         return {**figures, "seconds": seconds}

@@ -2,11 +2,14 @@
 photon batches, gather a range of chunks of texel sample points, post-process one map.
 
 A task's inputs are references ``(name, path, data)``: ``name`` is the content's hash, ``path`` the file in the
-bake's job folder and ``data`` its bytes where the workers cannot read that folder (None where they can). What a
-worker builds from a plan (the plan, its Embree scene in a tracer or gatherer) is cached per process by those
-names, so it is built once per worker (per task thread) and reused by every task over the same plan. Tasks are idempotent: Dask
-may run one twice (after a worker died), and both runs return the same result, since batch and chunk i always
-draw on random stream (seed, i).
+bake's job folder and ``data`` its bytes where the workers cannot read that folder (None where they can). Where
+they can also write there, a task writes its result's arrays into the file it is given (``out``) rather than
+send them through Dask: the client then reads them from the folder (on a LocalCluster, memory in /dev/shm)
+without a socket's copies and Dask's framing of some 800 MB a classroom bake. What a worker builds from a plan
+(the plan, its Embree scene in a tracer or gatherer) is cached per process by those names, so it is built once
+per worker (per task thread) and reused by every task over the same plan. Tasks are idempotent: Dask may run one
+twice (after a worker died), and both runs return the same result, since batch and chunk i always draw on random
+stream (seed, i), and a result file is written whole under its name.
 
 Imported on the cluster's workers and in the client process, never in Blender's.
 """
@@ -77,6 +80,41 @@ def _let_malloc_keep_memory() -> None:
 
 
 _let_malloc_keep_memory()
+
+
+def _written(path: str, write) -> int:
+    """Write a result into the job folder at ``path`` with ``write(file)``, through a temporary file renamed
+    into place, so that the client never reads half of one and a task run twice writes it whole again; returns
+    its bytes."""
+    temporary = f"{path}.{os.getpid()}-{threading.get_ident()}.tmp"
+    with open(temporary, "wb") as file:
+        write(file)
+    os.replace(temporary, path)
+    return os.path.getsize(path)
+
+
+def _part(where, rows: np.ndarray, out: str | None) -> dict:
+    """A tally's part (``FluxTally.take_touched``) as a task's result: its arrays ("where", "rows"), or, given
+    ``out``, the file holding them one after another ("part", read by ``read_part``) and its "written_bytes"."""
+    if out is None:
+        return {"where": where, "rows": rows}
+
+    def write(file) -> None:
+        np.save(file, np.asarray(where))
+        np.save(file, rows)
+
+    return {"part": out, "written_bytes": _written(out, write)}
+
+
+def read_part(result: dict) -> tuple:
+    """The (where, rows) of a result of ``trace_photons`` or ``gather_chunks``; a part's file is removed once
+    read."""
+    if "part" not in result:
+        return result["where"], result["rows"]
+    with open(result["part"], "rb") as file:
+        where, rows = np.load(file, allow_pickle=False), np.load(file, allow_pickle=False)
+    os.remove(result["part"])
+    return (where if where.ndim else int(where)), rows
 
 
 def _cached(key: tuple, make):
@@ -169,11 +207,11 @@ def _tally(rows: int, channels: int, slot: int = 0) -> FluxTally:
 
 
 def trace_photons(plan_ref: Ref, open_ref: Ref | None, photons: int, first: int, last: int, index: int,
-                  cancel: str | None) -> dict:
+                  cancel: str | None, out: str | None = None) -> dict:
     """Trace batches ``first`` … ``last`` − 1 of a pass of ``photons`` photons over the plan; returns their
-    tally as a part of ``tally.OrderedSum`` ("where", "rows" float32: the halves' channels one after another
-    as ``save_tallies`` writes them), their "photons" and "segments", and the task's seconds of work
-    ("work_s", what it built from the plan included)."""
+    tally as a part of ``tally.OrderedSum`` (``_part``: "where", "rows" float32, the halves' channels one after
+    another as ``save_tallies`` writes them, or the file ``out`` holding them), their "photons" and "segments",
+    and the task's seconds of work ("work_s", what it built from the plan included)."""
     from .transport import PhotonTracer
 
     _injected_faults("trace", index)
@@ -191,8 +229,7 @@ def trace_photons(plan_ref: Ref, open_ref: Ref | None, photons: int, first: int,
     parts = [t.take_touched() for t in tallies]
     if len(parts) > 1:  # the halves' channels one after another, over the texels of both
         parts = [_merged_halves(parts, plan.photon_rows + 1)]
-    where, rows = parts[0]
-    return {"where": where, "rows": rows, "photons": sum(sizes[first:last]), "segments": segments,
+    return {**_part(*parts[0], out), "photons": sum(sizes[first:last]), "segments": segments,
             "work_s": time.perf_counter() - start_s}
 
 
@@ -214,9 +251,9 @@ def _merged_halves(parts: list[tuple], columns: int) -> tuple:
 
 
 def gather_chunks(plan_ref: Ref, kind: str, per_texel: int, irradiance_ref: Ref | None, open_ref: Ref | None,
-                  first: int, last: int, index: int, cancel: str | None) -> dict:
+                  first: int, last: int, index: int, cancel: str | None, out: str | None = None) -> dict:
     """Gather chunks ``first`` … ``last`` − 1 of the pass ``kind``; returns their tally as a part of
-    ``tally.OrderedSum`` ("where", "rows"), the rays cast ("segments") and its seconds of work ("work_s")."""
+    ``tally.OrderedSum`` (``_part``), the rays cast ("segments") and its seconds of work ("work_s")."""
     from .gather import TexelGatherer
 
     _injected_faults("gather", index)
@@ -230,38 +267,47 @@ def gather_chunks(plan_ref: Ref, kind: str, per_texel: int, irradiance_ref: Ref 
     for chunk in range(first, last):
         check()
         rays += gatherer.run_chunk(chunk, tally)
-    where, rows = tally.take_touched()
-    return {"where": where, "rows": rows, "segments": rays, "work_s": time.perf_counter() - start_s}
+    return {**_part(*tally.take_touched(), out), "segments": rays, "work_s": time.perf_counter() - start_s}
 
 
-def unwrap_object(meshes_ref: Ref, owner: int) -> dict:
+def unwrap_object(meshes_ref: Ref, owner: int, out_dir: str | None = None) -> dict:
     """Unwrap object ``owner`` and lay out the objects that reuse its unwrap; returns "maps" {index: the
-    ``ObjectMap``'s .npz bytes}, or "error": the message for the user where xatlas cannot unwrap it."""
+    ``ObjectMap``'s .npz bytes, or None where it was written to ``out_dir``/map_{index}.npz}, or "error": the
+    message for the user where xatlas cannot unwrap it."""
     from .unwrap_job import load_meshes, save_object_map, unwrap_owner
 
     _injected_faults("unwrap", owner)
     start_s = time.perf_counter()
     meshes, settings = _cached(("meshes", meshes_ref[0]), lambda: load_meshes(_source(meshes_ref)))
-    maps = {}
+    maps, written = {}, 0
     try:
         for j, entry in unwrap_owner(meshes, settings, owner):
-            file = io.BytesIO()
-            save_object_map(file, entry)
-            maps[j] = file.getvalue()
+            if out_dir is None:
+                file = io.BytesIO()
+                save_object_map(file, entry)
+                maps[j] = file.getvalue()
+            else:
+                written += _written(os.path.join(out_dir, f"map_{j}.npz"), lambda file: save_object_map(file, entry))
+                maps[j] = None
     except ValueError as error:
         return {"error": str(error)}
-    return {"maps": maps, "work_s": time.perf_counter() - start_s}
+    return {"maps": maps, "written_bytes": written, "work_s": time.perf_counter() - start_s}
 
 
-def post_map(raw_ref: Ref, settings: dict, index: int) -> dict:
+def post_map(raw_ref: Ref, settings: dict, index: int, out: str | None = None) -> dict:
     """The post-passes of one raw map: "data", the finished map's .npz bytes (``post.finish.write_finished``),
-    and the passes' "seconds"."""
+    or, given ``out``, that file written there; and the passes' "seconds"."""
     from .post.finish import write_finished
     from .raw_map import RawMap
     from .settings import PostSettings
 
     _injected_faults("post", index)
     start_s = time.perf_counter()
+    raw, post = RawMap.load(_source(raw_ref)), PostSettings(**settings)
+    if out is not None:
+        seconds = {}
+        written = _written(out, lambda file: seconds.update(write_finished(raw, post, file)))
+        return {"written_bytes": written, "seconds": seconds, "work_s": time.perf_counter() - start_s}
     file = io.BytesIO()
-    seconds = write_finished(RawMap.load(_source(raw_ref)), PostSettings(**settings), file)
+    seconds = write_finished(raw, post, file)
     return {"data": file.getvalue(), "seconds": seconds, "work_s": time.perf_counter() - start_s}

@@ -49,14 +49,18 @@ PHOTONS_PER_TASK = 1 << 20
 PHOTONS_PER_ROW = 2
 """... and of this many per tally row would make, so that a task's result (4 bytes per row and channel) stays
 small beside its work, rounded up, with the batches shared out evenly."""
-POINTS_PER_TASK = 1 << 18
+POINTS_PER_TASK = 1 << 19
 """A gather pass has as many tasks as it has this many sample points (tasks of whole chunks of
-``texel_samples.POINTS_PER_CHUNK``, shared out evenly), ..."""
+``texel_samples.POINTS_PER_CHUNK``, shared out evenly: the classroom's direct pass 58 tasks of about 0.65 s,
+its final gather 29 of about 1.8 s), ... Each task ends by handing over its texels' sums (about 10 % of a
+direct task at half this size: flushing its deposits, gathering and zeroing its texels), and neighbouring
+tasks share texels, so fewer tasks cost less: at half this size the classroom's cluster bake took ×1.08 the
+local pool's time (five alternated pairs) and sent 565 MB of gather results, at this size ×1.035 (three pairs)
+and 408 MB; the last task of a pass running alone costs more the larger the tasks."""
 GATHER_TASKS = 8
 """... except in a pass of fewer points, which is split into this many tasks where its chunks allow, so that a
 small pass is shared by the workers too (the classroom's sides probe: two requests of 2 chunks each, which
-were one task each). A gather task's
-result holds only its own texels, so more tasks send no more bytes."""
+were one task each)."""
 LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s"}
 """Dask settings for a ``local:N`` cluster, whose workers share this machine's cores with the bake: no statistical
 profiler (it walks the task thread's stack every 10 ms) and the event loop's health tick once a second instead of

@@ -86,9 +86,14 @@ def noisy_inputs(rng: np.random.Generator, truth: np.ndarray, chart: np.ndarray,
                 texel_m=np.full(shape, TEXEL_M, np.float32))
 
 
-@functools.lru_cache(maxsize=1)
-def denoised() -> np.ndarray:
-    return denoise_nlm(**scene()[0])
+PATCHES = [denoise_module.PATCH_RADIUS, denoise_module.DIRECT_PATCH_RADIUS]
+"""The patch half-widths the bake filters with (the indirect and the direct light): each is held to the same
+bounds."""
+
+
+@functools.lru_cache(maxsize=2)
+def denoised(patch_radius: int = denoise_module.PATCH_RADIUS) -> np.ndarray:
+    return denoise_nlm(**scene()[0], patch_radius=patch_radius)
 
 
 def relative_rmse(values: np.ndarray) -> float:
@@ -136,29 +141,35 @@ def border_ring(chart_id: int) -> np.ndarray:
     return inside[2:-2, 2:-2] & ~core
 
 
-def test_noise_drops_below_a_third():
+@pytest.mark.parametrize("patch_radius", PATCHES)
+def test_noise_drops_below_a_third(patch_radius):
     raw = relative_rmse(scene()[0]["value"])
     assert raw == pytest.approx(RELATIVE_NOISE, rel=0.05)
-    # measured: 0.27 of the raw
-    assert relative_rmse(denoised()) <= raw / 3
+    # measured: 0.20 of the raw with 3 × 3 patches, 0.18 with 5 × 5
+    assert relative_rmse(denoised(patch_radius)) <= raw / 3
 
 
-def test_shadow_and_chart_borders_keep_their_light():
+@pytest.mark.parametrize("patch_radius", PATCHES)
+def test_shadow_and_chart_borders_keep_their_light(patch_radius):
     x = np.arange(SIZE)[None, :]
     chart = scene()[0]["chart"]
     # the shadow is 10 % of the light, not near 0, so the bound is 3 % of the shadow's own value
-    assert abs(region_bias(denoised(), (chart == 0) & (x >= SHADOW_COLUMN))) <= 0.03
+    assert abs(region_bias(denoised(patch_radius), (chart == 0) & (x >= SHADOW_COLUMN))) <= 0.03
     for chart_id in range(3):
-        assert abs(region_bias(denoised(), border_ring(chart_id))) <= 0.03
+        assert abs(region_bias(denoised(patch_radius), border_ring(chart_id))) <= 0.03
 
 
-def test_edges_stay_sharp():
+@pytest.mark.parametrize("patch_radius", PATCHES)
+def test_edges_stay_sharp(patch_radius):
     shadow = slice(SHADOW_COLUMN - 10, SHADOW_COLUMN + 11)
     true_width = edge_width(step_profile(scene(), scene()[1], shadow))  # 0.8
-    assert edge_width(step_profile(scene(), denoised(), shadow)) <= true_width + 1.0  # measured: 0.8
-    # the fold's 1.5-standard-deviation step is kept by the normal guide (measured: 0.83 against 0.80)
+    # measured: 0.8 with either patch
+    assert edge_width(step_profile(scene(), denoised(patch_radius), shadow)) <= true_width + 1.0
+    # the fold's 1.5-standard-deviation step is kept by the normal guide (measured: 0.82 against 0.80 with
+    # 3 × 3 patches, 0.81 with 5 × 5)
     true_width = edge_width(step_profile(fold_scene(), fold_scene()[1], FOLD_PROFILE))
-    assert edge_width(step_profile(fold_scene(), denoise_nlm(**fold_scene()[0]), FOLD_PROFILE)) <= true_width + 1.0
+    folded = denoise_nlm(**fold_scene()[0], patch_radius=patch_radius)
+    assert edge_width(step_profile(fold_scene(), folded, FOLD_PROFILE)) <= true_width + 1.0
 
 
 def test_the_edge_test_can_fail(monkeypatch):
@@ -174,24 +185,26 @@ def test_the_edge_test_can_fail(monkeypatch):
     assert edge_width(step_profile(fold_scene(), blurred, FOLD_PROFILE)) > true_width + 1.0
 
 
+@pytest.mark.parametrize("patch_radius", PATCHES)
 @pytest.mark.parametrize("poison", [1e6, np.nan])
-def test_invalid_texels_are_never_read(poison):
+def test_invalid_texels_are_never_read(poison, patch_radius):
     inputs = dict(scene()[0])
     invalid = ~inputs["valid"]
     for name in ("value", "variance") + (("position_m", "normal", "texel_m") if np.isnan(poison) else ()):
         inputs[name] = inputs[name].copy()
         inputs[name][invalid] = poison
-    out = denoise_nlm(**inputs)
-    np.testing.assert_array_equal(out, denoised())
+    out = denoise_nlm(**inputs, patch_radius=patch_radius)
+    np.testing.assert_array_equal(out, denoised(patch_radius))
     assert not out[invalid].any()
 
 
+@pytest.mark.parametrize("patch_radius", PATCHES)
 @pytest.mark.parametrize("strength", [1.0, 100.0])
-def test_light_does_not_cross_charts(strength):
+def test_light_does_not_cross_charts(strength, patch_radius):
     # charts 1 and 2 touch, chart 2 with 10 times the light. At strength 100 the patch distance is off and only the
     # chart labels keep them apart (merging the two charts' labels then puts 44 % more light into chart 1's rows
     # next to chart 2).
-    out = denoise_nlm(**scene()[0], strength=strength)
+    out = denoise_nlm(**scene()[0], strength=strength, patch_radius=patch_radius)
     chart = scene()[0]["chart"]
     for chart_id in range(3):
         # a chart's mean is uncertain by 0.2 % (≥ 2500 texels): 2 % is 10 standard errors

@@ -51,12 +51,11 @@ def sphere_light_over_a_plane(seed: int, denoiser: str) -> tuple[float, float]:
 
 
 def test_denoising_a_sphere_light_over_a_plane_comes_twice_as_close_to_the_exact_map(seed):
-    # measured: 1.42 % raw, 0.61 % denoised (0.43). The issue's aim is a third: a 3×3-patch filter that knows
-    # the samples' variance blurs no more than that variance allows, and the points' stratified samples make
-    # it about 4 times their true error here
+    # measured: 1.42 % raw, 0.45 % denoised (0.32; another seed gives 0.28), with the direct light's 5 × 5
+    # patches (3 × 3 gave 0.43: over a 3 × 3 patch the light's falloff, up to 6 % a texel, looks like an edge)
     before, after = sphere_light_over_a_plane(seed, "NLM")
     assert before > 0.01  # the raw map is noisy enough for the ratio to mean something
-    assert after <= before / 2, (before, after)
+    assert after <= before / 3, (before, after)
 
 
 @pytest.mark.skipif(not oidn_available(), reason="the module pyoidn is not installed "
@@ -71,16 +70,28 @@ def test_oidn_in_a_bake_comes_twice_as_close_to_the_exact_map(seed):
 @pytest.mark.slow
 def test_denoising_the_cornell_box_comes_twice_as_close_to_a_converged_bake(seed):
     # the reference: 16 times the samples and 10 times the photons of the raw bake, not denoised; its own
-    # noise (about 1/4 of the raw's) adds at most 3 % of the raw's error to the comparison. Measured: 9.2 % raw,
-    # 4.2 % denoised (0.46). The aim of a third
-    # is not reached: much of what is left is the final gather's low-frequency error (its lookups of the
-    # photons' windowed density), which a 7×7 filter does not see as noise; the bound is a half, which a bake
-    # without the denoiser (1.0) fails
+    # noise (about 1/4 of the raw's) adds at most 3 % of the raw's error to the comparison. Measured: 9.1 % raw,
+    # 4.2 % denoised (0.47). The walls are 22 texels wide, so the 2-texel rings along the charts' borders,
+    # where a window holds half its neighbours or fewer, are 46 % of the texels and hold two thirds of what is
+    # left; the bound is a half, which a bake without the denoiser (1.0) fails. A third holds at 100 texels/m
+    # (below)
     low = BakeSettings(photons=300_000, seed=seed, workers=2, texels_per_unit=40, direct_samples=16,
                        gather_samples=32)
     before, after = cornell_errors(low, replace(low, photons=3_000_000, seed=seed + 1, direct_samples=256,
                                                 gather_samples=512, denoiser="NONE"))
     assert after <= before / 2, (before, after)
+
+
+@pytest.mark.slow
+def test_denoising_the_cornell_box_at_100_texels_a_metre_comes_three_times_as_close(seed):
+    # walls of 55 texels, where the 2-texel border rings are 22 % of the texels (46 % at 40 texels/m). The
+    # references: 10 times the photons and 16 times the samples, two seeds, whose mean's own noise is taken
+    # out. Measured: 7.6 % raw, 2.2 % denoised (0.29; another seed 0.29)
+    low = BakeSettings(photons=1_875_000, seed=seed, workers=2, texels_per_unit=100, direct_samples=16,
+                       gather_samples=32)
+    reference = replace(low, photons=18_750_000, direct_samples=256, gather_samples=512, denoiser="NONE")
+    before, after = cornell_errors(low, replace(reference, seed=seed + 1), replace(reference, seed=seed + 2))
+    assert after <= before / 3, (before, after)
 
 
 @pytest.mark.slow
@@ -95,22 +106,29 @@ def test_denoising_never_makes_the_cornell_box_at_its_default_density_worse(seed
     assert after <= before, (before, after)
 
 
-def cornell_errors(settings: BakeSettings, reference_settings: BakeSettings) -> tuple[float, float]:
-    """(raw, denoised) relative RMSE of the Cornell box baked with ``settings`` against a bake with
-    ``reference_settings``, over the texels valid in both and wholly open (a partly buried texel's value is
-    that of its open part, which the reference measures with other points)."""
+def cornell_errors(settings: BakeSettings, *reference_settings: BakeSettings) -> tuple[float, float]:
+    """(raw, denoised) relative RMSE of the Cornell box baked with ``settings`` against the mean of bakes with
+    ``reference_settings``, over the texels valid in all and wholly open (a partly buried texel's value is that
+    of its open part, which the references measure with other points). Given two references (other seeds),
+    their mean's own noise, estimated from their difference (its square over 4 per texel), is taken out of both
+    errors."""
     scene = cornell_box_scene()
-    result, reference = bake(scene, settings), bake(scene, reference_settings)
+    result, references = bake(scene, settings), [bake(scene, r) for r in reference_settings]
     squares = {"raw": 0.0, "denoised": 0.0}
     total, count = 0.0, 0
-    for lm, raw, ref in zip(result.lightmaps, result.raw, reference.lightmaps):
-        where = raw.valid & ref.valid & (raw.open_fraction == 1)
-        squares["raw"] += float((((raw.direct + raw.indirect) - ref.pixels)[where] ** 2).sum())
-        squares["denoised"] += float(((lm.pixels - ref.pixels)[where] ** 2).sum())
-        total += float(ref.pixels[where].sum())
+    for k, (lm, raw) in enumerate(zip(result.lightmaps, result.raw)):
+        refs = [ref.lightmaps[k] for ref in references]
+        where = raw.valid & (raw.open_fraction == 1)
+        for ref in refs:
+            where &= ref.valid
+        mean = sum(ref.pixels for ref in refs) / len(refs)
+        own = float(((refs[0].pixels - refs[1].pixels)[where] ** 2).sum()) / 4 if len(refs) == 2 else 0.0
+        squares["raw"] += float((((raw.direct + raw.indirect) - mean)[where] ** 2).sum()) - own
+        squares["denoised"] += float(((lm.pixels - mean)[where] ** 2).sum()) - own
+        total += float(mean[where].sum())
         count += 3 * int(where.sum())
-    mean = total / count
-    return np.sqrt(squares["raw"] / count) / mean, np.sqrt(squares["denoised"] / count) / mean
+    mean_light = total / count
+    return (np.sqrt(squares["raw"] / count) / mean_light, np.sqrt(max(squares["denoised"], 0.0) / count) / mean_light)
 
 
 @pytest.mark.parametrize("denoiser", ["NLM", pytest.param("OIDN", marks=pytest.mark.skipif(

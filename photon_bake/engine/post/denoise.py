@@ -5,7 +5,8 @@ What. ``denoise_nlm`` replaces each valid texel of a pass (the direct or the ind
 a weighted mean of the valid texels of its own chart in a (2·SEARCH_RADIUS + 1)² window around it. A
 neighbour's weight is the product of
 - a patch similarity on the light: the variance-cancelled patch distance of Rousselle, Knaus & Zwicker (2012),
-  as NFOR (Bitterli et al. 2016) uses it, over a (2·PATCH_RADIUS + 1)² patch and the three channels,
+  as NFOR (Bitterli et al. 2016) uses it, over a square patch (3×3; 5×5 for the direct light) and the three
+  channels,
 - a position guide on the texels' world positions, in units of the texel's world size, and
 - a normal guide on the texels' shading normals.
 
@@ -24,7 +25,8 @@ texels. Each offset o and its mirror −o are done together, since a pair's diff
 are shared. Arithmetic is float32.
 
 Cost, measured on one core of an AMD EPYC (2 cores, shared) on a 1024² map with 88 % of its texels valid:
-0.75–0.85 s per million texels (H·W, valid or not) per pass, and a peak of about 120 bytes of memory per texel;
+0.75–0.85 s per million texels (H·W, valid or not) per pass with 3×3 patches (5×5: 0–20 % more, measured
+again on 2026-12-24: 0.95–1.14 s against 1.13–1.16 s), and a peak of about 120 bytes of memory per texel;
 small maps pay numpy's per-call overhead (a 64² map takes 7 ms, 1.8 s per million texels). Blocks without a
 valid texel are skipped.
 """
@@ -39,10 +41,19 @@ target (the RMSE of the tests' 10 % noisy maps cut to below 1/3 of the raw) in u
 radius 4 would cost 1.7 times that."""
 
 PATCH_RADIUS = 1
-"""Half-width in texels of the square patch the light is compared over: 3×3. A 5×5 patch (with k = 0.5) cut the
-tests' noise a little more (RMSE 0.25 of the raw against 0.27) but took 20 % more time, blurred a low-contrast
-step more (3.0 texels against 2.8 for the fold of the tests without its normal guide) and filled a one-texel
-dark line twice as much (2.2 % against 1.1 % of its depth)."""
+"""Half-width in texels of the square patch the light is compared over, by default and for the indirect light:
+3×3. A 5×5 patch (with k = 0.5) cut the tests' noise a little more (RMSE 0.25 of the raw against 0.27) but took
+20 % more time, blurred a low-contrast step more (3.0 texels against 2.8 for the fold of the tests without its
+normal guide) and filled a one-texel dark line twice as much (2.2 % against 1.1 % of its depth)."""
+
+DIRECT_PATCH_RADIUS = 2
+"""Half-width of the patch for the direct light: 5×5. Direct light changes fast but smoothly over most of a
+map (a lamp's falloff: up to 6 % a texel over a plane under a sphere light), and over a 3×3 patch a neighbour
+up or down such a slope looks as different as a real edge, so it is dropped; 25 places tell the slope from
+noise better. Relative RMSE after ÷ before against references (k = 0.9): the sphere light over a plane 0.30–0.31
+with 5×5 against 0.41–0.42 with 3×3; the Cornell box's direct light at 40, 60, 100 and 200 texels/m 0.73, 0.58,
+0.42 and 0.30 against 0.70, 0.60, 0.48 and 0.35. Its indirect light, with the 5×5 patch, fared no better at
+100 and 200 texels/m and worse at 40 and 60 (0.41 and 0.35 against 0.40 and 0.32), so it keeps 3×3."""
 
 BANDWIDTH_K = 0.9
 """k of the patch distance at strength 1 (a difference of k standard deviations at every patch place costs one
@@ -76,7 +87,7 @@ slower, 2¹³ 28 % (on the machine of the cost figure above, 1 MiB of L2 cache p
 
 def denoise_nlm(value: np.ndarray, variance: np.ndarray, valid: np.ndarray, chart: np.ndarray,
                 position_m: np.ndarray, normal: np.ndarray, texel_m: np.ndarray,
-                strength: float = 1.0) -> np.ndarray:
+                strength: float = 1.0, patch_radius: int = PATCH_RADIUS) -> np.ndarray:
     """One pass ``value`` (H, W, 3) of a map (W/(m²·sr)) filtered by variance-aware NL-means.
 
     ``variance`` (H, W, 3) is the estimated variance of each texel's value ((W/(m²·sr))²); as it is itself a noisy
@@ -85,6 +96,7 @@ def denoise_nlm(value: np.ndarray, variance: np.ndarray, valid: np.ndarray, char
     no chart is not valid), ``position_m`` (H, W, 3) its mean world position (m), ``normal`` (H, W, 3) its unit
     shading normal and ``texel_m`` (H, W) its world size (m, the square root of its area). ``strength`` ≥ 0
     scales the patch bandwidth, k = BANDWIDTH_K · strength (more strength, more smoothing); 0 returns the input.
+    ``patch_radius``: the patch's half-width in texels (``PATCH_RADIUS``, ``DIRECT_PATCH_RADIUS``).
 
     Neighbour j of texel i weighs exp(−max(0, d²) − |pᵢ − pⱼ|²/(2(c·τ)²) − (1 − nᵢ·nⱼ)/σ_n) if both are valid
     and of one chart, else 0, with
@@ -100,7 +112,8 @@ def denoise_nlm(value: np.ndarray, variance: np.ndarray, valid: np.ndarray, char
     ok = np.asarray(valid, bool) & (np.asarray(chart) >= 0)
     if not ok.any():
         return np.zeros(ok.shape + (3,), np.float32)
-    grid = _FlatGrid(ok, np.asarray(chart), margin=SEARCH_RADIUS + max(PATCH_RADIUS, 1) + 1)
+    grid = _FlatGrid(ok, np.asarray(chart), margin=SEARCH_RADIUS + max(patch_radius, 1) + 1,
+                     steps=max(patch_radius, 1))
     light = grid.flat(value)
     if strength <= 0:
         return grid.image(light)
@@ -114,7 +127,8 @@ def denoise_nlm(value: np.ndarray, variance: np.ndarray, valid: np.ndarray, char
     texel2[~(texel2 > 0)] = 1.0  # invalid texels (0 here) and degenerate sizes must not divide by 0
     mean_light = float(np.abs(light[:, grid.valid]).mean())
     epsilon = EPSILON_REL * max(mean_light ** 2, 1e-30)  # the floor keeps an all-dark map's ε above 0
-    filtered = _filter(grid, light, variance_flat, geometry, texel2, (BANDWIDTH_K * strength) ** 2, epsilon)
+    filtered = _filter(grid, light, variance_flat, geometry, texel2, (BANDWIDTH_K * strength) ** 2, epsilon,
+                       patch_radius)
     return grid.image(filtered)
 
 
@@ -123,9 +137,10 @@ class _FlatGrid:
     2-D offset (dy, dx) is the index shift dy·row + dx and no shift of up to ``margin`` wraps from a valid texel
     onto another row. ``label`` holds each valid texel's chart and a distinct negative number for every other
     texel, so two texels' labels are equal exactly when both are valid and of one chart. ``same[d]`` (float32) is
-    1 where a texel's label equals that of the texel d further on, for the patch sums' row and column steps."""
+    1 where a texel's label equals that of the texel d further on, for the box sums' row and column steps of up to
+    ``steps`` texels."""
 
-    def __init__(self, ok: np.ndarray, chart: np.ndarray, margin: int):
+    def __init__(self, ok: np.ndarray, chart: np.ndarray, margin: int, steps: int):
         self.ok = ok
         self.margin = margin
         self.row = ok.shape[1] + 2 * margin
@@ -136,7 +151,7 @@ class _FlatGrid:
         texels = np.flatnonzero(self.valid)
         self.first, self.end = int(texels[0]), int(texels[-1]) + 1
         self.same = {}
-        for step in range(1, max(PATCH_RADIUS, 1) + 1):
+        for step in range(1, steps + 1):
             for d in (step, step * self.row):
                 equal = self.label[:-d] == self.label[d:]
                 self.same[d] = np.concatenate([equal, np.zeros(d, bool)]).astype(np.float32)
@@ -201,12 +216,12 @@ def _smoothed_variance(grid: _FlatGrid, variance: np.ndarray) -> np.ndarray:
 
 
 def _filter(grid: _FlatGrid, light: np.ndarray, variance: np.ndarray, geometry: np.ndarray, texel2: np.ndarray,
-            k2: float, epsilon: float) -> np.ndarray:
+            k2: float, epsilon: float, patch_radius: int) -> np.ndarray:
     """(3, size) NL-means of ``light`` (3, size) (see ``denoise_nlm``), from its smoothed ``variance`` (3, size),
     ``geometry`` (6, size) (positions over c, normals over √(2σ_n)), the texels' squared sizes ``texel2``
-    (size,), the squared bandwidth ``k2`` and ``epsilon``."""
+    (size,), the squared bandwidth ``k2``, ``epsilon`` and the patch's half-width."""
     row, radius = grid.row, SEARCH_RADIUS
-    reach = PATCH_RADIUS * (row + 1)
+    reach = patch_radius * (row + 1)
     # the denominator of a channel's term, times 3 to take the mean of the channels as a plain sum:
     # 3(ε + k²(σᵢ² + σⱼ²)) = scaled_i + scaled_j
     scaled = np.float32(3 * k2) * variance + np.float32(1.5 * epsilon)
@@ -232,7 +247,7 @@ def _filter(grid: _FlatGrid, light: np.ndarray, variance: np.ndarray, geometry: 
             np.sum((excess - var_there) * inverse, axis=0, out=terms[1])
             terms[2] = grid.label[here] == grid.label[there]  # both valid and of one chart
             terms[:2] *= terms[2]
-            patch = _box_sum(terms, grid, PATCH_RADIUS, start, end)
+            patch = _box_sum(terms, grid, patch_radius, start, end)
             places = np.maximum(patch[2], 1.0)
             # guides of the pair (centre, centre + o), shared by both directions
             centre, other = slice(start, end), slice(start + o, end + o)

@@ -12,7 +12,7 @@ import numpy as np
 from ..dilate import dilate
 from ..raw_map import RawMap
 from ..settings import PostSettings
-from .denoise import denoise_nlm
+from .denoise import DIRECT_PATCH_RADIUS, PATCH_RADIUS, denoise_nlm
 from .flux import restore_flux
 from .oidn import denoise_oidn
 from .stitch import find_seams, stitch
@@ -37,8 +37,9 @@ def finish(raw: RawMap, settings: PostSettings) -> FinishedMap:
     seconds = {}
     start = time.perf_counter()
     filter_ = _filter(raw, settings)
-    direct = None if raw.direct is None else _denoise(raw, raw.direct, raw.direct_variance, filter_)
-    indirect = _denoise(raw, raw.indirect, raw.indirect_variance, filter_)
+    direct = None if raw.direct is None else _denoise(raw, raw.direct, raw.direct_variance, filter_,
+                                                      DIRECT_PATCH_RADIUS)
+    indirect = _denoise(raw, raw.indirect, raw.indirect_variance, filter_, PATCH_RADIUS)
     value = indirect if direct is None else direct + indirect
     seconds["denoise"] = time.perf_counter() - start
 
@@ -58,22 +59,25 @@ def finish(raw: RawMap, settings: PostSettings) -> FinishedMap:
 
 
 def _filter(raw: RawMap, settings: PostSettings):
-    """The denoiser of ``settings`` for ``raw``'s passes, as ``filter_(value, variance) → filtered`` ((H, W, 3)
-    each), or None where the map is not filtered."""
+    """The denoiser of ``settings`` for ``raw``'s passes, as ``filter_(value, variance, patch_radius) → filtered``
+    ((H, W, 3) each; the built-in filter's patch half-width, which OIDN has none of), or None where the map is not
+    filtered."""
     if not raw.filterable or settings.denoiser == "NONE" or settings.denoise_strength <= 0:
         return None
     if settings.denoiser == "OIDN":
-        return lambda value, variance: denoise_oidn(value, raw.valid, raw.chart)
+        return lambda value, variance, patch_radius: denoise_oidn(value, raw.valid, raw.chart)
     # a whole texel's world size: the map has one density, and its border texels hold only part of a texel
     full = np.percentile(raw.texel_area_m2[raw.covered], 90) if raw.covered.any() else 1.0
     texel_m = np.full(raw.valid.shape, np.sqrt(full))
-    return lambda value, variance: denoise_nlm(value, variance, raw.valid, raw.chart, raw.position_m, raw.normal,
-                                               texel_m, settings.denoise_strength)
+    return lambda value, variance, patch_radius: denoise_nlm(value, variance, raw.valid, raw.chart, raw.position_m,
+                                                             raw.normal, texel_m, settings.denoise_strength,
+                                                             patch_radius)
 
 
-def _denoise(raw: RawMap, value: np.ndarray, variance: np.ndarray, filter_) -> np.ndarray:
+def _denoise(raw: RawMap, value: np.ndarray, variance: np.ndarray, filter_, patch_radius: int) -> np.ndarray:
     """One pass of ``raw`` (``value`` (H, W, 3), its luminance ``variance`` (H, W)) denoised by ``filter_``
-    (``_filter``; None: as it is), each chart's flux Σ E·A_open restored exactly per channel; invalid texels 0.
+    (``_filter``, with patches of half-width ``patch_radius``; None: as it is), each chart's flux Σ E·A_open
+    restored exactly per channel; invalid texels 0.
     The per-channel variance the filter reads is the luminance's, scaled by each channel's share of the luminance
     squared (the photons carry all three channels along one path, so their noise is shared)."""
     valid = raw.valid
@@ -82,7 +86,7 @@ def _denoise(raw: RawMap, value: np.ndarray, variance: np.ndarray, filter_) -> n
         return kept.astype(np.float32)
     luminance = value.mean(axis=-1, keepdims=True)
     share = np.divide(value, luminance, out=np.ones_like(value), where=luminance > 0)
-    filtered = filter_(value, variance[..., None] * share ** 2)
+    filtered = filter_(value, variance[..., None] * share ** 2, patch_radius)
     return restore_flux(filtered, kept, raw.open_area_m2, raw.chart, valid)
 
 

@@ -344,8 +344,8 @@ class _Session:
         """Submit ``function(*args)`` for each of ``calls`` (earlier ones first) and hand each result to
         ``on_result(index, result)`` as it arrives; ``doing(index)`` says what a task does, for its errors.
         Returns the tasks' count, the bytes of their results ("bytes_received", through Dask or the job folder:
-        ``_out``), their seconds of work summed
-        ("work_s") and the seconds this process spent on their results ("reduce_s": summing, writing)."""
+        ``_out``), their seconds of work summed ("work_s") and the seconds this process spent on their results
+        ("reduce_s": summing, writing)."""
         from distributed import wait
 
         futures = [self.client.submit(function, *args, key=f"photon_bake-{label}-{self.token}-{self._requests}-{k}",

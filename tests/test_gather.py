@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analytic_scenes import (black_plane, box_on_floor, grid_plane, normal_bound, planar_uv, quad_mesh, t_bound,
-                             texel_centres, tilted_plane)
+from analytic_scenes import (black_plane, box_on_floor, grid_plane, icosphere, normal_bound, planar_uv, quad_mesh,
+                             t_bound, texel_centres, tilted_plane)
 from photon_bake.engine import gather
 from photon_bake.engine.bake import bake
 from photon_bake.engine.gather import (LIGHT_SAMPLES_PER_POINT, MIN_POINTS_PER_TEXEL, WEIGHT,
@@ -30,6 +30,8 @@ from photon_bake.engine.rasterize import rasterize
 from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, SunLight
 from photon_bake.engine.settings import BakeSettings, UnwrapSettings
 from photon_bake.engine.tally import FluxTally
+from photon_bake.engine.texel_samples import (SLIVER_COVERAGE, SLIVER_TERMS, TexelSampler, sample_bounds,
+                                              sliver_terms)
 from photon_bake.engine.transport import PhotonTracer
 from photon_bake.engine.unwrap import unwrap
 
@@ -445,6 +447,43 @@ def test_several_samples_per_point_keep_four_points_per_texel(kind):
         assert points_per_texel(kind, samples, lights) >= min(samples, MIN_POINTS_PER_TEXEL)
         assert per_point == most or points_per_texel(kind, samples, lights) <= 2 * MIN_POINTS_PER_TEXEL
     assert samples_per_point(kind, 128, lights) == most
+
+
+def test_a_chart_border_sliver_gets_half_a_texels_points_over_its_own_surface(seed):
+    """A geodesic sphere that xatlas cuts into charts has hundreds of texels the chart borders cut to slivers
+    (under ``SLIVER_COVERAGE`` of the square covered). Each of its pieces takes ``sliver_terms`` terms over its
+    square and keeps those on its triangle, so its points are a sum of Binomial(terms, piece's coverage): at least
+    ``SLIVER_COVERAGE`` · ``per_texel`` on average, and over all slivers their count is Σ terms · coverage
+    within 5 standard deviations (√ of it, the binomials' bound; a triangle's own points left in the slivers as
+    well would add about a third). The points' weights stand for the surface: summed per sliver they are its
+    world area on average, to 5 standard deviations of the accepted points' count. No texel gets points from
+    both kinds."""
+    sphere = icosphere("sphere", 1.0, 3, inward=False, albedo=0.5, emission=0.0)
+    atlas = unwrap(sphere, UnwrapSettings())
+    grid = rasterize(sphere, atlas)
+    plan = TracePlan.build(Scene([sphere], [PointLight((0, 0, 3), 10.0)]), [ObjectMap(atlas, grid)],
+                           TraceRules(seed=seed))
+    per_texel = 16
+    sampler = TexelSampler(plan, per_texel)
+    assert np.array_equal(sample_bounds(plan, per_texel), sampler.bounds)
+    count, weight = np.zeros(plan.texel_count + 1), np.zeros(plan.texel_count + 1)
+    for chunk in range(sampler.chunks):
+        points = sampler.points(chunk)
+        np.add.at(count, points.texel, 1)
+        np.add.at(weight, points.texel, points.weight)
+    coverage, covered = grid.coverage.ravel(), grid.covered.ravel()
+    sliver = covered & (coverage < SLIVER_COVERAGE)
+    assert sliver.sum() > 200, "test set-up: the sphere's map has slivers"
+    texels = np.flatnonzero(sliver)
+    terms = sliver_terms(plan, texels, per_texel)  # each of a sliver's pieces takes this many
+    thick = coverage[texels] >= 1.0 / SLIVER_TERMS
+    assert np.all(terms[thick] * coverage[texels][thick] >= SLIVER_COVERAGE * per_texel - 1e-6)
+    expected = float((terms * coverage[texels]).sum())
+    assert abs(count[:-1][sliver].sum() - expected) <= 5 * np.sqrt(expected), (count[:-1][sliver].sum(), expected)
+    area = grid.area_m2.ravel()[sliver].sum()
+    assert abs(weight[:-1][sliver].sum() / area - 1) <= 5 / np.sqrt(expected)
+    assert set(sampler.piece_texel.tolist()) <= set(np.flatnonzero(sliver).tolist())
+    assert np.all(count[:-1][covered & ~sliver] >= 1)
 
 
 def gathered_here(plan: TracePlan, kind: str, per_texel: int, *lookups) -> np.ndarray:

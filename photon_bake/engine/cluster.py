@@ -118,10 +118,10 @@ class ClusterExecutor:
 
     def gather(self, plan, kind, per_texel, irradiance, open_fraction, progress=None, cancel=None):
         from .gather import CHANNELS, points_per_texel
-        from .texel_samples import chunk_bounds, triangle_counts
+        from .texel_samples import sample_bounds
         from .workers import input_file, plan_file
 
-        bounds = chunk_bounds(triangle_counts(plan, points_per_texel(kind, per_texel, plan.lights)))
+        bounds = sample_bounds(plan, points_per_texel(kind, per_texel, plan.lights))
         out = os.path.join(self.job_dir, f"tally_{kind}.npy")
         done = self._request({"pass": "gather", "plan": plan_file(plan, self.job_dir), "kind": kind,
                               "per_texel": int(per_texel), "points": np.diff(bounds).tolist(),

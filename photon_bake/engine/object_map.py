@@ -28,6 +28,8 @@ class TexelGrid:
     UV piece, or, for a triangle of (almost) zero UV area, the texel of its UV centroid, which then holds its whole
     area. It is covered for every triangle of positive world area; a triangle of zero world area (which receives
     no photons) gets the texel of its UV centroid, covered or not.
+    ``coverage``: (H, W) float32 the share of each texel's square that the triangles' UVs cover (0 … 1), below 1
+    where a chart's border cuts through the texel (``texel_samples`` gives such texels extra points).
     """
 
     width: int
@@ -35,6 +37,7 @@ class TexelGrid:
     area_m2: np.ndarray
     covered: np.ndarray
     fallback_texel: np.ndarray
+    coverage: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -55,5 +58,6 @@ def per_triangle_map(areas_m2: np.ndarray) -> ObjectMap:
     uv[:, :, 0] = ((np.arange(count) + 0.5) / count)[:, None]
     uv[:, :, 1] = 0.5
     area = np.asarray(areas_m2, np.float64).reshape(1, count)
-    return ObjectMap(Atlas(count, 1, uv), TexelGrid(count, 1, area, area > 0, np.arange(count, dtype=np.int32)),
+    return ObjectMap(Atlas(count, 1, uv), TexelGrid(count, 1, area, area > 0, np.arange(count, dtype=np.int32),
+                                                    np.ones((1, count), np.float32)),
                      per_triangle=True)

@@ -89,6 +89,8 @@ class TracePlan:
     ``fallback_texel``: (T + 1,) intp a flat texel the triangle surely covers, for hits that rounding puts in an
     empty texel. Objects without a lightmap point at the dummy texel ``texel_count``.
     ``covered``: (texel_count + 1,) bool, whether each flat texel has surface area; the dummy texel is True.
+    ``coverage``: (texel_count + 1,) float32 the share of each flat texel's square its map's UVs cover
+    (``TexelGrid.coverage``); 1 for the dummy texel and one-texel-per-triangle maps.
     ``surface_offset_m``: how far new rays start off a surface.
     ``sample_density``: (T + 1,) float64 texel sample points per m² for one point per texel on average over the
     triangle's map (covered texels / surface area; per triangle for one-texel-per-triangle maps); 0 without a map.
@@ -109,6 +111,7 @@ class TracePlan:
     sample_density: np.ndarray
     shading_normals: np.ndarray
     centre_m: np.ndarray
+    coverage: np.ndarray
 
     @classmethod
     def build(cls, scene: scene_types.Scene, maps: list[ObjectMap | None], rules: TraceRules,
@@ -119,7 +122,7 @@ class TracePlan:
         texel_count = sum(m.grid.width * m.grid.height for m in maps if m is not None)
         dummy = np.zeros((1, COLUMNS), np.float32)
         dummy[:, MAP].view(np.int32)[:] = (texel_count, 1, 0, 0)
-        corners, tables, fallbacks, covered, centres = [], [dummy], [np.array([texel_count])], [], []
+        corners, tables, fallbacks, covered, coverage, centres = [], [dummy], [np.array([texel_count])], [], [], []
         densities, shading = [np.zeros(1)], []
         first = 0
         for obj, entry in zip(scene.objects, maps):
@@ -143,6 +146,7 @@ class TracePlan:
                 ints[:] = (first, grid.width, grid.width - 1, grid.height - 1)
                 fallbacks.append(first + grid.fallback_texel.astype(np.intp))
                 covered.append(grid.covered.ravel())
+                coverage.append(grid.coverage.ravel())
                 centres.append(np.full((grid.width * grid.height, 3), np.nan, np.float32) if entry.per_triangle
                                else texel_centres(tex, c, grid.width, grid.height))
                 first += grid.width * grid.height
@@ -152,13 +156,15 @@ class TracePlan:
             shading.append(shading_normals(obj.corner_normals if entry is not None else None,
                                            table[:, NORMAL].astype(np.float64)))
         covered.append(np.ones(1, bool))
+        coverage.append(np.ones(1, np.float32))
         centres.append(np.full((1, 3), np.nan, np.float32))
         lights = SceneLights.from_scene(scene)
         corners, table, shading = np.concatenate(corners), np.concatenate(tables), np.concatenate(shading)
         if flipped is not None and flipped.any():
             _reverse(np.flatnonzero(flipped), corners, table, shading)
         return cls(corners, table, np.concatenate(fallbacks).astype(np.intp), np.concatenate(covered), lights,
-                   rules, SURFACE_OFFSET * lights.radius_m, np.concatenate(densities), shading, np.concatenate(centres))
+                   rules, SURFACE_OFFSET * lights.radius_m, np.concatenate(densities), shading, np.concatenate(centres),
+                   np.concatenate(coverage).astype(np.float32))
 
     @property
     def texel_count(self) -> int:
@@ -195,7 +201,7 @@ class TracePlan:
         meta = {"rules": asdict(self.rules), "lights": lights, "surface_offset_m": self.surface_offset_m}
         np.savez(path, corners=self.corners, table=self.table, fallback_texel=self.fallback_texel,
                  sample_density=self.sample_density, shading_normals=self.shading_normals,
-                 covered=self.covered, centre_m=self.centre_m, emissive_corners=self.lights.emissive_corners,
+                 covered=self.covered, centre_m=self.centre_m, coverage=self.coverage, emissive_corners=self.lights.emissive_corners,
                  emissive_radiance=self.lights.emissive_radiance, world_radiance=self.lights.world_radiance,
                  centre=self.lights.centre, half_extent=self.lights.half_extent, meta=np.array(json.dumps(meta)))
 
@@ -212,7 +218,7 @@ class TracePlan:
                                  data["world_radiance"], data["centre"], data["half_extent"])
             return cls(data["corners"], data["table"], data["fallback_texel"], data["covered"], lights,
                        TraceRules(**meta["rules"]), meta["surface_offset_m"], data["sample_density"],
-                       data["shading_normals"], data["centre_m"])
+                       data["shading_normals"], data["centre_m"], data["coverage"])
 
 
 def _reverse(triangles: np.ndarray, corners: np.ndarray, table: np.ndarray, shading: np.ndarray) -> None:

@@ -1,4 +1,4 @@
-"""Exact world-space surface area inside every lightmap texel.
+"""Exact world-space surface area inside every lightmap texel, and the share of the texel its UVs cover.
 
 Each triangle is scanned row by row in texel space. In a row, the texels whose four corners lie inside the
 triangle form one run that gets 1 texel² each; only the few texels on the triangle's border are intersected
@@ -88,11 +88,12 @@ def rasterize(mesh: MeshObject, atlas: Atlas) -> TexelGrid:
     fallback = centroid[:, 1] * width + centroid[:, 0]
 
     area = np.zeros(width * height, np.float64)
+    coverage = np.zeros(width * height, np.float64)
     todo = np.flatnonzero(world > 0)
     lost = []
-    for group in _batches(box[todo, 1], ROWS_PER_CHUNK):
+    for group in item_batches(box[todo, 1], ROWS_PER_CHUNK):
         tris = todo[group]
-        best = _deposit(area, local[tris], lo[tris], box[tris], world[tris], width)
+        best = _deposit(area, coverage, local[tris], lo[tris], box[tris], world[tris], width)
         fallback[tris[best >= 0]] = best[best >= 0]
         lost.append(tris[best < 0])
     if lost:
@@ -100,10 +101,12 @@ def rasterize(mesh: MeshObject, atlas: Atlas) -> TexelGrid:
         area += np.bincount(fallback[lost], world[lost], minlength=area.size)
 
     area = area.reshape(height, width)
-    return TexelGrid(width, height, area, area > 0, fallback.astype(np.int32))
+    # overlapping UVs could add up to more than the texel
+    coverage = np.minimum(coverage, 1.0).reshape(height, width).astype(np.float32)
+    return TexelGrid(width, height, area, area > 0, fallback.astype(np.int32), coverage)
 
 
-def _batches(lengths: np.ndarray, limit: int):
+def item_batches(lengths: np.ndarray, limit: int):
     """Yield slices of consecutive items whose ``lengths`` add up to at most ``limit`` (a longer item comes alone)."""
     ends = np.cumsum(lengths)
     start = 0
@@ -114,10 +117,11 @@ def _batches(lengths: np.ndarray, limit: int):
         start = stop
 
 
-def _deposit(area: np.ndarray, local: np.ndarray, lo: np.ndarray, box: np.ndarray, world: np.ndarray,
-             width: int) -> np.ndarray:
-    """Add n triangles' world areas ``world`` (n,) to the flat ``area``; ``local`` (n, 3, 2) are their corners
-    relative to their bounding boxes ``lo`` (n, 2), ``box`` (n, 2).
+def _deposit(area: np.ndarray, coverage: np.ndarray, local: np.ndarray, lo: np.ndarray, box: np.ndarray,
+             world: np.ndarray, width: int) -> np.ndarray:
+    """Add n triangles' world areas ``world`` (n,) to the flat ``area`` and their UV pieces (texels²) to the flat
+    ``coverage``; ``local`` (n, 3, 2) are their corners relative to their bounding boxes ``lo`` (n, 2), ``box``
+    (n, 2).
 
     Returns (n,) the flat texel of each triangle's largest piece, or -1 where the pieces add up to almost nothing
     (those triangles deposit nothing here)."""
@@ -126,7 +130,7 @@ def _deposit(area: np.ndarray, local: np.ndarray, lo: np.ndarray, box: np.ndarra
     total = np.bincount(inner.tri, inner.length, minlength=n).astype(np.float64)
     best = np.full(n, -1, np.int64)
     best_piece = np.zeros(n)
-    border_batches = list(_batches(border.length, BORDER_PER_BATCH))
+    border_batches = list(item_batches(border.length, BORDER_PER_BATCH))
     kept = None
     for batch in border_batches:
         index, texel, piece = _border_pieces(strips, lo, border.take(batch), width)
@@ -143,9 +147,12 @@ def _deposit(area: np.ndarray, local: np.ndarray, lo: np.ndarray, box: np.ndarra
     for batch in border_batches:
         index, texel, piece = kept or _border_pieces(strips, lo, border.take(batch), width)
         _accumulate(area, texel, piece * weight[index])
-    for batch in _batches(inner.length, FILL_PER_BATCH):
+        _accumulate(coverage, texel, piece * ok[index])
+    for batch in item_batches(inner.length, FILL_PER_BATCH):
         tri, col, row, _ = _expand(inner.take(batch))
-        _accumulate(area, _flat(lo, tri, col, row, width), weight[tri])
+        texel = _flat(lo, tri, col, row, width)
+        _accumulate(area, texel, weight[tri])
+        _accumulate(coverage, texel, ok[tri].astype(np.float64))
     best[~ok] = -1
     return best
 

@@ -43,14 +43,15 @@ def load_meshes(path: str) -> tuple[list[MeshObject], UnwrapSettings]:
 def save_object_map(path: str, entry: ObjectMap) -> None:
     atlas, grid = entry.atlas, entry.grid
     np.savez(path, width=atlas.width, height=atlas.height, uv=atlas.uv, area_m2=grid.area_m2,
-             covered=grid.covered, fallback_texel=grid.fallback_texel)
+             covered=grid.covered, fallback_texel=grid.fallback_texel, coverage=grid.coverage)
 
 
 def load_object_map(path: str) -> ObjectMap:
     with np.load(path, allow_pickle=False) as data:
         width, height = int(data["width"]), int(data["height"])
         return ObjectMap(Atlas(width, height, data["uv"]),
-                         TexelGrid(width, height, data["area_m2"], data["covered"], data["fallback_texel"]))
+                         TexelGrid(width, height, data["area_m2"], data["covered"], data["fallback_texel"],
+                                   data["coverage"]))
 
 
 def unwrap_owner(meshes: list[MeshObject], settings: UnwrapSettings, i: int):

@@ -510,11 +510,11 @@ def gather_in_workers(plan: TracePlan, kind: str, per_texel: int, irradiance, op
     (texel_count + 1,) each texel's open share from the direct pass (both None for it). Returns the tally
     (``gather.CHANNELS[kind]``) and the number of rays cast."""
     from .gather import CHANNELS, points_per_texel
-    from .texel_samples import chunk_bounds, triangle_counts
+    from .texel_samples import sample_bounds
 
-    counts = triangle_counts(plan, points_per_texel(kind, per_texel, plan.lights))
-    chunks = len(chunk_bounds(counts)) - 1
-    total = int(counts.sum())
+    bounds = sample_bounds(plan, points_per_texel(kind, per_texel, plan.lights))
+    chunks = len(bounds) - 1
+    total = int(bounds[-1])
     workers = max(1, min(workers, chunks))
     plan_path = plan_file(plan, job_dir)
     inputs = [input_file(job_dir, "irradiance", irradiance), input_file(job_dir, "open_fraction", open_fraction)]

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import plan as columns
-from .rasterize import item_batches
 from .plan import TEXEL_EDGE1, TEXEL_EDGE2, TEXEL_ORIGIN, TracePlan, hit_texels
+from .rasterize import item_batches
 from .sampling import dot, square_to_uniform_triangle
 
 POINTS_PER_CHUNK = 1 << 16
@@ -36,9 +36,9 @@ POINTS_PER_CHUNK = 1 << 16
 SLIVER_COVERAGE = 0.5
 """A covered texel whose UVs cover less than this share of its square is a sliver and gets its points from its
 square: at least this share of a whole texel's points. Japanese classroom at the defaults, against 16× the
-samples: texels under 0.35 covered, 12 % of all, held 85 % of the raw map's squared error (under 0.05 covered:
-100 % relative error each); lifting every texel to half a texel's points costs 4 % more points, to a whole
-texel's 21 %."""
+samples: texels with under 0.35 of a whole texel's surface, 12 % of all, held 85 % of the raw map's squared
+error (those under 0.05 had an RMS error of 48 % of their RMS light, 14 % with this); lifting every texel to
+half a texel's points costs 4 % more points, to a whole texel's 21 %."""
 
 SLIVER_TERMS = 32
 """A sliver's square takes at most this many times its share of terms (the share over ``1 / SLIVER_TERMS`` of
@@ -97,7 +97,7 @@ def chunk_bounds(counts: np.ndarray, points_per_chunk: int = POINTS_PER_CHUNK) -
 
 def sample_bounds(plan: TracePlan, per_texel: int) -> np.ndarray:
     """The chunk bounds (K + 1,) of ``TexelSampler(plan, per_texel)``: what the passes hand out as work."""
-    tri, texel = sliver_pieces(plan)
+    _, texel = sliver_pieces(plan)
     return chunk_bounds(np.concatenate([triangle_counts(plan, per_texel), sliver_terms(plan, texel, per_texel)]))
 
 
@@ -155,7 +155,6 @@ def _overlaps(corners: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         reach = normal[:, 0] * (x + (normal[:, 0] > 0)) + normal[:, 1] * (y + (normal[:, 1] > 0))
         overlap &= reach > (a * normal).sum(axis=1)
     return overlap
-
 
 
 class TexelSampler:

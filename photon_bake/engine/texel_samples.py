@@ -108,12 +108,17 @@ def sliver_terms(plan: TracePlan, texel: np.ndarray, per_texel: int) -> np.ndarr
     return np.ceil(SLIVER_COVERAGE * per_texel / share - 1e-9).astype(np.int64)
 
 
+def sliver_texels(plan: TracePlan) -> np.ndarray:
+    """(texel_count + 1,) bool the slivers: covered texels of a map under ``SLIVER_COVERAGE`` covered (never the
+    dummy texel, whose coverage is 1)."""
+    return plan.covered & (plan.coverage < SLIVER_COVERAGE)
+
+
 def sliver_pieces(plan: TracePlan) -> tuple[np.ndarray, np.ndarray]:
     """(triangle (P,) plan numbering from 0, flat texel (P,)) int64: every pair of a sliver (a covered texel of a
     map, under ``SLIVER_COVERAGE`` covered) and a triangle of positive world and UV area whose UV triangle
     overlaps the texel's square (separating-axis test), triangle by triangle."""
-    sliver = plan.covered & (plan.coverage < SLIVER_COVERAGE)
-    sliver[-1] = False  # the dummy texel
+    sliver = sliver_texels(plan)
     rows = plan.table[1:]
     origin, e1, e2 = (rows[:, c].astype(np.float64) for c in (TEXEL_ORIGIN, TEXEL_EDGE1, TEXEL_EDGE2))
     first, width, x_max, y_max = (rows[:, columns.MAP].view(np.int32)[:, k].astype(np.int64) for k in range(4))
@@ -190,7 +195,7 @@ class TexelSampler:
         self.shift = _hashed_words(plan.rules.seed, np.arange(len(self.counts)), 2)
         self.table_rows = np.ascontiguousarray(plan.table.T)  # (COLUMNS, T + 1), for the texel mapping
         self.uncovered = ~plan.covered
-        self.sliver = plan.coverage < SLIVER_COVERAGE
+        self.sliver = sliver_texels(plan)
 
     @property
     def chunks(self) -> int:

@@ -51,6 +51,8 @@ TARGET_RMSE, TARGET_MEANS, TARGET_TIME_SHARE = 0.015, 0.005, 0.03
 """The issue's targets: relative RMSE ≤ 1.5 %, every object's mean within 0.5 %, in at most 0.03 of the time
 Cycles needs for that error."""
 SEEDS = (1, 2)
+LIGHT_CROSSINGS = 8
+"""Transparent bounces Cycles allows in the area-light scene: the times a path may pass through the light."""
 
 
 def replace_quad_by_area_light() -> None:
@@ -197,6 +199,12 @@ def main(argv=None) -> int:
         uv_layer = bpy.context.scene.photon_bake.uv_layer
         sizes = {obj: (lm.width, lm.height) for obj, lm in photon[0][0].items()}
         images = prepare_cycles(sizes, args.reference_samples)
+        if name == "area":
+            # Cycles lets a path pass through a light it meets, counting that as a transparent bounce, and the
+            # comparison's settings allow none: the path would end there, as if the light were an opaque black
+            # sheet hiding the ceiling behind it from the box's reflected light (0.7 % less on every object).
+            # photon_bake's lights are not geometry; Blender's default is 8 transparent bounces
+            bpy.context.scene.cycles.transparent_max_bounces = LIGHT_CROSSINGS
         reference = []
         for seed in SEEDS:
             maps, seconds, _ = cycles_maps(images, seed, uv_layer)

@@ -18,7 +18,7 @@ import pytest
 
 from analytic_scenes import (black_plane, box_on_floor, grid_plane, icosphere, normal_bound, planar_uv, quad_mesh,
                              t_bound, texel_centres, tilted_plane)
-from photon_bake.engine import gather
+from photon_bake.engine import gather, texel_light
 from photon_bake.engine.bake import bake
 from photon_bake.engine.gather import (LIGHT_SAMPLES_PER_POINT, MIN_POINTS_PER_TEXEL, WEIGHT,
                                        TexelGatherer, light_samples_per_point, points_per_texel,
@@ -31,7 +31,7 @@ from photon_bake.engine.scene import AreaLight, MeshObject, PointLight, Scene, S
 from photon_bake.engine.settings import BakeSettings, UnwrapSettings
 from photon_bake.engine.tally import FluxTally
 from photon_bake.engine.texel_samples import (SLIVER_COVERAGE, SLIVER_TERMS, TexelSampler, sample_bounds,
-                                              sliver_terms)
+                                              square_terms)
 from photon_bake.engine.transport import PhotonTracer
 from photon_bake.engine.unwrap import unwrap
 
@@ -187,6 +187,60 @@ def test_sun_shadow_edge_is_sharp_and_in_place(seed):
     np.testing.assert_allclose(e[inside], 0.0, atol=1e-6)
     crossing = ~inside & ~outside & (np.abs(y) < edge - texel)  # the edge column along x, away from corners
     assert np.all((e[crossing] > 0.3 * irradiance) & (e[crossing] < 0.7 * irradiance))
+
+
+def test_sun_shadow_edges_are_sampled_again_without_bias(seed, monkeypatch):
+    """A black blocker turned 30° about z over a black plane, a sun straight down: the texels its shadow's edges
+    cross are sampled again with ``RESAMPLE_POINTS`` times the points (``texel_light.direct_pass``). The map's
+    mean is E times the lit share of the plane, 1 − (1.6 m)² / (4 m)²: the crossing texels' values are means of
+    32 · 8 points of 0 or E each, a standard error below 0.5 E / √256 on each of about 120 of 4096 texels, and
+    the mean's bound is ``normal_bound`` of that. Between two seeds the crossing texels differ by about 1/√8 of
+    what a second look with no more points (``RESAMPLE_POINTS = 1``) leaves (measured: 0.25); 0.6 allows the
+    RMS of about 120 differences its own error, and a pass that resampled nothing would read 1."""
+    half, res, irradiance, side = 2.0, 64, 3.0, 0.8
+    turn = math.radians(30.0)
+    corners = np.array([[-side, -side], [side, -side], [side, side], [-side, side]])
+    rotated = corners @ np.array([[math.cos(turn), math.sin(turn)], [-math.sin(turn), math.cos(turn)]])
+    blocker = MeshObject("blocker", np.c_[rotated, np.ones(4)], np.array([[0, 1, 2], [0, 2, 3]]), albedo=0.0,
+                         emission=0.0, bake=False)
+    scene = Scene([black_plane(half, res), blocker], [SunLight((0, 0, -1), irradiance)])
+
+    def maps(seed_: int) -> np.ndarray:
+        result = bake(scene, BakeSettings(denoiser="NONE", stitch_seams=False, photons=1000, seed=seed_,
+                                          workers=1))
+        return np.pi * result.lightmaps[0].pixels[..., 0].astype(np.float64)
+
+    first, second = maps(seed), maps(seed + 1)
+    lit = 1.0 - (2 * side) ** 2 / (2 * half) ** 2
+    crossing = ((first > 0) & (first < irradiance * (1 - 1e-5))) | ((second > 0) & (second < irradiance * (1 - 1e-5)))
+    assert 100 < crossing.sum() < 200, crossing.sum()
+    stderr = 0.5 * irradiance / math.sqrt(32 * texel_light.RESAMPLE_POINTS) * math.sqrt(crossing.sum()) / res**2
+    assert abs(first.mean() - lit * irradiance) < normal_bound() * stderr + 1e-5 * irradiance, (first.mean(), lit)
+    noise = np.sqrt(np.mean((first - second)[crossing] ** 2))
+    monkeypatch.setattr(texel_light, "RESAMPLE_POINTS", 1)
+    plain = np.sqrt(np.mean((maps(seed) - maps(seed + 1))[crossing] ** 2))
+    assert noise < 0.6 * plain, (noise, plain)
+
+
+def test_the_direct_pass_looks_again_at_disagreeing_and_partly_buried_texels():
+    """``resampled_texels`` on a hand-made direct-pass tally of four points per texel (weight 1 m² each, grey
+    light of luminance y): alike points, a dark texel and a wholly buried one are left; points that disagree
+    by more than ``RESAMPLE_SPREAD`` of their mean, or a texel with one of its points buried, are taken."""
+    def texel(values, buried=0):
+        row = np.zeros(gather.CHANNELS["direct"])
+        for y in values:
+            row[gather.RGB] += y
+            row[gather.WEIGHT] += 1.0
+            row[gather.OPEN] += 1.0
+            row[gather.SQUARES] += y * y
+        row[gather.PROBED] = len(values) + buried
+        return row
+
+    spread = texel_light.RESAMPLE_SPREAD
+    rows = [texel([1.0] * 4), texel([0.0] * 4), texel([], buried=4),
+            texel([1 - 0.9 * spread, 1 + 0.9 * spread] * 2), texel([1 - 1.1 * spread, 1 + 1.1 * spread] * 2),
+            texel([1.0, 1.0, 0.0, 1.0]), texel([1.0] * 3, buried=1)]
+    np.testing.assert_array_equal(texel_light.resampled_texels(np.array(rows)), [4, 5, 6])
 
 
 @pytest.mark.parametrize("floor_baked", [True, False], ids=["floor with lightmap", "floor without lightmap"])
@@ -475,7 +529,7 @@ def test_a_chart_border_sliver_gets_half_a_texels_points_over_its_own_surface(se
     sliver = covered & (coverage < SLIVER_COVERAGE)
     assert sliver.sum() > 200, "test set-up: the sphere's map has slivers"
     texels = np.flatnonzero(sliver)
-    terms = sliver_terms(plan, texels, per_texel)  # each of a sliver's pieces takes this many
+    terms = square_terms(plan, texels, per_texel)  # each of a sliver's pieces takes this many
     thick = coverage[texels] >= 1.0 / SLIVER_TERMS
     assert np.all(terms[thick] * coverage[texels][thick] >= SLIVER_COVERAGE * per_texel - 1e-6)
     expected = float((terms * coverage[texels]).sum())

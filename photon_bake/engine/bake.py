@@ -142,9 +142,10 @@ class _Progress:
 def _spans(settings: BakeSettings) -> dict[str, float]:
     """Each pass's share of the progress bar, from what it costs at the defaults."""
     if settings.gathers_final:
-        spans = {"unwrap": 0.1, "sides": 0.05, "direct": 0.15, "photons": 0.15, "final": 0.45, "post": 0.1}
+        spans = {"unwrap": 0.1, "sides": 0.05, "direct": 0.12, "edges": 0.03, "photons": 0.15, "final": 0.45,
+                 "post": 0.1}
     elif settings.gathers_direct:
-        spans = {"unwrap": 0.1, "sides": 0.15, "direct": 0.2, "photons": 0.45, "post": 0.1}
+        spans = {"unwrap": 0.1, "sides": 0.15, "direct": 0.15, "edges": 0.05, "photons": 0.45, "post": 0.1}
     else:
         spans = {"unwrap": 0.1, "sides": 0.4, "photons": 0.4, "post": 0.1}
     if settings.lit_side != "AUTO":

@@ -68,7 +68,7 @@ lights but the world, and its gather rays over the photons' lookups, which bring
 _STREAM_BASE = {"direct": 1 << 40, "final": 2 << 40, "probe": 3 << 40}  # random streams apart from the photons'
 _FAR_M = 1e30  # "unblocked to infinity" for the occlusion query
 RGB, WEIGHT, OPEN, PROBED, WORLD_RGB = slice(0, 3), 3, 4, 5, slice(6, 9)
-SPREAD, SPREAD_ALL, POSITION, SHADING = 9, 10, slice(11, 14), slice(14, 17)
+SPREAD, SPREAD_ALL, POSITION, SHADING, SQUARES = 9, 10, slice(11, 14), slice(14, 17), 17
 """Tally channels: the weighted RGB value (the direct pass: from the lights but the world), the weight of the
 points that count, the weights of the open points (direct pass) and of all probed points (the final gather: of
 all its points), and the direct pass's weighted RGB from the world. For the texel's variance: Σ w² · v over its
@@ -76,8 +76,9 @@ points, v the variance of a point's mean luminance (Y = mean of the RGB value) f
 samples (``SPREAD``; the direct pass's ``SPREAD_ALL`` of the value with the world's light added, which the
 ``DIRECT`` mode shows): the variance of the texel's weighted mean is that over (Σ w)² (``point_variance``). The
 direct pass's guides for the denoiser: the weighted sums of the points' positions (m) and of their shading
-normals. The final gather has no world part, ``SPREAD_ALL`` or guides to keep."""
-CHANNELS = {"direct": 17, "final": 10, "probe": 10}
+normals; and Σ w · Y² of the points' values (``SQUARES``), how much the points of a texel disagree
+(``texel_light.resampled_texels``). The final gather has no world part, ``SPREAD_ALL``, guides or squares."""
+CHANNELS = {"direct": 18, "final": 10, "probe": 10}
 """Tally channels of each pass (the final gather's stop before ``SPREAD_ALL``: 56 bytes a texel less per
 process)."""
 PROBE_TEXELS = 1.5
@@ -223,6 +224,7 @@ class TexelGatherer:
             weighted[SPREAD_ALL] = spread_all * counted ** 2
             weighted[POSITION] = points.position * counted
             weighted[SHADING] = points.shading * counted
+            weighted[SQUARES] = value.mean(axis=0) ** 2 * counted
         elif self.kind == "probe":
             counted = points.weight * ~self._excluded(points, np.arange(n), rng)
             lights, _, spread_lights, _ = self._direct(points)

@@ -19,16 +19,16 @@ BYTES_PER_TEXEL_PER_WORKER = 24 + 12
 """Bytes per texel that every worker process adds: its own float64 RGB tally and its copy of the plan's texel
 centres."""
 
-BYTES_PER_TEXEL_GATHERED = 8 * 17 + 8 * 5 + 24 * 4 + 8 * 2 + 12 * 3 + 88
-"""Bytes per texel that gathering the light adds: a pass's merged 17-channel float64 tally
-(``gather.CHANNELS["direct"]``: 136), the photon tally's five more channels (the second half and both halves' deposit counts,
+BYTES_PER_TEXEL_GATHERED = 2 * 8 * 18 + 8 * 5 + 24 * 4 + 8 * 2 + 12 * 3 + 88
+"""Bytes per texel that gathering the light adds: two merged 18-channel float64 tallies, the direct pass's and
+its second look at shadow edges (``gather.CHANNELS["direct"]``, ``texel_light.direct_pass``: 288), the photon tally's five more channels (the second half and both halves' deposit counts,
 ``TraceRules.halves``: 40), the direct light from the lights and from the world, the indirect and the summed
 irradiance (float64 RGB each), the open weight and open fraction (float64 each), the irradiance map the final
 gather reads (float32 RGB, shared by the workers), the result's two passes (float32 RGB each) and the raw maps the
 post-passes and Refine read (``RawMap``: two passes, their variances, the guides, the charts: 88)."""
 
-BYTES_PER_TEXEL_GATHERED_PER_WORKER = 8 * 17 + 8 * 5
-"""Bytes per texel that every worker adds while gathering: its 17-channel float64 tally (the direct pass's,
+BYTES_PER_TEXEL_GATHERED_PER_WORKER = 8 * 18 + 8 * 5
+"""Bytes per texel that every worker adds while gathering: its 18-channel float64 tally (the direct pass's,
 ``gather.CHANNELS``; the final gather's has 10), and its photon tally's five more channels. (The final gather's photon tally also holds a row per triangle for the
 back faces, 64 bytes per triangle in every process, which this per-texel model leaves out: the triangles are far
 fewer than the texels, 104 k against 3.4 M in the classroom.)"""

@@ -99,6 +99,9 @@ class TracePlan:
     map.
     ``centre_m``: (texel_count + 1, 3) float32 the surface point at each texel's UV centre, m (``texel_centres``);
     NaN where none is covered, in one-texel-per-triangle maps and for the dummy texel.
+    ``resampled``: None, or (R,) int64 flat texels that a gathering pass over this plan samples alone, each with
+    a whole texel's points from its own square (``texel_samples.square_texels``): the direct pass's second look at
+    the texels whose points disagreed (``texel_light.resampled_texels``).
     """
 
     corners: np.ndarray
@@ -112,6 +115,7 @@ class TracePlan:
     shading_normals: np.ndarray
     centre_m: np.ndarray
     coverage: np.ndarray
+    resampled: np.ndarray | None = None
 
     @classmethod
     def build(cls, scene: scene_types.Scene, maps: list[ObjectMap | None], rules: TraceRules,
@@ -201,7 +205,9 @@ class TracePlan:
         meta = {"rules": asdict(self.rules), "lights": lights, "surface_offset_m": self.surface_offset_m}
         np.savez(path, corners=self.corners, table=self.table, fallback_texel=self.fallback_texel,
                  sample_density=self.sample_density, shading_normals=self.shading_normals,
-                 covered=self.covered, centre_m=self.centre_m, coverage=self.coverage, emissive_corners=self.lights.emissive_corners,
+                 covered=self.covered, centre_m=self.centre_m, coverage=self.coverage,
+                 **({} if self.resampled is None else {"resampled": self.resampled}),
+                 emissive_corners=self.lights.emissive_corners,
                  emissive_radiance=self.lights.emissive_radiance, world_radiance=self.lights.world_radiance,
                  centre=self.lights.centre, half_extent=self.lights.half_extent, meta=np.array(json.dumps(meta)))
 
@@ -218,7 +224,8 @@ class TracePlan:
                                  data["world_radiance"], data["centre"], data["half_extent"])
             return cls(data["corners"], data["table"], data["fallback_texel"], data["covered"], lights,
                        TraceRules(**meta["rules"]), meta["surface_offset_m"], data["sample_density"],
-                       data["shading_normals"], data["centre_m"], data["coverage"])
+                       data["shading_normals"], data["centre_m"], data["coverage"],
+                       data["resampled"] if "resampled" in data else None)
 
 
 def _reverse(triangles: np.ndarray, corners: np.ndarray, table: np.ndarray, shading: np.ndarray) -> None:

@@ -8,7 +8,7 @@ without a map): ``texel_count + 1`` rows. Irradiance is in W/m² here; the norma
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -67,9 +67,9 @@ def measure_light(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMa
                          stage("photons", "Tracing photons"), cancel)
         return TexelLight(photons, halves)
 
-    # -- direct: light samples and shadow rays from points on every texel ------------------------------------
-    tally, rays["direct"] = _timed(seconds, "direct", executor.gather, plan, "direct", settings.direct_samples,
-                                   None, None, stage("direct", "Direct light: points"), cancel)
+    # -- direct: light samples and shadow rays from points on every texel, again where its points disagree ----
+    tally, rays["direct"] = _timed(seconds, "direct", direct_pass, plan, settings.direct_samples, executor, stage,
+                                   cancel)
     direct, weight, open_fraction, direct_variance = weighted_mean(tally.flux)
     world, _, _, all_variance = weighted_mean(tally.flux, gather.WORLD_RGB, gather.SPREAD_ALL)
     position = _guide(tally.flux, gather.POSITION)
@@ -112,6 +112,56 @@ def measure_light(scene: Scene, settings: BakeSettings, maps: dict[int, ObjectMa
     weight = np.where(reached, np.minimum(weight, final_weight), weight)
     return TexelLight(photons, halves, direct, indirect, direct_variance, indirect_variance, weight, open_fraction,
                       position, shading)
+
+
+RESAMPLE_SPREAD = 0.1
+"""A texel whose direct-pass points disagree, the standard deviation of their values above this share of their
+mean, is sampled again (``resampled_texels``): where a sharp light's shadow edge crosses it."""
+
+RESAMPLE_POINTS = 8
+"""A resampled texel's points, in texels' worth of the pass's points (``direct_pass``). Japanese classroom at
+the defaults (a sun), seed 1 against 16 × the samples: 3.37 % denoised in a 57 s bake without; with the shadow
+edges (16 851 texels) 2.97 % in 62 s; with the partly buried ones too (79 075 in all) 2.63 % in 75 s; 8 times
+the direct samples everywhere 2.43 % in 170 s. 16 times the points and a spread of 0.05 on the edges: 2.96 %."""
+
+
+def direct_pass(plan: TracePlan, samples: int, executor: Executor, stage: Stage,
+                cancel: Callable[[], bool]) -> tuple[FluxTally, int]:
+    """The direct pass's tally (``gather.CHANNELS["direct"]``) and rays at ``samples`` per texel. Where a sharp
+    light (a sun, or a point or spot light of no radius) takes one sample per point, a texel's points resolve
+    its shadow edges by their positions alone, and its noise is the spread of its points, which no variance of
+    theirs measures and the denoiser leaves; a partly buried texel's value is the mean of its open points, few
+    where little of it is open. Those texels (``resampled_texels``) are sampled again from their own squares
+    with ``RESAMPLE_POINTS`` times the points, in a second pass whose independent points replace the first's
+    there (the first's, having been chosen for disagreeing, would be biased towards it)."""
+    tally, rays = executor.gather(plan, "direct", samples, None, None, stage("direct", "Direct light: points"),
+                                  cancel)
+    if gather.samples_per_point("direct", samples, plan.lights) > 1:
+        return tally, rays
+    texels = resampled_texels(tally.flux)
+    if len(texels) == 0:
+        return tally, rays
+    again, more = executor.gather(replace(plan, resampled=texels), "direct", samples * RESAMPLE_POINTS, None, None,
+                                  stage("edges", "Direct light: shadow edges"), cancel)
+    sums, second = tally.flux, again.flux
+    # a texel that got no point again keeps its first: one of a one-texel-per-triangle map (no square to sample)
+    # or one whose square's terms all missed its thin coverage
+    texels = texels[second[texels, gather.PROBED] > 0]
+    sums[texels] = second[texels]
+    return tally, rays + more
+
+
+def resampled_texels(sums: np.ndarray) -> np.ndarray:
+    """(R,) int64 the flat texels of a direct-pass tally's ``sums`` (N, ``gather.CHANNELS["direct"]``) to sample
+    again: those whose open points disagree (their luminances' weighted standard deviation above
+    ``RESAMPLE_SPREAD`` of their weighted mean) and those partly buried (some of their points open, not all)."""
+    weight, probed = sums[:, gather.WEIGHT], sums[:, gather.PROBED]
+    positive = weight > 0
+    mean = np.divide(sums[:, gather.RGB].mean(axis=1), weight, out=np.zeros(len(sums)), where=positive)
+    square = np.divide(sums[:, gather.SQUARES], weight, out=np.zeros(len(sums)), where=positive)
+    spread = positive & (mean > 0) & (square - mean * mean > (RESAMPLE_SPREAD * mean) ** 2)
+    partly_buried = positive & (sums[:, gather.OPEN] < probed * (1 - 1e-6))
+    return np.flatnonzero(spread | partly_buried)
 
 
 def _timed(seconds: dict, name: str, run, *args):

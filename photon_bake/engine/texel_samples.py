@@ -6,8 +6,10 @@ warped onto the triangle, so the points of a texel cover the real surface inside
 triangles it holds — evenly. A texel that a chart's border cuts to a sliver (``SLIVER_COVERAGE``) would get
 points in proportion to its covered share only, one or none where it is thin, and show the noise of so few; its
 points come instead from its own square: an R2 sequence over the square, each term kept where it falls inside one
-of the triangles that overlap it (``sliver_pieces``), with as many terms as give it ``SLIVER_COVERAGE`` ·
-``per_texel`` points on average; the triangles' own points that land there are left out. Each point also
+of the triangles that overlap it (``square_pieces``), with as many terms as give it ``SLIVER_COVERAGE`` ·
+``per_texel`` points on average; the triangles' own points that land there are left out. A plan that resamples
+chosen texels (``TracePlan.resampled``: the direct pass's second look at shadow edges) has no triangle points:
+each chosen texel takes a whole ``per_texel`` points from its square the same way. Each point also
 carries its pass's samples ``u`` (gather directions, points on a light): the points of one texel in a chunk, in
 order, take consecutive terms of a second R2 sequence shifted by a hash of (seed, texel, chunk), m terms each for
 m samples per point, so one texel's samples are spread over their square, not independent draws. Each point
@@ -81,9 +83,11 @@ class TexelPoints:
 
 def triangle_counts(plan: TracePlan, per_texel: int, area: np.ndarray | None = None) -> np.ndarray:
     """Sample points per triangle (T,) int64: about ``per_texel`` per covered texel of its map, at least one for
-    every triangle of positive area with a map, none for the others. ``area``: the triangles' areas (m²) when
-    already known."""
+    every triangle of positive area with a map, none for the others, and none at all in a plan that resamples
+    chosen texels (``TracePlan.resampled``). ``area``: the triangles' areas (m²) when already known."""
     area = plan.triangle_areas() if area is None else area
+    if plan.resampled is not None:
+        return np.zeros(len(area), np.int64)
     density = plan.sample_density[1:] * per_texel
     counts = np.ceil(area * density - 1e-9).astype(np.int64)
     return np.where((area > 0) & (density > 0), np.maximum(counts, 1), 0)
@@ -97,28 +101,35 @@ def chunk_bounds(counts: np.ndarray, points_per_chunk: int = POINTS_PER_CHUNK) -
 
 def sample_bounds(plan: TracePlan, per_texel: int) -> np.ndarray:
     """The chunk bounds (K + 1,) of ``TexelSampler(plan, per_texel)``: what the passes hand out as work."""
-    _, texel = sliver_pieces(plan)
-    return chunk_bounds(np.concatenate([triangle_counts(plan, per_texel), sliver_terms(plan, texel, per_texel)]))
+    _, texel = square_pieces(plan)
+    return chunk_bounds(np.concatenate([triangle_counts(plan, per_texel), square_terms(plan, texel, per_texel)]))
 
 
-def sliver_terms(plan: TracePlan, texel: np.ndarray, per_texel: int) -> np.ndarray:
-    """(P,) int64 the terms each sliver piece of the flat ``texel`` (P,) takes over the texel's square: enough for
-    ``SLIVER_COVERAGE`` · ``per_texel`` points on average, at most ``SLIVER_TERMS`` times that."""
+def square_terms(plan: TracePlan, texel: np.ndarray, per_texel: int) -> np.ndarray:
+    """(P,) int64 the terms each piece of the flat ``texel`` (P,) takes over the texel's square: enough for
+    ``square_texels``' share of ``per_texel`` points on average, at most ``SLIVER_TERMS`` times that."""
+    _, points = square_texels(plan)
     share = np.maximum(plan.coverage[texel].astype(np.float64), 1.0 / SLIVER_TERMS)
-    return np.ceil(SLIVER_COVERAGE * per_texel / share - 1e-9).astype(np.int64)
+    return np.ceil(points * per_texel / share - 1e-9).astype(np.int64)
 
 
-def sliver_texels(plan: TracePlan) -> np.ndarray:
-    """(texel_count + 1,) bool the slivers: covered texels of a map under ``SLIVER_COVERAGE`` covered (never the
-    dummy texel, whose coverage is 1)."""
-    return plan.covered & (plan.coverage < SLIVER_COVERAGE)
+def square_texels(plan: TracePlan) -> tuple[np.ndarray, float]:
+    """(texel_count + 1,) bool the texels whose points come from their own squares, and the share of a whole
+    texel's points each gets: the plan's ``resampled`` texels, a whole texel's points each; else the slivers,
+    covered texels of a map under ``SLIVER_COVERAGE`` covered (never the dummy texel, whose coverage is 1),
+    ``SLIVER_COVERAGE`` of them each."""
+    if plan.resampled is not None:
+        chosen = np.zeros(plan.texel_count + 1, bool)
+        chosen[plan.resampled] = True
+        return chosen & plan.covered, 1.0
+    return plan.covered & (plan.coverage < SLIVER_COVERAGE), SLIVER_COVERAGE
 
 
-def sliver_pieces(plan: TracePlan) -> tuple[np.ndarray, np.ndarray]:
-    """(triangle (P,) plan numbering from 0, flat texel (P,)) int64: every pair of a sliver (a covered texel of a
-    map, under ``SLIVER_COVERAGE`` covered) and a triangle of positive world and UV area whose UV triangle
-    overlaps the texel's square (separating-axis test), triangle by triangle."""
-    sliver = sliver_texels(plan)
+def square_pieces(plan: TracePlan) -> tuple[np.ndarray, np.ndarray]:
+    """(triangle (P,) plan numbering from 0, flat texel (P,)) int64: every pair of a texel sampled from its
+    square (``square_texels``) and a triangle of positive world and UV area whose UV triangle overlaps the
+    square (separating-axis test), triangle by triangle."""
+    sliver, _ = square_texels(plan)
     rows = plan.table[1:]
     origin, e1, e2 = (rows[:, c].astype(np.float64) for c in (TEXEL_ORIGIN, TEXEL_EDGE1, TEXEL_EDGE2))
     first, width, x_max, y_max = (rows[:, columns.MAP].view(np.int32)[:, k].astype(np.int64) for k in range(4))
@@ -166,15 +177,15 @@ class TexelSampler:
     """The sample points of a plan at ``per_texel`` points per texel, each with ``samples_per_point`` samples,
     chunk by chunk; what every point of a triangle shares (its lifted first corner, edges, normal, corner shading
     normals, weight, sequence shift) is computed once. Point numbers run over the triangles' points, then over
-    the sliver pieces' terms (``sliver_pieces``)."""
+    the pieces' terms of the texels sampled from their squares (``square_pieces``)."""
 
     def __init__(self, plan: TracePlan, per_texel: int, samples_per_point: int = 1):
         self.plan = plan
         self.samples_per_point = samples_per_point
         area = plan.triangle_areas()
         counts = triangle_counts(plan, per_texel, area)
-        self.piece_tri, self.piece_texel = sliver_pieces(plan)
-        self.piece_terms = sliver_terms(plan, self.piece_texel, per_texel)
+        self.piece_tri, self.piece_texel = square_pieces(plan)
+        self.piece_terms = square_terms(plan, self.piece_texel, per_texel)
         # items: the triangles, then the pieces; item i's points are numbers ends[i] − counts[i] … ends[i] − 1
         self.counts = np.concatenate([counts, self.piece_terms])
         self.ends = np.cumsum(self.counts)
@@ -195,15 +206,15 @@ class TexelSampler:
         self.shift = _hashed_words(plan.rules.seed, np.arange(len(self.counts)), 2)
         self.table_rows = np.ascontiguousarray(plan.table.T)  # (COLUMNS, T + 1), for the texel mapping
         self.uncovered = ~plan.covered
-        self.sliver = sliver_texels(plan)
+        self.square, _ = square_texels(plan)
 
     @property
     def chunks(self) -> int:
         return len(self.bounds) - 1
 
     def points(self, chunk: int) -> TexelPoints:
-        """The sample points of chunk ``chunk``: the triangles' points (but those in slivers), then the sliver
-        pieces' terms that fall on their triangles."""
+        """The sample points of chunk ``chunk``: the triangles' points (but those in squares sampled on their own),
+        then the pieces' terms that fall on their triangles."""
         first, last = int(self.bounds[chunk]), int(self.bounds[chunk + 1])
         i0, i1 = np.searchsorted(self.ends, [first, last - 1], side="right")
         starts = self.ends[i0:i1 + 1] - self.counts[i0:i1 + 1]  # first point of each of those items
@@ -220,7 +231,7 @@ class TexelSampler:
         rows = tri + 1  # table row 0 is the miss row
         texel = hit_texels(np.take(self.table_rows, rows, axis=1), b1, b2, rows, self.uncovered,
                            self.plan.fallback_texel)
-        keep = ~self.sliver[texel]
+        keep = ~self.square[texel]
         tri, b1, b2, texel, weight = tri[keep], b1[keep], b2[keep], texel[keep], self.weight[tri[keep]]
         if not own.all():
             piece = item[~own] - triangles
@@ -234,7 +245,7 @@ class TexelSampler:
                            self._texel_samples(texel, chunk))
 
     def _on_triangle(self, piece: np.ndarray, u: np.ndarray):
-        """The terms ``u`` (2, n) in the squares of sliver pieces ``piece`` (n,) that fall on the pieces'
+        """The terms ``u`` (2, n) in the squares of pieces ``piece`` (n,) that fall on the pieces'
         triangles: (triangle, b1, b2) of those, and (n,) bool which they are."""
         tri = self.piece_tri[piece]
         col = np.take(self.table_rows, tri + 1, axis=1)

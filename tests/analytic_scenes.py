@@ -9,7 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from photon_bake.engine.scene import MeshObject
+from photon_bake.engine.scene import MeshObject, Scene, SunLight
 
 SEED = 20261217
 """The seed of every test's random draws and bakes (see the ``seed``, ``rng`` and ``streams`` fixtures)."""
@@ -190,3 +190,15 @@ def tilted_plane(half: float, res: int, tilt_rad: float, albedo: float = 0.0) ->
     plane = replace(black_plane(half, res), albedo=np.full((2, 3), albedo, np.float32))
     lean = np.array([math.sin(tilt_rad), 0.0, math.cos(tilt_rad)])
     return replace(plane, corner_normals=np.broadcast_to(lean, (len(plane.triangles), 3, 3)))
+
+
+def turned_blocker_scene(angle_rad: float = 0.0) -> Scene:
+    """A black square blocker of half side 0.8 m at 1 m, turned 30° about z, over ``black_plane(2.0, 64)`` (16 m²,
+    6.25 cm texels), a sun of 3 W/m² straight down of disc ``angle_rad``: its shadow's edges cross the texels at
+    every angle, and the plane's lit share is 1 − 1.6² / 4² = 0.84."""
+    turn = math.radians(30.0)
+    corners = np.array([[-0.8, -0.8], [0.8, -0.8], [0.8, 0.8], [-0.8, 0.8]])
+    rotated = corners @ np.array([[math.cos(turn), math.sin(turn)], [-math.sin(turn), math.cos(turn)]])
+    blocker = MeshObject("blocker", np.c_[rotated, np.ones(4)], np.array([[0, 1, 2], [0, 2, 3]]), albedo=0.0,
+                         emission=0.0, bake=False)
+    return Scene([black_plane(2.0, 64), blocker], [SunLight((0, 0, -1), 3.0, angle_rad=angle_rad)])

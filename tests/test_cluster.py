@@ -22,10 +22,9 @@ import pytest
 
 from photon_bake.engine.bake import bake
 from photon_bake.engine.errors import BakeCancelled, BakeError, WorkerError
-from photon_bake.engine.scene import MeshObject, Scene, SunLight
 from photon_bake.engine.settings import BakeSettings
 from photon_bake.engine.tally import OrderedSum
-from analytic_scenes import black_plane
+from analytic_scenes import turned_blocker_scene
 from dask_cluster import CommandLineCluster, self_signed_certificate
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
@@ -100,12 +99,7 @@ def test_a_cluster_looks_again_at_shadow_edges_as_the_local_pool_does():
     """A sun over a plane and a blocker turned 30°: the direct pass's second look at the texels its shadow's
     edges cross (``texel_light.direct_pass``) runs on the cluster's workers from the plan file that names those
     texels, and its maps agree with the local pool's to float32 rounding."""
-    turn = np.radians(30.0)
-    square = np.array([[-0.8, -0.8], [0.8, -0.8], [0.8, 0.8], [-0.8, 0.8]])
-    rotated = square @ np.array([[np.cos(turn), np.sin(turn)], [-np.sin(turn), np.cos(turn)]])
-    blocker = MeshObject("blocker", np.c_[rotated, np.ones(4)], np.array([[0, 1, 2], [0, 2, 3]]), albedo=0.0,
-                         emission=0.0, bake=False)
-    scene = Scene([black_plane(2.0, 64), blocker], [SunLight((0, 0, -1), 3.0)])
+    scene = turned_blocker_scene()
     settings = BakeSettings(denoiser="NONE", photons=20_000, workers=2)
     local = bake(scene, settings)
     cluster = bake(scene, replace(settings, scheduler="local:2"))

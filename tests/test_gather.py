@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from analytic_scenes import (black_plane, box_on_floor, grid_plane, icosphere, normal_bound, planar_uv, quad_mesh,
-                             t_bound, texel_centres, tilted_plane)
+                             t_bound, texel_centres, tilted_plane, turned_blocker_scene)
 from photon_bake.engine import gather, texel_light
 from photon_bake.engine.bake import bake
 from photon_bake.engine.gather import (LIGHT_SAMPLES_PER_POINT, MIN_POINTS_PER_TEXEL, WEIGHT,
@@ -198,12 +198,7 @@ def test_sun_shadow_edges_are_sampled_again_without_bias(seed, monkeypatch):
     what a second look with no more points (``RESAMPLE_POINTS = 1``) leaves (measured: 0.25); 0.6 allows the
     RMS of about 120 differences its own error, and a pass that resampled nothing would read 1."""
     half, res, irradiance, side = 2.0, 64, 3.0, 0.8
-    turn = math.radians(30.0)
-    corners = np.array([[-side, -side], [side, -side], [side, side], [-side, side]])
-    rotated = corners @ np.array([[math.cos(turn), math.sin(turn)], [-math.sin(turn), math.cos(turn)]])
-    blocker = MeshObject("blocker", np.c_[rotated, np.ones(4)], np.array([[0, 1, 2], [0, 2, 3]]), albedo=0.0,
-                         emission=0.0, bake=False)
-    scene = Scene([black_plane(half, res), blocker], [SunLight((0, 0, -1), irradiance)])
+    scene = turned_blocker_scene()
 
     def maps(seed_: int) -> np.ndarray:
         result = bake(scene, BakeSettings(denoiser="NONE", stitch_seams=False, photons=1000, seed=seed_,
@@ -220,6 +215,27 @@ def test_sun_shadow_edges_are_sampled_again_without_bias(seed, monkeypatch):
     monkeypatch.setattr(texel_light, "RESAMPLE_POINTS", 1)
     plain = np.sqrt(np.mean((maps(seed) - maps(seed + 1))[crossing] ** 2))
     assert noise < 0.6 * plain, (noise, plain)
+
+
+def test_a_soft_suns_penumbra_noise_falls_with_the_points(seed):
+    """The turned blocker's shadow under a sun of 5° (a penumbra about 1.4 texels wide), whose texels the
+    direct pass looks at again from their own squares: between two seeds the penumbra texels (5–95 % of E)
+    differ by about 1/√16 as much at 512 direct samples as at 32 (measured 0.019 and 0.072 of E RMS: 0.26). Were
+    each point's sample taken in the order of its position's sequence, the (position, direction) pairs of a
+    texel would be one lattice and the noise would not fall (measured 0.27 of E at both counts); the bound is
+    0.5."""
+    scene = turned_blocker_scene(math.radians(5.0))
+
+    def noise(samples: int) -> float:
+        maps = [np.pi * bake(scene, BakeSettings(denoiser="NONE", stitch_seams=False, photons=1000, seed=s,
+                                                 workers=2, direct_samples=samples)).lightmaps[0].pixels[..., 0]
+                for s in (seed, seed + 1)]
+        penumbra = (maps[0] > 0.05 * 3.0) & (maps[0] < 0.95 * 3.0)
+        assert penumbra.sum() > 100, penumbra.sum()
+        return float(np.sqrt(np.mean((maps[0] - maps[1]).astype(np.float64)[penumbra] ** 2)))
+
+    few, many = noise(32), noise(512)
+    assert many < 0.5 * few, (few, many)
 
 
 def test_the_direct_pass_looks_again_at_disagreeing_and_partly_buried_texels():

@@ -220,7 +220,8 @@ class TexelSampler:
         starts = self.ends[i0:i1 + 1] - self.counts[i0:i1 + 1]  # first point of each of those items
         runs = np.minimum(self.ends[i0:i1 + 1], last) - np.maximum(starts, first)
         item = np.repeat(np.arange(i0, i1 + 1), runs)
-        k = (np.arange(first, last) - starts[item - i0]).astype(np.uint64)  # the point's number in its item
+        number = np.arange(first, last)
+        k = (number - starts[item - i0]).astype(np.uint64)  # the point's number in its item
         u = k * _R2_WORDS[:, None]
         u += self.shift[:, item]
         u = _unit_floats(u)
@@ -233,6 +234,7 @@ class TexelSampler:
                            self.plan.fallback_texel)
         keep = ~self.square[texel]
         tri, b1, b2, texel, weight = tri[keep], b1[keep], b2[keep], texel[keep], self.weight[tri[keep]]
+        kept = number[own][keep]
         if not own.all():
             piece = item[~own] - triangles
             p_tri, p_b1, p_b2, on = self._on_triangle(piece, u[:, ~own])
@@ -240,9 +242,10 @@ class TexelSampler:
             b1, b2 = np.concatenate([b1, p_b1]), np.concatenate([b2, p_b2])
             texel = np.concatenate([texel, self.piece_texel[piece[on]]])
             weight = np.concatenate([weight, self.piece_weight[piece[on]]])
+            kept = np.concatenate([kept, number[~own][on]])
         position, normal, shading = self.surface(tri, b1, b2)
         return TexelPoints(position, normal, shading, texel, weight, self.plan.sample_density[tri + 1],
-                           self._texel_samples(texel, chunk))
+                           self._texel_samples(texel, kept, chunk))
 
     def _on_triangle(self, piece: np.ndarray, u: np.ndarray):
         """The terms ``u`` (2, n) in the squares of pieces ``piece`` (n,) that fall on the pieces'
@@ -271,16 +274,28 @@ class TexelSampler:
         shading /= np.sqrt(dot(shading, shading))
         return position, np.ascontiguousarray(per[9:12]), shading
 
-    def _texel_samples(self, texel: np.ndarray, chunk: int) -> np.ndarray:
-        """(2, m·n) float32 in [0, 1)²: for the points of each texel, in order, m consecutive R2 terms each,
-        shifted by a hash of (seed, texel, chunk); sample j of point i at column j·n + i."""
+    def _texel_samples(self, texel: np.ndarray, number: np.ndarray, chunk: int) -> np.ndarray:
+        """(2, m·n) float32 in [0, 1)²: for the points of each texel, in an order of their own (a hash of each
+        point's ``number`` (n,) in the sampler), m consecutive R2 terms each, shifted by a hash of (seed, texel,
+        chunk); sample j of point i at column j·n + i.
+
+        The order is not the points' own: a texel's points that come from one sequence of positions (a piece's
+        terms, or a triangle inside the texel) would take term k of their samples with term k of their
+        positions, one lattice of (position, sample) pairs, and in a soft sun's penumbra (one sample per point)
+        its error would not fall with the points' number (a 5° sun, the direct pass's second look at the penumbra
+        texels, between two seeds: 0.27 of E RMS at 32, 128 and 512 points a texel; in this order 0.081, 0.031
+        and 0.016)."""
         n, m = len(texel), self.samples_per_point
         if n == 0:  # every term of the chunk missed its triangle
             return np.zeros((2, 0), np.float32)
         first = int(texel.min())
         local = texel - first
-        # a stable sort of the chunk's local texel numbers, a radix sort when they fit 16 bits (7× faster)
-        order = np.argsort(local.astype(np.min_scalar_type(int(local.max()))), kind="stable")
+        # sorted by a 16-bit hash of the point's number, then stably by texel: two radix sorts when the chunk's
+        # local texel numbers fit 16 bits (several times faster than one sort of a combined 64-bit key)
+        tie = _hashed_words(self.plan.rules.seed, np.asarray(number, np.uint64) | np.uint64(1 << 63), 1)[0]
+        shuffled = np.argsort((tie >> np.uint64(48)).astype(np.uint16), kind="stable")
+        local_type = np.min_scalar_type(int(local.max()))
+        order = shuffled[np.argsort(local[shuffled].astype(local_type), kind="stable")]
         ordered = local[order]
         starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
         runs = np.diff(np.r_[starts, n])

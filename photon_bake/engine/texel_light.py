@@ -120,9 +120,8 @@ mean, is sampled again (``resampled_texels``): where a sharp light's shadow edge
 
 RESAMPLE_POINTS = 8
 """A resampled texel's points, in texels' worth of the pass's points (``direct_pass``). Japanese classroom at
-the defaults (a sun), seed 1 against 16 × the samples: 3.37 % denoised in a 57 s bake without; with the shadow
-edges (16 851 texels) 2.97 % in 62 s; with the partly buried ones too (79 075 in all) 2.63 % in 75 s; 8 times
-the direct samples everywhere 2.43 % in 170 s. 16 times the points and a spread of 0.05 on the edges: 2.96 %."""
+the defaults (a soft sun), against 16 × the samples: 3.24 / 3.51 % denoised in 64–69 s bakes without (seeds 1
+and 2); 2.41 / 2.47 % in 84–90 s with it, about 79 000 of its 1.5 M texels looked at again."""
 
 
 def direct_pass(plan: TracePlan, samples: int, executor: Executor, stage: Stage,
@@ -133,7 +132,10 @@ def direct_pass(plan: TracePlan, samples: int, executor: Executor, stage: Stage,
     theirs measures and the denoiser leaves; a partly buried texel's value is the mean of its open points, few
     where little of it is open. Those texels (``resampled_texels``) are sampled again from their own squares
     with ``RESAMPLE_POINTS`` times the points, in a second pass whose independent points replace the first's
-    there (the first's, having been chosen for disagreeing, would be biased towards it)."""
+    there (the first's, having been chosen for disagreeing, would be biased towards it). The texels left keep
+    points that all agreed: one whose shadowed share p is too small for any of its N points to catch reads
+    unshadowed, with nothing now to balance it, p·(1 − p)^N too bright on average, at most about 1/(e·N) of
+    the light (1.1 % at the default 32)."""
     tally, rays = executor.gather(plan, "direct", samples, None, None, stage("direct", "Direct light: points"),
                                   cancel)
     if gather.samples_per_point("direct", samples, plan.lights) > 1:

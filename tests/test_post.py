@@ -70,8 +70,8 @@ def test_oidn_in_a_bake_comes_twice_as_close_to_the_exact_map(seed):
 @pytest.mark.slow
 def test_denoising_the_cornell_box_comes_twice_as_close_to_a_converged_bake(seed):
     # the reference: 16 times the samples and 10 times the photons of the raw bake, not denoised; its own
-    # noise (about 1/4 of the raw's) adds at most 3 % of the raw's error to the comparison. Measured: 8.6 % raw,
-    # 4.2 % denoised (0.49). The walls are 22 texels wide, so the 2-texel rings along the charts' borders,
+    # noise (about 1/4 of the raw's) adds at most 3 % of the raw's error to the comparison. Measured: 8.8 % raw,
+    # 4.2 % denoised (0.48). The walls are 22 texels wide, so the 2-texel rings along the charts' borders,
     # where a window holds half its neighbours or fewer, are 46 % of the texels and hold two thirds of what is
     # left; the bound is a half, which a bake without the denoiser (1.0) fails. A third holds at 100 texels/m
     # (below)
@@ -99,7 +99,7 @@ def test_denoising_never_makes_the_cornell_box_at_its_default_density_worse(seed
     # 20 texels/m gives the box's walls 13 texels: a 7×7 window spans half a wall, so a filter that took the
     # light's change over a texel for noise blurs its gradients (variances from the spread of a texel's
     # points did: 4.5 % raw, 7.4 % denoised, before slivers had points of their own; from a point's own samples:
-    # 5.0 % raw, 4.0 % denoised). The reference has 16 times the samples and twice the photons
+    # 4.9 % raw, 3.9 % denoised). The reference has 16 times the samples and twice the photons
     before, after = cornell_errors(BakeSettings(seed=seed, workers=2),
                                    BakeSettings(seed=seed + 1, workers=2, photons=16_000_000, direct_samples=512,
                                                 gather_samples=2048, denoiser="NONE"))

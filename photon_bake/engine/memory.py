@@ -21,8 +21,8 @@ centres."""
 
 BYTES_PER_TEXEL_GATHERED = 2 * 8 * 18 + 8 * 5 + 24 * 4 + 8 * 2 + 12 * 3 + 88
 """Bytes per texel that gathering the light adds: two merged 18-channel float64 tallies, the direct pass's and
-its second look at shadow edges (``gather.CHANNELS["direct"]``, ``texel_light.direct_pass``: 288), the photon tally's five more channels (the second half and both halves' deposit counts,
-``TraceRules.halves``: 40), the direct light from the lights and from the world, the indirect and the summed
+its second look at shadow edges (``gather.CHANNELS["direct"]``, ``texel_light.direct_pass``: 288), the photon
+tally's five more channels (the second half and both halves' deposit counts, ``TraceRules.halves``: 40), the direct light from the lights and from the world, the indirect and the summed
 irradiance (float64 RGB each), the open weight and open fraction (float64 each), the irradiance map the final
 gather reads (float32 RGB, shared by the workers), the result's two passes (float32 RGB each) and the raw maps the
 post-passes and Refine read (``RawMap``: two passes, their variances, the guides, the charts: 88)."""

@@ -11,8 +11,9 @@ of the triangles that overlap it (``square_pieces``), with as many terms as give
 chosen texels (``TracePlan.resampled``: the direct pass's second look at shadow edges) has no triangle points:
 each chosen texel takes a whole ``per_texel`` points from its square the same way. Each point also
 carries its pass's samples ``u`` (gather directions, points on a light): the points of one texel in a chunk, in
-order, take consecutive terms of a second R2 sequence shifted by a hash of (seed, texel, chunk), m terms each for
-m samples per point, so one texel's samples are spread over their square, not independent draws. Each point
+an order of their own (a hash of each point's number), take consecutive terms of a second R2 sequence shifted
+by a hash of (seed, texel, chunk), m terms each for m samples per point, so one texel's samples are spread over
+their square, not independent draws, and do not follow its points' positions. Each point
 carries the weight of the surface it stands for (m²: a triangle's area / its count; a sliver's term the world
 area of a texel² of its triangle / the terms): a texel's value is the weighted mean of its points, the average
 over its surface. The points, numbered triangle by triangle and then piece by piece (a sliver's terms,
